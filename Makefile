@@ -1,0 +1,35 @@
+# The two README commands: `make demo` and `make test`. Both create .venv when it is missing.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+
+.PHONY: test bench demo lint clean
+
+$(VENV)/.installed-dev: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $@
+
+$(VENV)/.installed-bench: $(VENV)/.installed-dev
+	# torch first, pinned to the CPU wheel on disk: a plain `torch` would pull a CUDA build of several GB.
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[bench]'
+	touch $@
+
+test: $(VENV)/.installed-dev
+	$(PY) -m pytest -q
+
+bench: $(VENV)/.installed-bench
+	$(PY) benchmarks/tqc_throughput.py
+	$(PY) benchmarks/dataset_io.py
+
+demo: $(VENV)/.installed-dev
+	@echo "make demo arrives with the platform issue (#3): it will run sweeps/demo.yaml." >&2
+	@exit 2
+
+lint: $(VENV)/.installed-dev
+	$(PY) -m ruff check gcpi tests benchmarks
+
+clean:
+	rm -rf $(VENV) .pytest_cache
