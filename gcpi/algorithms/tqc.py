@@ -1,0 +1,374 @@
+"""Truncated Quantile Critics (Kuznetsov et al., 2020), the core learner of every GC-pi phase.
+
+Reads top to bottom: config, networks, losses, one update, the fused many-update ``train``.
+
+* ``n_critics`` critics (a ``vmap``-ed ensemble), each with ``n_quantiles`` atoms.
+* Target: pool every target critic's atoms, drop the ``drop_per_critic * n_critics`` largest (a
+  top-k mask: the same set a sort keeps, far cheaper), subtract the entropy term and bootstrap:
+  ``y = r + gamma (1 - done) (z - alpha log pi)``.
+* Each critic regresses its own quantile fractions ``tau_m = (2m + 1) / (2M)`` onto all kept target
+  atoms with the quantile Huber loss (kappa = 1): the loss of the paper, per critic, summed.
+* Actor: tanh-squashed Gaussian, log-std clipped to [-20, 2], maximises the mean atom minus
+  ``alpha log pi``; ``log alpha`` is learned with target entropy ``-|A|``.
+* Adam everywhere; Polyak averaging of the target critics after every update.
+
+The state is one pytree (``TQCState``); the config rides along as static data, so
+``update(state, batch)`` and ``train(state, buffer, n_updates)`` are plain jitted functions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from gcpi.algorithms import replay
+
+
+@dataclasses.dataclass(frozen=True)
+class TQCConfig:
+    """Hyper-parameters; the defaults are the thesis' (chapter 4) and the TQC paper's."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    n_critics: int = 2
+    n_quantiles: int = 25
+    drop_per_critic: int = 2
+    gamma: float = 0.99
+    polyak: float = 0.005
+    learning_rate: float = 3e-4
+    batch_size: int = 512
+    init_alpha: float = 1.0
+    target_entropy: float | None = None  # None: -act_dim
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    huber_kappa: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.drop_per_critic < self.n_quantiles:
+            raise ValueError("drop_per_critic must lie in [0, n_quantiles)")
+        if self.n_critics < 1 or self.batch_size < 1 or not 0 < self.polyak <= 1:
+            raise ValueError("need n_critics >= 1, batch_size >= 1 and polyak in (0, 1]")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+
+# -- networks -------------------------------------------------------------------------------------
+
+
+class MLP(nn.Module):
+    """ReLU layers of the given widths, then a linear head."""
+
+    hidden: Sequence[int]
+    out: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        return nn.Dense(self.out)(x)
+
+
+class Critic(nn.Module):
+    """Quantiles Z(s, a) of one critic: ``(..., n_quantiles)``."""
+
+    hidden: Sequence[int]
+    n_quantiles: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        return MLP(self.hidden, self.n_quantiles)(jnp.concatenate([obs, action], axis=-1))
+
+
+class CriticEnsemble(nn.Module):
+    """``n_critics`` independent critics evaluated as one vmapped network: ``(n_critics, ..., M)``."""
+
+    hidden: Sequence[int]
+    n_quantiles: int
+    n_critics: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        ensemble = nn.vmap(
+            Critic,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=0,
+            axis_size=self.n_critics,
+        )
+        return ensemble(self.hidden, self.n_quantiles, name="critics")(obs, action)
+
+
+class Actor(nn.Module):
+    """Mean and clipped log-std of the pre-tanh Gaussian policy."""
+
+    hidden: Sequence[int]
+    act_dim: int
+    log_std_min: float
+    log_std_max: float
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        out = MLP(self.hidden, 2 * self.act_dim)(obs)
+        mean, log_std = jnp.split(out, 2, axis=-1)
+        return mean, jnp.clip(log_std, self.log_std_min, self.log_std_max)
+
+
+def squashed_sample(mean: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """A tanh-squashed Gaussian sample and its log-probability (with the tanh Jacobian)."""
+    std = jnp.exp(log_std)
+    u = mean + std * jax.random.normal(key, mean.shape, mean.dtype)
+    gauss = -0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi)
+    # log(1 - tanh(u)^2) written stably: 2 (log 2 - u - softplus(-2u)).
+    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.tanh(u), jnp.sum(gauss - log_det, axis=-1)
+
+
+# -- state ----------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class TQCState:
+    """Everything a TQC learner is: parameters, optimiser states, PRNG key, update counter."""
+
+    actor_params: dict
+    critic_params: dict
+    target_critic_params: dict
+    log_alpha: jax.Array
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    alpha_opt: optax.OptState
+    key: jax.Array
+    step: jax.Array
+    config: TQCConfig = struct.field(pytree_node=False)
+    act_dim: int = struct.field(pytree_node=False)
+
+
+def _nets(config: TQCConfig, act_dim: int) -> tuple[Actor, CriticEnsemble]:
+    actor = Actor(config.hidden, act_dim, config.log_std_min, config.log_std_max)
+    critic = CriticEnsemble(config.hidden, config.n_quantiles, config.n_critics)
+    return actor, critic
+
+
+def _optimiser(config: TQCConfig) -> optax.GradientTransformation:
+    return optax.adam(config.learning_rate)
+
+
+def init(key: jax.Array, obs_dim: int, act_dim: int, config: TQCConfig = TQCConfig()) -> TQCState:
+    """A fresh learner for observations of ``obs_dim`` and actions in ``[-1, 1]^act_dim``."""
+    actor, critic = _nets(config, act_dim)
+    k_actor, k_critic, key = jax.random.split(key, 3)
+    obs, act = jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim))
+    actor_params = actor.init(k_actor, obs)["params"]
+    critic_params = critic.init(k_critic, obs, act)["params"]
+    log_alpha = jnp.asarray(jnp.log(config.init_alpha), jnp.float32)
+    opt = _optimiser(config)
+    return TQCState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=jax.tree.map(jnp.copy, critic_params),
+        log_alpha=log_alpha,
+        actor_opt=opt.init(actor_params),
+        critic_opt=opt.init(critic_params),
+        alpha_opt=opt.init(log_alpha),
+        key=key,
+        step=jnp.zeros((), jnp.int32),
+        config=config,
+        act_dim=act_dim,
+    )
+
+
+# -- losses ---------------------------------------------------------------------------------------
+
+
+def quantile_fractions(n_quantiles: int) -> jax.Array:
+    """Midpoint quantile fractions tau_m = (2m + 1) / (2M), m = 0..M-1."""
+    return (jnp.arange(n_quantiles, dtype=jnp.float32) + 0.5) / n_quantiles
+
+
+def _pairwise(quantiles: jax.Array, target: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """TD errors ``delta = y_k - z_m`` (C, B, M, K) and their quantile weights |tau_m - 1{delta < 0}| * mask."""
+    tau = quantile_fractions(quantiles.shape[-1])
+    delta = target[None, :, None, :] - quantiles[..., None]
+    weight = jnp.abs(tau[None, None, :, None] - (delta < 0).astype(delta.dtype))
+    return delta, jnp.where(mask[None, :, None, :], weight, 0.0)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(3,))
+def quantile_huber_loss(quantiles: jax.Array, target: jax.Array, mask: jax.Array, kappa: float = 1.0) -> jax.Array:
+    """Quantile Huber loss of per-critic quantiles ``(C, B, M)`` against target atoms ``(B, K)``.
+
+    Only atoms where ``mask`` (B, K) is True count (the truncation). Each critic uses its own
+    fractions tau_m; the loss is averaged over batch, quantiles and kept atoms for each critic and
+    summed over critics (TQC paper, eq. 11). The gradient flows to ``quantiles`` only, through a
+    hand-written VJP: one fused pass instead of autodiff's several over the (C, B, M, K) tensor.
+    """
+    delta, weight = _pairwise(quantiles, target, mask)
+    abs_delta = jnp.abs(delta)
+    huber = jnp.where(abs_delta <= kappa, 0.5 * delta**2, kappa * (abs_delta - 0.5 * kappa))
+    return jnp.sum(weight * huber) / (kappa * quantiles.shape[-1] * jnp.sum(mask))
+
+
+def _qh_fwd(quantiles, target, mask, kappa):
+    return quantile_huber_loss(quantiles, target, mask, kappa), (quantiles, target, mask)
+
+
+def _qh_bwd(kappa, residuals, g):
+    quantiles, target, mask = residuals
+    delta, weight = _pairwise(quantiles, target, mask)
+    scale = g / (kappa * quantiles.shape[-1] * jnp.sum(mask))
+    d_quantiles = -jnp.sum(weight * jnp.clip(delta, -kappa, kappa), axis=-1) * scale
+    return d_quantiles, jnp.zeros_like(target), None
+
+
+quantile_huber_loss.defvjp(_qh_fwd, _qh_bwd)
+
+
+def truncation_mask(pooled: jax.Array, n_drop: int) -> jax.Array:
+    """False at the ``n_drop`` largest atoms of each row of ``pooled`` (B, K), True elsewhere.
+
+    Equal to sorting and keeping the smallest ``K - n_drop`` atoms (the loss does not depend on their
+    order), at a fraction of a sort's cost on CPU.
+    """
+    if n_drop == 0:
+        return jnp.ones(pooled.shape, bool)
+    _, top = jax.lax.top_k(pooled, n_drop)
+    dropped = jnp.any(top[..., :, None] == jnp.arange(pooled.shape[-1]), axis=-2)
+    return ~dropped
+
+
+def truncated_target(
+    next_quantiles: jax.Array,
+    reward: jax.Array,
+    done: jax.Array,
+    next_log_prob: jax.Array,
+    alpha: jax.Array,
+    gamma: float,
+    drop_per_critic: int,
+) -> tuple[jax.Array, jax.Array]:
+    """TD target atoms ``(B, C*M)`` from the pooled target quantiles, and the mask of the kept ones.
+
+    The mask drops the ``drop_per_critic * C`` largest pooled atoms of each transition; the kept
+    atoms are ``r + gamma (1 - done) (z - alpha log pi(a'|s'))``.
+    """
+    n_critics, batch, m = next_quantiles.shape
+    pooled = jnp.transpose(next_quantiles, (1, 0, 2)).reshape(batch, n_critics * m)
+    mask = truncation_mask(pooled, drop_per_critic * n_critics)
+    soft = pooled - alpha * next_log_prob[:, None]
+    return reward[:, None] + gamma * (1.0 - done[:, None]) * soft, mask
+
+
+# -- update ---------------------------------------------------------------------------------------
+
+
+def _update(state: TQCState, batch: dict[str, jax.Array]) -> tuple[TQCState, dict[str, jax.Array]]:
+    cfg = state.config
+    actor, critic = _nets(cfg, state.act_dim)
+    opt = _optimiser(cfg)
+    target_entropy = -float(state.act_dim) if cfg.target_entropy is None else cfg.target_entropy
+    key, k_next, k_pi = jax.random.split(state.key, 3)
+    alpha = jnp.exp(state.log_alpha)
+
+    # Critic: regress onto the truncated mixture of target atoms.
+    next_mean, next_log_std = actor.apply({"params": state.actor_params}, batch["next_obs"])
+    next_action, next_log_prob = squashed_sample(next_mean, next_log_std, k_next)
+    next_q = critic.apply({"params": state.target_critic_params}, batch["next_obs"], next_action)
+    target, keep = truncated_target(
+        next_q, batch["reward"], batch["done"], next_log_prob, alpha, cfg.gamma, cfg.drop_per_critic
+    )
+    target = jax.lax.stop_gradient(target)
+
+    def critic_loss_fn(params):
+        quantiles = critic.apply({"params": params}, batch["obs"], batch["action"])
+        return quantile_huber_loss(quantiles, target, keep, cfg.huber_kappa), quantiles
+
+    (critic_loss, quantiles), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+    updates, critic_opt = opt.update(critic_grads, state.critic_opt, state.critic_params)
+    critic_params = optax.apply_updates(state.critic_params, updates)
+
+    # Actor: maximise the mean atom of the updated critics minus the entropy cost.
+    def actor_loss_fn(params):
+        mean, log_std = actor.apply({"params": params}, batch["obs"])
+        action, log_prob = squashed_sample(mean, log_std, k_pi)
+        q = critic.apply({"params": critic_params}, batch["obs"], action)
+        return jnp.mean(alpha * log_prob - jnp.mean(q, axis=(0, 2))), log_prob
+
+    (actor_loss, log_prob), actor_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params)
+    updates, actor_opt = opt.update(actor_grads, state.actor_opt, state.actor_params)
+    actor_params = optax.apply_updates(state.actor_params, updates)
+
+    # Temperature: drive the policy entropy towards the target.
+    entropy_gap = jax.lax.stop_gradient(log_prob + target_entropy)
+    alpha_loss, alpha_grad = jax.value_and_grad(lambda la: -la * jnp.mean(entropy_gap))(state.log_alpha)
+    updates, alpha_opt = opt.update(alpha_grad, state.alpha_opt, state.log_alpha)
+    log_alpha = optax.apply_updates(state.log_alpha, updates)
+
+    target_critic_params = optax.incremental_update(critic_params, state.target_critic_params, cfg.polyak)
+    new_state = state.replace(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=target_critic_params,
+        log_alpha=log_alpha,
+        actor_opt=actor_opt,
+        critic_opt=critic_opt,
+        alpha_opt=alpha_opt,
+        key=key,
+        step=state.step + 1,
+    )
+    metrics = {
+        "critic_loss": critic_loss,
+        "actor_loss": actor_loss,
+        "alpha_loss": alpha_loss,
+        "alpha": alpha,
+        "entropy": -jnp.mean(log_prob),
+        "q_mean": jnp.mean(quantiles),
+    }
+    return new_state, metrics
+
+
+update = jax.jit(_update)
+"""One TQC update on a batch: ``update(state, batch) -> (state, metrics)``."""
+
+
+def _train(state: TQCState, buffer: replay.ReplayBuffer, n_updates: int) -> tuple[TQCState, dict]:
+    def body(s, _):
+        key, k_batch = jax.random.split(s.key)
+        batch = replay.sample(buffer, k_batch, s.config.batch_size)
+        return _update(s.replace(key=key), batch)
+
+    state, metrics = jax.lax.scan(body, state, None, length=n_updates)
+    return state, jax.tree.map(jnp.mean, metrics)
+
+
+train = jax.jit(_train, static_argnames="n_updates", donate_argnums=0)
+"""``n_updates`` updates on batches sampled from the device buffer, fused in one ``lax.scan``."""
+
+
+# -- acting ---------------------------------------------------------------------------------------
+
+
+def _act(state: TQCState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
+    actor, _ = _nets(state.config, state.act_dim)
+    mean, log_std = actor.apply({"params": state.actor_params}, obs)
+    if deterministic:
+        return jnp.tanh(mean)
+    return squashed_sample(mean, log_std, key)[0]
+
+
+act = jax.jit(_act, static_argnames="deterministic")
+"""Actions in ``[-1, 1]`` for a batch of observations (sampled, or the tanh-mean if deterministic)."""
+
+
+@partial(jax.jit, donate_argnums=(1,), static_argnames=("n_updates",))
+def add_and_train(
+    state: TQCState, buffer: replay.ReplayBuffer, transitions: dict[str, jax.Array], n_updates: int = 1
+) -> tuple[TQCState, replay.ReplayBuffer, dict]:
+    """Insert the latest transitions into the device buffer, then run ``n_updates`` updates: one dispatch."""
+    buffer = replay.add(buffer, transitions)
+    state, metrics = _train(state, buffer, n_updates)
+    return state, buffer, metrics

@@ -1,0 +1,248 @@
+"""The one online TQC loop every phase reuses: step N envs, record, reward, insert, update, evaluate.
+
+Speed (DESIGN.md, performance rules): the replay buffer lives on the device and each env step costs
+two dispatches: a small jitted ``act`` and one fused ``add_and_train`` (insert the previous step's
+transitions, then ``utd * n_envs`` updates sampled inside the jit). ``add_and_train`` is dispatched
+*before* the env is stepped, so the update runs on the XLA threads while the host steps MuJoCo.
+The price is a documented one-step lag: the update at step t samples from transitions up to t-1
+(the newest transition joins the buffer one update later). The policy that acts at step t is the
+one after every update dispatched before it.
+
+Hooks let a phase shape the loop without copying it:
+
+* ``reward_fn(batch) -> (N,)`` replaces the env reward (goal distance, intrinsic bonus, ...);
+* ``on_transition(batch)`` sees every transition as host arrays (the explorer records through it);
+* ``evaluate(agent, step) -> metrics`` runs every ``eval_every`` env steps;
+* ``on_report(metrics, step)`` and ``on_checkpoint(snapshot)`` reach the platform;
+* ``should_stop(metrics) -> bool`` ends the run early (checked after every env step's periodic work).
+
+No Ray, no MLflow, no files here: those belong to the platform behind the callbacks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import deque
+from typing import Any, Callable, Mapping
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcpi.algorithms import replay, tqc
+
+Batch = dict[str, np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class OnlineConfig:
+    """Loop settings; the defaults are the thesis' single-env setup."""
+
+    total_steps: int = 1_000_000
+    n_envs: int = 1
+    learning_starts: int = 5_000
+    utd: float = 1.0  # gradient updates per env step
+    buffer_size: int = 1_000_000
+    eval_every: int = 0  # env steps between evaluations; 0 = never
+    report_every: int = 1_000
+    checkpoint_every: int = 0  # 0 = never
+
+    def __post_init__(self) -> None:
+        if self.n_envs < 1 or self.total_steps < 0 or self.learning_starts < 0 or self.utd < 0:
+            raise ValueError("need n_envs >= 1 and non-negative total_steps, learning_starts, utd")
+
+
+@dataclasses.dataclass
+class Snapshot:
+    """Everything needed to continue a run except the env's physics (envs are reset on resume)."""
+
+    agent: tqc.TQCState
+    buffer: replay.ReplayBuffer
+    step: int
+    episodes: int
+    key: jax.Array
+    rng_state: dict[str, Any]
+    owed_updates: float = 0.0
+
+
+@dataclasses.dataclass
+class Result:
+    """What ``run_online`` hands back: the final agent and buffer, and the last report."""
+
+    agent: tqc.TQCState
+    buffer: replay.ReplayBuffer
+    step: int
+    episodes: int
+    metrics: dict[str, float]
+
+
+def _scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
+    """Map policy actions in [-1, 1] onto the env's box."""
+    low, high = space.low, space.high
+    return (low + (action + 1.0) * 0.5 * (high - low)).astype(space.dtype)
+
+
+def _final_next_obs(next_obs: np.ndarray, done: np.ndarray, infos: Mapping[str, Any]) -> np.ndarray:
+    """The true s' for every env: the final observation where an episode just ended (same-step reset)."""
+    if not done.any() or "final_obs" not in infos:
+        return next_obs
+    real = next_obs.copy()
+    for i in np.flatnonzero(done):
+        real[i] = infos["final_obs"][i]
+    return real
+
+
+def make_vector_env(env_fns: list[Callable[[], gym.Env]]) -> gym.vector.VectorEnv:
+    """A synchronous vector env that resets finished episodes in the same step (``final_obs`` in info)."""
+    return gym.vector.SyncVectorEnv(env_fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def run_online(
+    envs: gym.vector.VectorEnv,
+    agent: tqc.TQCState,
+    config: OnlineConfig,
+    *,
+    seed: int = 0,
+    reward_fn: Callable[[Batch], np.ndarray] | None = None,
+    on_transition: Callable[[Batch], None] | None = None,
+    evaluate: Callable[[tqc.TQCState, int], Mapping[str, float]] | None = None,
+    on_report: Callable[[dict[str, float], int], None] | None = None,
+    on_checkpoint: Callable[[Snapshot], None] | None = None,
+    should_stop: Callable[[dict[str, float]], bool] | None = None,
+    resume: Snapshot | None = None,
+) -> Result:
+    """Train ``agent`` online on ``envs`` for ``config.total_steps`` env steps (summed over envs)."""
+    n = envs.num_envs
+    if n != config.n_envs:
+        raise ValueError(f"config.n_envs = {config.n_envs} but the vector env has {n} envs")
+    space = envs.single_action_space
+    obs_dim = envs.single_observation_space.shape[0]
+    act_dim = space.shape[0]
+
+    if resume is None:
+        buffer = replay.init(config.buffer_size, obs_dim, act_dim)
+        step, episodes, owed = 0, 0, 0.0
+        key = jax.random.PRNGKey(seed)
+        rng = np.random.default_rng(seed)
+        obs, _ = envs.reset(seed=[seed * 1000 + i for i in range(n)])
+    else:
+        agent, buffer, step, episodes, owed = resume.agent, resume.buffer, resume.step, resume.episodes, resume.owed_updates
+        key = resume.key
+        rng = np.random.default_rng()
+        rng.bit_generator.state = resume.rng_state
+        obs, _ = envs.reset(seed=[int(rng.integers(2**31)) for _ in range(n)])
+
+    pending: Batch | None = None  # transitions of the last step, inserted by the next dispatch
+    ep_return = np.zeros(n)
+    ep_length = np.zeros(n, dtype=np.int64)
+    recent_returns: deque[float] = deque(maxlen=20)
+    train_metrics: dict[str, jax.Array] = {}
+    last_report = time.perf_counter()
+    steps_at_report = step
+    next_report = step + config.report_every
+    next_eval = step + config.eval_every if config.eval_every else None
+    next_ckpt = step + config.checkpoint_every if config.checkpoint_every else None
+    latest: dict[str, float] = {}
+
+    while step < config.total_steps:
+        # 1. Act (waits for the previously dispatched update: the policy is up to date).
+        if step < config.learning_starts:
+            action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
+        else:
+            key, k_act = jax.random.split(key)
+            action = np.asarray(tqc.act(agent, jnp.asarray(obs), k_act))
+
+        # 2. Dispatch insert + updates asynchronously; they run while the env steps.
+        if pending is not None:
+            n_updates = 0
+            if step >= config.learning_starts:
+                owed += config.utd * n
+                n_updates = int(owed)
+                owed -= n_updates
+            if n_updates:
+                agent, buffer, train_metrics = tqc.add_and_train(agent, buffer, pending, n_updates=n_updates)
+            else:
+                buffer = _add(buffer, pending)
+
+        # 3. Step the envs on the host.
+        next_obs, env_reward, terminated, truncated, infos = envs.step(_scale_action(action, space))
+        done = np.logical_or(terminated, truncated)
+        batch: Batch = {
+            "obs": np.asarray(obs, np.float32),
+            "action": action,
+            "next_obs": np.asarray(_final_next_obs(next_obs, done, infos), np.float32),
+            "env_reward": np.asarray(env_reward, np.float32),
+            "terminated": terminated,
+            "truncated": truncated,
+            "infos": infos,
+        }
+        reward = np.asarray(reward_fn(batch) if reward_fn is not None else env_reward, np.float32)
+        batch["reward"] = reward
+        if on_transition is not None:
+            on_transition(batch)
+        pending = {
+            "obs": batch["obs"],
+            "action": action,
+            "reward": reward,
+            "next_obs": batch["next_obs"],
+            "done": terminated.astype(np.float32),
+        }
+        ep_return += reward
+        ep_length += 1
+        for i in np.flatnonzero(done):
+            recent_returns.append(float(ep_return[i]))
+            ep_return[i], ep_length[i] = 0.0, 0
+            episodes += 1
+        obs = next_obs
+        step += n
+
+        # 4. Periodic work: evaluation, reports, checkpoints.
+        if next_eval is not None and step >= next_eval:
+            next_eval += config.eval_every
+            latest.update({f"eval/{k}": float(v) for k, v in evaluate(agent, step).items()} if evaluate else {})
+        if step >= next_report or step >= config.total_steps:
+            now = time.perf_counter()
+            latest.update({
+                "steps_per_s": (step - steps_at_report) / max(now - last_report, 1e-9),
+                "episodes": float(episodes),
+                **({"episode_return": float(np.mean(recent_returns))} if recent_returns else {}),
+                **{f"train/{k}": float(v) for k, v in train_metrics.items()},
+            })
+            last_report, steps_at_report = now, step
+            next_report += config.report_every
+            if on_report is not None:
+                on_report(dict(latest), step)
+        if next_ckpt is not None and step >= next_ckpt and on_checkpoint is not None:
+            next_ckpt += config.checkpoint_every
+            if pending is not None:  # a snapshot holds every transition taken so far
+                buffer, pending = _add(buffer, pending), None
+            on_checkpoint(Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed))
+        if should_stop is not None and latest and should_stop(latest):
+            break
+
+    if pending is not None:
+        buffer = _add(buffer, pending)
+    return Result(agent=agent, buffer=buffer, step=step, episodes=episodes, metrics=latest)
+
+
+_add = jax.jit(replay.add, donate_argnums=0)
+
+
+def evaluate_returns(
+    env: gym.Env, agent: tqc.TQCState, episodes: int = 5, seed: int = 0
+) -> dict[str, float]:
+    """Mean and std of undiscounted returns of the deterministic policy over ``episodes`` episodes."""
+    space = env.action_space
+    returns = []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        total, done = 0.0, False
+        while not done:
+            action = np.asarray(tqc.act(agent, jnp.asarray(obs)[None], jax.random.PRNGKey(0), deterministic=True))[0]
+            obs, reward, terminated, truncated, _ = env.step(_scale_action(action, space))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return {"return_mean": float(np.mean(returns)), "return_std": float(np.std(returns))}
