@@ -191,12 +191,23 @@ def quantile_fractions(n_quantiles: int) -> jax.Array:
     return (jnp.arange(n_quantiles, dtype=jnp.float32) + 0.5) / n_quantiles
 
 
-def _pairwise(quantiles: jax.Array, target: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """TD errors ``delta = y_k - z_m`` (C, B, M, K) and their quantile weights |tau_m - 1{delta < 0}| * mask."""
-    tau = quantile_fractions(quantiles.shape[-1])
-    delta = target[None, :, None, :] - quantiles[..., None]
-    weight = jnp.abs(tau[None, None, :, None] - (delta < 0).astype(delta.dtype))
-    return delta, jnp.where(mask[None, :, None, :], weight, 0.0)
+def _loss_and_grad(quantiles, target, mask, kappa):
+    """The loss and its gradient w.r.t. ``quantiles`` in one pass over the pairwise TD errors.
+
+    With ``c = clip(delta, -kappa, kappa)`` the Huber term is ``c (delta - c / 2)`` and its derivative
+    ``c``; both sums over the target atoms are written as matrix products, which XLA's CPU backend
+    runs several times faster than its reduction loops over the (C, B, M, K) tensor.
+    """
+    n_atoms = target.shape[-1]
+    tau = quantile_fractions(quantiles.shape[-1])[None, None, :, None]
+    delta = target[None, :, None, :] - quantiles[..., None]  # (C, B, M, K)
+    weight = jnp.where(delta < 0, 1.0 - tau, tau) * mask[None, :, None, :].astype(delta.dtype)
+    clipped = jnp.clip(delta, -kappa, kappa)
+    ones = jnp.ones((n_atoms, 1), delta.dtype)
+    huber_sum = (weight * clipped * (delta - 0.5 * clipped)).reshape(-1, n_atoms) @ ones
+    slope_sum = (weight * clipped).reshape(-1, n_atoms) @ ones
+    norm = kappa * quantiles.shape[-1] * jnp.sum(mask)
+    return jnp.sum(huber_sum) / norm, -slope_sum.reshape(quantiles.shape) / norm
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(3,))
@@ -206,24 +217,20 @@ def quantile_huber_loss(quantiles: jax.Array, target: jax.Array, mask: jax.Array
     Only atoms where ``mask`` (B, K) is True count (the truncation). Each critic uses its own
     fractions tau_m; the loss is averaged over batch, quantiles and kept atoms for each critic and
     summed over critics (TQC paper, eq. 11). The gradient flows to ``quantiles`` only, through a
-    hand-written VJP: one fused pass instead of autodiff's several over the (C, B, M, K) tensor.
+    hand-written VJP computed in the same pass as the loss (autodiff walks the (C, B, M, K) tensor
+    several times).
     """
-    delta, weight = _pairwise(quantiles, target, mask)
-    abs_delta = jnp.abs(delta)
-    huber = jnp.where(abs_delta <= kappa, 0.5 * delta**2, kappa * (abs_delta - 0.5 * kappa))
-    return jnp.sum(weight * huber) / (kappa * quantiles.shape[-1] * jnp.sum(mask))
+    return _loss_and_grad(quantiles, target, mask, kappa)[0]
 
 
 def _qh_fwd(quantiles, target, mask, kappa):
-    return quantile_huber_loss(quantiles, target, mask, kappa), (quantiles, target, mask)
+    loss, grad = _loss_and_grad(quantiles, target, mask, kappa)
+    return loss, (grad, target)
 
 
 def _qh_bwd(kappa, residuals, g):
-    quantiles, target, mask = residuals
-    delta, weight = _pairwise(quantiles, target, mask)
-    scale = g / (kappa * quantiles.shape[-1] * jnp.sum(mask))
-    d_quantiles = -jnp.sum(weight * jnp.clip(delta, -kappa, kappa), axis=-1) * scale
-    return d_quantiles, jnp.zeros_like(target), None
+    grad, target = residuals
+    return g * grad, jnp.zeros_like(target), None
 
 
 quantile_huber_loss.defvjp(_qh_fwd, _qh_bwd)
@@ -335,17 +342,19 @@ update = jax.jit(_update)
 """One TQC update on a batch: ``update(state, batch) -> (state, metrics)``."""
 
 
-def _train(state: TQCState, buffer: replay.ReplayBuffer, n_updates: int) -> tuple[TQCState, dict]:
-    def body(s, _):
-        key, k_batch = jax.random.split(s.key)
-        batch = replay.sample(buffer, k_batch, s.config.batch_size)
-        return _update(s.replace(key=key), batch)
+def _sampled_update(state: TQCState, buffer: replay.ReplayBuffer) -> tuple[TQCState, dict]:
+    key, k_batch = jax.random.split(state.key)
+    return _update(state.replace(key=key), replay.sample(buffer, k_batch, state.config.batch_size))
 
-    state, metrics = jax.lax.scan(body, state, None, length=n_updates)
+
+def _train(state: TQCState, buffer: replay.ReplayBuffer, n_updates: int) -> tuple[TQCState, dict]:
+    if n_updates == 1:
+        return _sampled_update(state, buffer)
+    state, metrics = jax.lax.scan(lambda s, _: _sampled_update(s, buffer), state, None, length=n_updates)
     return state, jax.tree.map(jnp.mean, metrics)
 
 
-train = jax.jit(_train, static_argnames="n_updates", donate_argnums=0)
+train = jax.jit(_train, static_argnames="n_updates")
 """``n_updates`` updates on batches sampled from the device buffer, fused in one ``lax.scan``."""
 
 
@@ -364,11 +373,19 @@ act = jax.jit(_act, static_argnames="deterministic")
 """Actions in ``[-1, 1]`` for a batch of observations (sampled, or the tanh-mean if deterministic)."""
 
 
-@partial(jax.jit, donate_argnums=(1,), static_argnames=("n_updates",))
+_add = jax.jit(replay.add, donate_argnums=0)
+
+
 def add_and_train(
     state: TQCState, buffer: replay.ReplayBuffer, transitions: dict[str, jax.Array], n_updates: int = 1
 ) -> tuple[TQCState, replay.ReplayBuffer, dict]:
-    """Insert the latest transitions into the device buffer, then run ``n_updates`` updates: one dispatch."""
-    buffer = replay.add(buffer, transitions)
-    state, metrics = _train(state, buffer, n_updates)
+    """Insert the latest transitions into the device buffer (in place), then run ``n_updates`` updates.
+
+    Two asynchronous dispatches. Fusing both into one jit makes XLA copy the whole buffer on every
+    call (the scatter and the sampling gather cannot share it in place): ~60 ms at 1M transitions.
+    """
+    buffer = _add(buffer, transitions)
+    if n_updates == 0:
+        return state, buffer, {}
+    state, metrics = train(state, buffer, n_updates=n_updates)
     return state, buffer, metrics

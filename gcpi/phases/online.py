@@ -1,9 +1,10 @@
 """The one online TQC loop every phase reuses: step N envs, record, reward, insert, update, evaluate.
 
 Speed (DESIGN.md, performance rules): the replay buffer lives on the device and each env step costs
-two dispatches: a small jitted ``act`` and one fused ``add_and_train`` (insert the previous step's
-transitions, then ``utd * n_envs`` updates sampled inside the jit). ``add_and_train`` is dispatched
-*before* the env is stepped, so the update runs on the XLA threads while the host steps MuJoCo.
+three small dispatches: a jitted ``act``, an in-place insert of the previous step's transitions and
+one jitted ``train`` (``utd * n_envs`` updates sampled inside the jit). Insert and train are
+dispatched *before* the env is stepped, so the update runs on the XLA threads while the host steps
+MuJoCo; only ``act`` (a forward pass) is on the critical path besides the update itself.
 The price is a documented one-step lag: the update at step t samples from transitions up to t-1
 (the newest transition joins the buffer one update later). The policy that acts at step t is the
 one after every update dispatched before it.
@@ -48,6 +49,7 @@ class OnlineConfig:
     eval_every: int = 0  # env steps between evaluations; 0 = never
     report_every: int = 1_000
     checkpoint_every: int = 0  # 0 = never
+    overlap: bool = False  # step the envs while the update runs (see the module docstring)
 
     def __post_init__(self) -> None:
         if self.n_envs < 1 or self.total_steps < 0 or self.learning_starts < 0 or self.utd < 0:
@@ -76,6 +78,7 @@ class Result:
     step: int
     episodes: int
     metrics: dict[str, float]
+    snapshot: Snapshot  # pass as ``resume=`` to continue the run
 
 
 def _scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
@@ -161,10 +164,10 @@ def run_online(
                 owed += config.utd * n
                 n_updates = int(owed)
                 owed -= n_updates
-            if n_updates:
-                agent, buffer, train_metrics = tqc.add_and_train(agent, buffer, pending, n_updates=n_updates)
-            else:
-                buffer = _add(buffer, pending)
+            agent, buffer, metrics = tqc.add_and_train(agent, buffer, pending, n_updates=n_updates)
+            train_metrics = metrics or train_metrics
+            if not config.overlap:
+                jax.block_until_ready(agent.step)
 
         # 3. Step the envs on the host.
         next_obs, env_reward, terminated, truncated, infos = envs.step(_scale_action(action, space))
@@ -217,17 +220,15 @@ def run_online(
         if next_ckpt is not None and step >= next_ckpt and on_checkpoint is not None:
             next_ckpt += config.checkpoint_every
             if pending is not None:  # a snapshot holds every transition taken so far
-                buffer, pending = _add(buffer, pending), None
+                buffer, pending = tqc._add(buffer, pending), None
             on_checkpoint(Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed))
         if should_stop is not None and latest and should_stop(latest):
             break
 
     if pending is not None:
-        buffer = _add(buffer, pending)
-    return Result(agent=agent, buffer=buffer, step=step, episodes=episodes, metrics=latest)
-
-
-_add = jax.jit(replay.add, donate_argnums=0)
+        buffer = tqc._add(buffer, pending)
+    snapshot = Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed)
+    return Result(agent=agent, buffer=buffer, step=step, episodes=episodes, metrics=latest, snapshot=snapshot)
 
 
 def evaluate_returns(
