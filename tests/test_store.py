@@ -1,0 +1,175 @@
+"""The dataset store: round trip, crash recovery, samplers that respect episodes, memory maps."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from gcpi.data import Dataset, DatasetWriter
+
+OBS, ACT = 5, 2
+
+
+def make_episode(rng, length, episode_marker):
+    """An episode whose states encode (episode, t) so tests can check where a sample came from."""
+    t = np.arange(length + 1, dtype=np.float32)
+    states = np.zeros((length + 1, OBS), np.float32)
+    states[:, 0] = episode_marker
+    states[:, 1] = t
+    states[:, 2:] = rng.normal(size=(length + 1, OBS - 2))
+    return {
+        "obs": states[:-1],
+        "next_obs": states[1:],
+        "action": rng.uniform(-1, 1, size=(length, ACT)).astype(np.float32),
+        "reward": rng.normal(size=length).astype(np.float32),
+        "terminated": np.eye(1, length, length - 1, dtype=bool)[0],
+        "escaped": rng.random(length) < 0.1,
+    }
+
+
+def test_round_trip_and_manifest(tmp_path):
+    rng = np.random.default_rng(0)
+    episodes = [make_episode(rng, L, i) for i, L in enumerate([7, 3, 12, 1, 9])]
+    with DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=10, env_spec={"id": "test"}, run={"id": "r1"}) as w:
+        ids = [w.add_episode(ep) for ep in episodes]
+    assert ids == [0, 1, 2, 3, 4]
+    ds = Dataset(tmp_path / "d")
+    ds.verify()
+    assert len(ds) == 32 and ds.n_episodes == 5
+    manifest = json.loads((tmp_path / "d" / "manifest.json").read_text())
+    assert manifest["env"] == {"id": "test"} and manifest["run"] == {"id": "r1"}
+    assert [s["count"] for s in manifest["shards"]] == [10, 12, 10]  # sealed at episode ends past 10 rows
+    for i, ep in enumerate(episodes):
+        got = ds.episode(i)
+        for k in ("obs", "next_obs", "action", "reward", "terminated", "escaped"):
+            np.testing.assert_array_equal(got[k], ep[k])
+        np.testing.assert_array_equal(got["episode"], i)
+        np.testing.assert_array_equal(got["step"], np.arange(len(ep["obs"])))
+        assert not got["flipped"].any()
+    everything = ds.gather("obs", np.arange(len(ds))[::-1])
+    np.testing.assert_array_equal(everything[::-1], np.concatenate([e["obs"] for e in episodes]))
+    np.testing.assert_array_equal(ds.xy(np.array([0, 31])), everything[[-1, 0], :2])
+    with pytest.raises(IndexError):
+        ds.gather("obs", np.array([32]))
+    assert isinstance(ds._maps[0]["obs"], np.memmap)
+
+
+def test_vector_add_keeps_each_envs_episode_contiguous(tmp_path):
+    rng = np.random.default_rng(1)
+    eps = [make_episode(rng, 6, 100), make_episode(rng, 4, 200)]
+    w = DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=1000)
+    for t in range(6):  # env 1 finishes after 4 steps and starts a new episode
+        env1 = eps[1] if t < 4 else make_episode(rng, 2, 300)
+        t1 = t if t < 4 else t - 4
+        w.add({k: np.stack([eps[0][k][t], env1[k][t1]]) for k in ("obs", "next_obs", "action", "reward",
+                                                                    "terminated", "escaped")}
+              | {"truncated": np.array([t == 5, False])})
+    w.close()
+    ds = Dataset(tmp_path / "d")
+    assert list(ds.episode_lengths) == [4, 6, 2]  # commit order: env 1's first, env 0's, env 1's unfinished
+    np.testing.assert_array_equal(ds.episode(0)["obs"][:, 0], 200)
+    np.testing.assert_array_equal(ds.episode(1)["obs"][:, 0], 100)
+    np.testing.assert_array_equal(ds.episode(1)["obs"][:, 1], np.arange(6))
+
+
+def test_pairs_stay_in_their_episode_and_respect_k(tmp_path):
+    rng = np.random.default_rng(2)
+    with DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=50) as w:
+        for i in range(40):
+            w.add_episode(make_episode(rng, int(rng.integers(1, 30)), i))
+    ds = Dataset(tmp_path / "d")
+    pairs = ds.sample_pairs(np.random.default_rng(3), 20_000, max_k=5)
+    anchor, positive = pairs["anchor"], pairs["positive"]
+    np.testing.assert_array_equal(anchor[:, 0], positive[:, 0])  # same episode
+    offset = positive[:, 1] - anchor[:, 1]
+    np.testing.assert_array_equal(offset, pairs["k"])
+    assert offset.min() == 1 and offset.max() == 5
+    assert set(np.unique(offset)) == {1, 2, 3, 4, 5}
+    # the last state of an episode (next_obs of its last row) is reachable as a positive
+    lengths = ds.episode_lengths[pairs["episode"]]
+    assert np.any(positive[:, 1] == lengths)
+    batch = ds.sample_transitions(np.random.default_rng(4), 1000)
+    np.testing.assert_array_equal(batch["next_obs"][:, 1], batch["obs"][:, 1] + 1)
+    assert ds.sample_states(np.random.default_rng(5), 7).shape == (7, OBS)
+    assert sum(1 for _ in ds.sample_episodes(np.random.default_rng(6), 3)) == 3
+
+
+WRITER = textwrap.dedent("""
+    import sys, numpy as np
+    from gcpi.data import DatasetWriter
+    root, pipe = sys.argv[1], sys.argv[2]
+    w = DatasetWriter(root, 5, 2, shard_size=100)
+    rng = np.random.default_rng(0)
+    for i in range(10_000):
+        L = 10
+        w.add_episode({"obs": np.full((L, 5), i, np.float32), "next_obs": np.full((L, 5), i, np.float32),
+                       "action": np.zeros((L, 2), np.float32)})
+        if i == 25:  # two shards sealed, the third half written: tell the parent, keep writing slowly
+            open(pipe, "w").write("ready")
+            import time; time.sleep(60)
+""")
+
+
+def test_killed_writer_loses_only_the_torn_shard(tmp_path):
+    root, flag = tmp_path / "d", tmp_path / "ready"
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(root), str(flag)])
+    try:
+        for _ in range(600):
+            if flag.exists():
+                break
+            proc.poll()
+            assert proc.returncode is None, "writer died early"
+            import time
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert (root / "shard_000002.partial").exists()
+    w = DatasetWriter.open(root)
+    assert w.recovery.dropped_shard == "shard_000002"
+    assert w.recovery.lost_transitions == 60  # episodes 20..25 were in the torn shard
+    assert "60 transitions lost" in str(w.recovery)
+    assert not (root / "shard_000002.partial").exists()
+    new_id = w.add_episode({"obs": np.ones((3, 5), np.float32), "next_obs": np.ones((3, 5), np.float32),
+                            "action": np.zeros((3, 2), np.float32)})
+    w.close()
+    assert new_id == 20
+    ds = Dataset(root)
+    ds.verify()
+    assert len(ds) == 203 and ds.n_episodes == 21
+    np.testing.assert_array_equal(ds.episode(19)["obs"][:, 0], 19)
+
+
+def test_shard_sealed_but_not_in_manifest_is_adopted(tmp_path):
+    rng = np.random.default_rng(7)
+    w = DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=5)
+    w.add_episode(make_episode(rng, 6, 0))
+    manifest = (tmp_path / "d" / "manifest.json").read_text()
+    w.add_episode(make_episode(rng, 6, 1))
+    (tmp_path / "d" / "manifest.json").write_text(manifest)  # as if we died before the manifest update
+    w2 = DatasetWriter.open(tmp_path / "d")
+    assert w2.recovery.adopted_shards == ["shard_000001"] and w2.recovery.lost_transitions == 0
+    assert len(Dataset(tmp_path / "d")) == 12
+
+
+def test_existing_dataset_is_not_overwritten(tmp_path):
+    DatasetWriter(tmp_path / "d", OBS, ACT).close()
+    with pytest.raises(FileExistsError):
+        DatasetWriter(tmp_path / "d", OBS, ACT)
+
+
+def test_corruption_is_detected(tmp_path):
+    rng = np.random.default_rng(8)
+    with DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=5) as w:
+        w.add_episode(make_episode(rng, 6, 0))
+    path = tmp_path / "d" / "shard_000000" / "action.bin"
+    data = bytearray(path.read_bytes())
+    data[0] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="checksum mismatch"):
+        Dataset(tmp_path / "d").verify()
