@@ -1,0 +1,147 @@
+"""TQC: losses and targets against an independent numpy implementation; learning on Pendulum."""
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gcpi.algorithms import replay, tqc
+from gcpi.phases import online
+
+
+def np_quantile_huber(quantiles, target, kappa=1.0):
+    """Reference: per critic c, mean over (b, m, k) of |tau_m - 1{d<0}| huber(d) / kappa; sum over c."""
+    n_critics, batch, m = quantiles.shape
+    tau = (np.arange(m) + 0.5) / m
+    total = 0.0
+    for c in range(n_critics):
+        acc = 0.0
+        for b in range(batch):
+            d = target[b][None, :] - quantiles[c, b][:, None]  # (M, K)
+            h = np.where(np.abs(d) <= kappa, 0.5 * d**2, kappa * (np.abs(d) - 0.5 * kappa))
+            acc += np.sum(np.abs(tau[:, None] - (d < 0)) * h / kappa)
+        total += acc / (batch * m * target.shape[1])
+    return total
+
+
+def np_truncated_target(next_q, reward, done, next_logp, alpha, gamma, drop):
+    """Reference: pool all critics' atoms, sort, keep the smallest C*(M-drop), soft Bellman backup."""
+    n_critics, batch, m = next_q.shape
+    pooled = np.sort(np.transpose(next_q, (1, 0, 2)).reshape(batch, -1), axis=1)[:, : n_critics * (m - drop)]
+    return reward[:, None] + gamma * (1 - done[:, None]) * (pooled - alpha * next_logp[:, None])
+
+
+@pytest.mark.parametrize("kappa", [1.0, 0.5])
+def test_quantile_huber_loss_and_gradient_match_numpy(kappa):
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(3, 6, 5)).astype(np.float32) * 2
+    target = rng.normal(size=(6, 8)).astype(np.float32) * 2
+    mask = np.ones((6, 8), bool)
+    loss = tqc.quantile_huber_loss(jnp.asarray(q), jnp.asarray(target), jnp.asarray(mask), kappa)
+    assert float(loss) == pytest.approx(np_quantile_huber(q, target, kappa), rel=1e-5)
+    # gradient against central finite differences of the numpy reference
+    grad = np.asarray(jax.grad(tqc.quantile_huber_loss)(jnp.asarray(q), jnp.asarray(target), jnp.asarray(mask), kappa))
+    eps = 1e-3
+    for idx in [(0, 0, 0), (1, 3, 2), (2, 5, 4), (0, 2, 1)]:
+        up, down = q.astype(np.float64), q.astype(np.float64)
+        up[idx] += eps
+        down[idx] -= eps
+        fd = (np_quantile_huber(up, target, kappa) - np_quantile_huber(down, target, kappa)) / (2 * eps)
+        assert grad[idx] == pytest.approx(fd, rel=1e-3, abs=1e-6)
+
+
+def test_quantile_fractions_are_per_critic_midpoints():
+    np.testing.assert_allclose(tqc.quantile_fractions(4), [0.125, 0.375, 0.625, 0.875])
+    # Each critic's m-th atom is pulled to the tau_m quantile of the targets (not the pooled atoms'):
+    # with one critic and a constant target, every atom's gradient has the same sign and size.
+    q = jnp.zeros((2, 1, 4))
+    g = jax.grad(tqc.quantile_huber_loss)(q, jnp.full((1, 3), 0.5), jnp.ones((1, 3), bool))
+    np.testing.assert_allclose(np.asarray(g[0]), np.asarray(g[1]))
+    np.testing.assert_allclose(np.asarray(g[0, 0]), -0.5 * np.asarray(tqc.quantile_fractions(4)) / 4, rtol=1e-6)
+
+
+def test_truncated_target_matches_sorted_numpy():
+    rng = np.random.default_rng(1)
+    n_critics, batch, m, drop = 3, 16, 7, 2
+    next_q = rng.normal(size=(n_critics, batch, m)).astype(np.float32)
+    next_q[0, 0, :] = next_q[1, 0, 0]  # ties among the dropped atoms
+    reward = rng.normal(size=batch).astype(np.float32)
+    done = (rng.random(batch) < 0.3).astype(np.float32)
+    next_logp = rng.normal(size=batch).astype(np.float32)
+    target, keep = tqc.truncated_target(jnp.asarray(next_q), jnp.asarray(reward), jnp.asarray(done),
+                                        jnp.asarray(next_logp), 0.2, 0.99, drop)
+    target, keep = np.asarray(target), np.asarray(keep)
+    assert keep.sum(axis=1).tolist() == [n_critics * (m - drop)] * batch
+    expected = np_truncated_target(next_q, reward, done, next_logp, 0.2, 0.99, drop)
+    kept = np.sort(np.where(keep, target, np.inf), axis=1)[:, : n_critics * (m - drop)]
+    np.testing.assert_allclose(kept, np.sort(expected, axis=1), rtol=1e-5, atol=1e-6)
+    # the masked loss equals the reference loss on the sorted, truncated target
+    q = rng.normal(size=(n_critics, batch, m)).astype(np.float32)
+    loss = tqc.quantile_huber_loss(jnp.asarray(q), jnp.asarray(target), jnp.asarray(keep))
+    assert float(loss) == pytest.approx(np_quantile_huber(q, expected), rel=1e-5)
+
+
+def test_squashed_gaussian_log_prob_matches_change_of_variables():
+    mean, log_std = jnp.array([[0.3, -1.2]]), jnp.array([[-0.5, 0.4]])
+    action, logp = tqc.squashed_sample(mean, log_std, jax.random.PRNGKey(0))
+    a = np.asarray(action, np.float64)[0]
+    u = np.arctanh(a)
+    std = np.exp(np.asarray(log_std, np.float64)[0])
+    gauss = -0.5 * ((u - np.asarray(mean)[0]) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)
+    assert float(logp[0]) == pytest.approx(np.sum(gauss - np.log(1 - a**2)), rel=1e-4)
+
+
+def test_update_changes_everything_and_train_matches_repeated_updates():
+    cfg = tqc.TQCConfig(hidden=(32, 32), batch_size=16, n_critics=3)
+    state = tqc.init(jax.random.PRNGKey(0), 4, 2, cfg)
+    buf = replay.init(100, 4, 2)
+    rng = np.random.default_rng(0)
+    buf = replay.add(buf, {"obs": rng.normal(size=(50, 4)), "action": rng.uniform(-1, 1, (50, 2)),
+                           "reward": rng.normal(size=50), "next_obs": rng.normal(size=(50, 4)),
+                           "done": np.zeros(50)})
+    assert int(buf.size) == 50 and int(buf.ptr) == 50
+    one, metrics = tqc.train(state, buf, n_updates=1)
+    for name in ("actor_params", "critic_params", "target_critic_params"):
+        changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), getattr(state, name), getattr(one, name))
+        assert all(jax.tree.leaves(changed)), name
+    assert float(one.log_alpha) != float(state.log_alpha) and int(one.step) == 1
+    assert set(metrics) >= {"critic_loss", "actor_loss", "alpha", "entropy"}
+    # a scan of 3 updates equals 3 single updates
+    scanned, _ = tqc.train(state, buf, n_updates=3)
+    stepped = state
+    for _ in range(3):
+        stepped, _ = tqc.train(stepped, buf, n_updates=1)
+    for a, b in zip(jax.tree.leaves(scanned.actor_params), jax.tree.leaves(stepped.actor_params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    # polyak: target = (1 - rho) target + rho online
+    expected = jax.tree.map(lambda t, o: (1 - cfg.polyak) * t + cfg.polyak * o,
+                            state.target_critic_params, one.critic_params)
+    for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(one.target_critic_params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+
+
+def test_replay_ring_wraps_and_keeps_insertion_order():
+    buf = replay.init(4, 1, 1)
+    for i in range(6):
+        buf = replay.add(buf, {"obs": [[i]], "action": [[0]], "reward": [float(i)], "next_obs": [[i]], "done": [0]})
+    assert int(buf.size) == 4
+    np.testing.assert_array_equal(np.asarray(replay.valid(buf)["reward"]), [2, 3, 4, 5])
+    batch = replay.sample(buf, jax.random.PRNGKey(0), 64)
+    assert set(np.asarray(batch["reward"]).tolist()) <= {2.0, 3.0, 4.0, 5.0}
+
+
+def test_tqc_learns_pendulum_within_15k_steps():
+    """Seeded: evaluations every 2500 steps; the run stops at the first mean return >= -300."""
+    envs = online.make_vector_env([lambda: gym.make("Pendulum-v1")])
+    eval_env = gym.make("Pendulum-v1")
+    agent = tqc.init(jax.random.PRNGKey(0), 3, 1, tqc.TQCConfig())
+    config = online.OnlineConfig(total_steps=15_000, learning_starts=1_000, buffer_size=15_000,
+                                 eval_every=2_500, report_every=2_500)
+    result = online.run_online(
+        envs, agent, config, seed=0,
+        evaluate=lambda a, step: online.evaluate_returns(eval_env, a, episodes=5, seed=10_000),
+        should_stop=lambda m: m.get("eval/return_mean", -np.inf) >= -300,
+    )
+    assert result.step <= 15_000
+    assert result.metrics["eval/return_mean"] >= -300, result.metrics
