@@ -173,3 +173,27 @@ def test_corruption_is_detected(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(ValueError, match="checksum mismatch"):
         Dataset(tmp_path / "d").verify()
+
+
+def test_minari_export_round_trip(tmp_path):
+    minari = pytest.importorskip("minari")
+    from gcpi.data import export_minari
+
+    rng = np.random.default_rng(9)
+    episodes = [make_episode(rng, L, i) for i, L in enumerate([4, 6])]
+    with DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=100) as w:
+        for ep in episodes:
+            w.add_episode(ep)
+    export_minari(tmp_path / "d", "gcpi/test/synthetic-v0", minari_root=tmp_path / "minari")
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "minari")
+    try:
+        loaded = minari.load_dataset("gcpi/test/synthetic-v0")
+        assert loaded.total_episodes == 2 and loaded.total_steps == 10
+        for ep, got in zip(episodes, loaded.iterate_episodes()):
+            np.testing.assert_array_equal(got.observations[:-1], ep["obs"])
+            np.testing.assert_array_equal(got.observations[-1], ep["next_obs"][-1])
+            np.testing.assert_array_equal(got.actions, ep["action"])
+            np.testing.assert_allclose(got.rewards, ep["reward"], rtol=1e-6)
+            np.testing.assert_array_equal(got.terminations, ep["terminated"])
+    finally:
+        os.environ.pop("MINARI_DATASETS_PATH", None)

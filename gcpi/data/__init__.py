@@ -3,3 +3,10 @@
 from gcpi.data.store import Dataset, DatasetWriter, Recovery, schema
 
 __all__ = ["Dataset", "DatasetWriter", "Recovery", "schema"]
+
+
+def export_minari(*args, **kwargs):
+    """Export a dataset to Minari (see :func:`gcpi.data.minari_export.export_minari`)."""
+    from gcpi.data.minari_export import export_minari as _export
+
+    return _export(*args, **kwargs)
