@@ -373,18 +373,19 @@ act = jax.jit(_act, static_argnames="deterministic")
 """Actions in ``[-1, 1]`` for a batch of observations (sampled, or the tanh-mean if deterministic)."""
 
 
-_add = jax.jit(replay.add, donate_argnums=0)
+_add = jax.jit(replay.add, donate_argnums=0)  # in place: the buffer is donated
 
 
 def add_and_train(
-    state: TQCState, buffer: replay.ReplayBuffer, transitions: dict[str, jax.Array], n_updates: int = 1
+    state: TQCState, buffer: replay.ReplayBuffer, transitions: dict[str, jax.Array] | None, n_updates: int = 1
 ) -> tuple[TQCState, replay.ReplayBuffer, dict]:
-    """Insert the latest transitions into the device buffer (in place), then run ``n_updates`` updates.
+    """Insert the latest transitions (if any) into the device buffer in place, then run ``n_updates`` updates.
 
     Two asynchronous dispatches. Fusing both into one jit makes XLA copy the whole buffer on every
     call (the scatter and the sampling gather cannot share it in place): ~60 ms at 1M transitions.
     """
-    buffer = _add(buffer, transitions)
+    if transitions is not None:
+        buffer = _add(buffer, transitions)
     if n_updates == 0:
         return state, buffer, {}
     state, metrics = train(state, buffer, n_updates=n_updates)

@@ -157,15 +157,17 @@ def run_online(
             key, k_act = jax.random.split(key)
             action = np.asarray(tqc.act(agent, jnp.asarray(obs), k_act))
 
-        # 2. Dispatch insert + updates asynchronously; they run while the env steps.
-        if pending is not None:
-            n_updates = 0
-            if step >= config.learning_starts:
-                owed += config.utd * n
-                n_updates = int(owed)
-                owed -= n_updates
+        # 2. Dispatch insert + updates asynchronously; they run while the env steps (overlap) or
+        #    before it. The update schedule depends on the step count only, so resuming is exact.
+        n_updates = 0
+        if step >= config.learning_starts and step > 0:
+            owed += config.utd * n
+            n_updates = int(owed)
+            owed -= n_updates
+        if pending is not None or n_updates:
             agent, buffer, metrics = tqc.add_and_train(agent, buffer, pending, n_updates=n_updates)
             train_metrics = metrics or train_metrics
+            pending = None
             if not config.overlap:
                 jax.block_until_ready(agent.step)
 
@@ -220,13 +222,15 @@ def run_online(
         if next_ckpt is not None and step >= next_ckpt and on_checkpoint is not None:
             next_ckpt += config.checkpoint_every
             if pending is not None:  # a snapshot holds every transition taken so far
-                buffer, pending = tqc._add(buffer, pending), None
-            on_checkpoint(Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed))
+                buffer, pending = tqc.add_and_train(agent, buffer, pending, n_updates=0)[1], None
+            # The loop donates its buffer to the next insert, so the snapshot keeps a copy of its own.
+            on_checkpoint(Snapshot(agent, jax.tree.map(jnp.copy, buffer), step, episodes, key,
+                                   rng.bit_generator.state, owed))
         if should_stop is not None and latest and should_stop(latest):
             break
 
     if pending is not None:
-        buffer = tqc._add(buffer, pending)
+        buffer = tqc.add_and_train(agent, buffer, pending, n_updates=0)[1]
     snapshot = Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed)
     return Result(agent=agent, buffer=buffer, step=step, episodes=episodes, metrics=latest, snapshot=snapshot)
 

@@ -1,0 +1,68 @@
+"""The online loop: hooks see every transition, rewards come from the hook, snapshots resume exactly."""
+
+import dataclasses
+
+import jax
+import numpy as np
+
+import gcpi.envs as envs
+from gcpi.algorithms import replay, tqc
+from gcpi.phases import online
+
+SMALL = tqc.TQCConfig(hidden=(32, 32), batch_size=32)
+
+
+def point_envs(n):
+    goals = envs.evaluation_goals("point", "umaze")
+    return online.make_vector_env([
+        lambda: envs.GoalConditioned(envs.make("point", "umaze", max_episode_steps=50), envs.uniform_goals(goals))
+        for _ in range(n)
+    ])
+
+
+def test_hooks_see_every_transition_and_rewards_come_from_the_hook():
+    vec = point_envs(2)
+    seen, reports = [], []
+    config = online.OnlineConfig(total_steps=240, n_envs=2, learning_starts=100, utd=0.5, buffer_size=1000,
+                                 report_every=100)
+
+    def reward_fn(batch):
+        return -np.linalg.norm(batch["next_obs"][:, :2] - batch["next_obs"][:, 4:6], axis=1)
+
+    agent = tqc.init(jax.random.PRNGKey(0), 8, 2, SMALL)
+    result = online.run_online(vec, agent, config, reward_fn=reward_fn, on_transition=seen.append,
+                               on_report=lambda m, s: reports.append((s, m)))
+    assert result.step == 240 and len(seen) == 120
+    batch = seen[-1]
+    np.testing.assert_allclose(batch["reward"], reward_fn(batch))
+    truncated = np.concatenate([b["truncated"] for b in seen])
+    assert truncated.sum() == 4 and result.episodes == 4  # 50-step episodes, 2 envs, 120 steps each
+    # the final observation of an episode is its true s', not the next episode's reset state
+    ends = [b for b in seen if b["truncated"].any()]
+    for b in ends:
+        i = int(np.flatnonzero(b["truncated"])[0])
+        assert np.abs(b["next_obs"][i, :2] - b["obs"][i, :2]).max() < 1.0
+    # every transition reached the device buffer, with the hook's reward
+    stored = replay.valid(result.buffer)
+    assert int(result.buffer.size) == 240
+    np.testing.assert_allclose(np.asarray(stored["reward"][-2:]), batch["reward"], rtol=1e-6)
+    # updates: 0.5 per env step from step 100 on: 2 envs x 0.5 = 1 per iteration, 70 iterations
+    assert int(result.agent.step) == 70
+    assert [s for s, _ in reports] == [100, 200, 240] and "train/critic_loss" in reports[-1][1]
+
+
+def test_snapshot_resume_matches_an_uninterrupted_run():
+    config = online.OnlineConfig(total_steps=300, learning_starts=100, buffer_size=1000, report_every=1000)
+    agent = tqc.init(jax.random.PRNGKey(1), 8, 2, SMALL)
+    whole = online.run_online(point_envs(1), agent, config, seed=3)
+
+    snaps = []
+    first = online.run_online(point_envs(1), agent, dataclasses.replace(config, checkpoint_every=150), seed=3,
+                              on_checkpoint=snaps.append, should_stop=lambda m: False)
+    assert [s.step for s in snaps] == [150, 300]
+    resumed = online.run_online(point_envs(1), snaps[0].agent, config, resume=snaps[0])
+    assert resumed.step == 300 and int(resumed.buffer.size) == 300
+    assert int(resumed.agent.step) == int(whole.agent.step) == 200
+    np.testing.assert_array_equal(np.asarray(first.buffer.data["obs"]), np.asarray(whole.buffer.data["obs"]))
+    # the resumed half restarts its episodes (envs are reset), so only the counts are compared
+    assert resumed.episodes >= snaps[0].episodes
