@@ -40,7 +40,7 @@ class Gcpi:
                                batch_size=BATCH)
         self.config = online.OnlineConfig(
             total_steps=0, n_envs=args.envs, learning_starts=args.learning_starts, utd=args.utd,
-            buffer_size=args.buffer, report_every=10**9, overlap=args.overlap,
+            buffer_size=args.buffer, report_every=10**9,
         )
         self.result = online.run_online(self.envs, tqc.init(jax.random.PRNGKey(args.seed), 29, 8, config),
                                         self.config, seed=args.seed)
@@ -104,7 +104,6 @@ def main() -> None:
     parser.add_argument("--buffer", type=int, default=1_000_000)
     parser.add_argument("--envs", type=int, default=1)
     parser.add_argument("--utd", type=float, default=1.0, help="gradient updates per env step")
-    parser.add_argument("--overlap", action="store_true", help="gcpi: step the env while the update runs")
     parser.add_argument("--peers", default="sbx,sb3-contrib")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()

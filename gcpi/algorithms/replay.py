@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Mapping
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from flax import struct
 
@@ -40,7 +41,7 @@ def init(capacity: int, obs_dim: int, act_dim: int, dtype=jnp.float32) -> Replay
 
 def add(buffer: ReplayBuffer, transitions: Mapping[str, jax.Array]) -> ReplayBuffer:
     """Write a batch of transitions (leading axis n <= capacity) at the ring pointer."""
-    n = jnp.shape(transitions["reward"])[0]
+    n = np.shape(transitions["reward"])[0]
     idx = (buffer.ptr + jnp.arange(n, dtype=jnp.int32)) % buffer.capacity
     data = {k: buffer.data[k].at[idx].set(jnp.asarray(transitions[k], buffer.data[k].dtype)) for k in FIELDS}
     return ReplayBuffer(

@@ -390,3 +390,16 @@ def add_and_train(
         return state, buffer, {}
     state, metrics = train(state, buffer, n_updates=n_updates)
     return state, buffer, metrics
+
+
+@partial(jax.jit, static_argnames=("n_updates", "deterministic"))
+def train_and_act(
+    state: TQCState, buffer: replay.ReplayBuffer, obs: jax.Array, key: jax.Array, n_updates: int = 1,
+    deterministic: bool = False,
+) -> tuple[TQCState, jax.Array, dict]:
+    """``n_updates`` updates, then actions for ``obs`` from the updated policy: one dispatch per env step."""
+    if n_updates:
+        state, metrics = _train(state, buffer, n_updates)
+    else:
+        metrics = {}
+    return state, _act(state, obs, key, deterministic), metrics

@@ -1,13 +1,13 @@
 """The one online TQC loop every phase reuses: step N envs, record, reward, insert, update, evaluate.
 
 Speed (DESIGN.md, performance rules): the replay buffer lives on the device and each env step costs
-three small dispatches: a jitted ``act``, an in-place insert of the previous step's transitions and
-one jitted ``train`` (``utd * n_envs`` updates sampled inside the jit). Insert and train are
-dispatched *before* the env is stepped, so the update runs on the XLA threads while the host steps
-MuJoCo; only ``act`` (a forward pass) is on the critical path besides the update itself.
-The price is a documented one-step lag: the update at step t samples from transitions up to t-1
-(the newest transition joins the buffer one update later). The policy that acts at step t is the
-one after every update dispatched before it.
+two dispatches: an in-place insert of the previous step's transitions, and one jitted
+``train_and_act`` that runs the step's ``utd * n_envs`` updates (batches sampled inside the jit) and
+then computes the actions for the current observations with the updated policy. The host copies
+back only the actions. There is no policy lag: the update at step t has seen every transition up to
+t-1 and the env steps with its result. (Stepping the env while the update runs, with a one-step
+lag, was measured and rejected: on two cores the env thread slows the XLA threads by more than the
+0.8 ms step it hides.)
 
 Hooks let a phase shape the loop without copying it:
 
@@ -49,7 +49,6 @@ class OnlineConfig:
     eval_every: int = 0  # env steps between evaluations; 0 = never
     report_every: int = 1_000
     checkpoint_every: int = 0  # 0 = never
-    overlap: bool = False  # step the envs while the update runs (see the module docstring)
 
     def __post_init__(self) -> None:
         if self.n_envs < 1 or self.total_steps < 0 or self.learning_starts < 0 or self.utd < 0:
@@ -150,26 +149,23 @@ def run_online(
     latest: dict[str, float] = {}
 
     while step < config.total_steps:
-        # 1. Act (waits for the previously dispatched update: the policy is up to date).
-        if step < config.learning_starts:
-            action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
-        else:
-            key, k_act = jax.random.split(key)
-            action = np.asarray(tqc.act(agent, jnp.asarray(obs), k_act))
-
-        # 2. Dispatch insert + updates asynchronously; they run while the env steps (overlap) or
-        #    before it. The update schedule depends on the step count only, so resuming is exact.
+        # 1. Insert the previous step's transitions (in place), then update and act in one dispatch.
+        #    The update schedule depends on the step count only, so resuming is exact.
+        if pending is not None:
+            buffer = tqc.add_and_train(agent, buffer, pending, n_updates=0)[1]
+            pending = None
         n_updates = 0
         if step >= config.learning_starts and step > 0:
             owed += config.utd * n
             n_updates = int(owed)
             owed -= n_updates
-        if pending is not None or n_updates:
-            agent, buffer, metrics = tqc.add_and_train(agent, buffer, pending, n_updates=n_updates)
+        if step < config.learning_starts:
+            action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
+        else:
+            key, k_act = jax.random.split(key)
+            agent, action, metrics = tqc.train_and_act(agent, buffer, jnp.asarray(obs), k_act, n_updates=n_updates)
             train_metrics = metrics or train_metrics
-            pending = None
-            if not config.overlap:
-                jax.block_until_ready(agent.step)
+            action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
 
         # 3. Step the envs on the host.
         next_obs, env_reward, terminated, truncated, infos = envs.step(_scale_action(action, space))
