@@ -4,7 +4,8 @@ Same hyper-parameters for all (batch 512, 2x256, 2 critics, 25 quantiles, 2 drop
 gradient update per env step), the same env (``gcpi.envs.make("ant", "umaze")``), one process.
 After ``--learning-starts`` random steps and a compile warm-up, the learners take turns for
 ``--rounds`` rounds of ``--steps`` env steps each, so the machine's drift hits all of them alike;
-the median steps/s of the rounds and the ratios are printed.
+the median steps/s of the rounds and the ratios (of the medians, and per round: neighbours in time
+share the machine's state) are printed.
 
     python benchmarks/tqc_throughput.py                 # the headline: 1 env, utd 1
     python benchmarks/tqc_throughput.py --envs 4 --utd 0.25
@@ -22,11 +23,11 @@ import warnings
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 warnings.filterwarnings("ignore")
 
-import jax  # noqa: E402
+import jax
 
-import gcpi.envs as envs  # noqa: E402
-from gcpi.algorithms import tqc  # noqa: E402
-from gcpi.phases import online  # noqa: E402
+from gcpi import envs
+from gcpi.algorithms import tqc
+from gcpi.phases import online
 
 BATCH, HIDDEN, CRITICS, QUANTILES, DROP = 512, (256, 256), 2, 25, 2
 
@@ -97,8 +98,8 @@ class SB3(_SB3Like):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=600, help="env steps per learner per round")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=300, help="env steps per learner per round")
+    parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--warmup", type=int, default=200, help="training steps before measuring (compiles)")
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--buffer", type=int, default=1_000_000)
@@ -128,9 +129,11 @@ def main() -> None:
     print("\nlearner        steps/s (median of rounds)")
     for k, v in median.items():
         print(f"{k:14s} {v:8.1f}")
-    for k, v in median.items():
+    for k, v in rates.items():
         if k != "gcpi":
-            print(f"ratio gcpi / {k}: {median['gcpi'] / v:.2f}x")
+            per_round = [g / p for g, p in zip(rates["gcpi"], v)]
+            print(f"ratio gcpi / {k}: {median['gcpi'] / median[k]:.2f}x of the medians; per round "
+                  f"{' '.join(f'{r:.2f}' for r in per_round)} (median {statistics.median(per_round):.2f}x)")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import gcpi.envs as envs
+from gcpi import envs
 from gcpi.envs.layouts import CELL, Layout
 
 U_GOALS = [(0, 0), (4, 0), (8, 0), (8, 4), (8, 8), (4, 8), (0, 8)]

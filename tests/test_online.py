@@ -5,7 +5,7 @@ import dataclasses
 import jax
 import numpy as np
 
-import gcpi.envs as envs
+from gcpi import envs
 from gcpi.algorithms import replay, tqc
 from gcpi.phases import online
 

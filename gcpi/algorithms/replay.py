@@ -7,11 +7,11 @@ bootstraps). ``add`` takes any number of transitions at once, so N parallel envs
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 import jax
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 FIELDS = ("obs", "action", "reward", "next_obs", "done")

@@ -19,8 +19,8 @@ The state is one pytree (``TQCState``); the config rides along as static data, s
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from functools import partial
-from typing import Sequence
 
 import flax.linen as nn
 import jax

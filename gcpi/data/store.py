@@ -29,9 +29,10 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -210,7 +211,7 @@ class DatasetWriter:
         self._running: dict[int, list[dict[str, np.ndarray]]] = {}
 
     @classmethod
-    def open(cls, root: str | os.PathLike) -> "DatasetWriter":
+    def open(cls, root: str | os.PathLike) -> DatasetWriter:
         """Reopen a dataset for appending: keeps every sealed shard, drops a torn one (see ``.recovery``)."""
         self = cls.__new__(cls)
         self.root = Path(root)
@@ -309,7 +310,7 @@ class DatasetWriter:
             self._commit_running(i)
         self._seal()
 
-    def __enter__(self) -> "DatasetWriter":
+    def __enter__(self) -> DatasetWriter:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -8,7 +8,18 @@ from gcpi.envs.goal_conditioned import (
     xy_distance_reward,
 )
 from gcpi.envs.layouts import MAZES, Layout, free_cell_centres
-from gcpi.envs.maze import ACT_DIM, AGENTS, EPISODE_STEPS, OBS_DIM, MazeEnv, evaluation_goals, goal_state, is_flipped, make, xy
+from gcpi.envs.maze import (
+    ACT_DIM,
+    AGENTS,
+    EPISODE_STEPS,
+    OBS_DIM,
+    MazeEnv,
+    evaluation_goals,
+    goal_state,
+    is_flipped,
+    make,
+    xy,
+)
 
 __all__ = [
     "ACT_DIM",

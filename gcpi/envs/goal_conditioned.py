@@ -7,7 +7,8 @@ the same function serves one env, a vector env and a replay batch.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np

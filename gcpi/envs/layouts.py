@@ -58,7 +58,7 @@ class Layout:
     grid: np.ndarray  # (rows, cols) int8, 1 = wall, row index grows with y
 
     @classmethod
-    def get(cls, maze: str) -> "Layout":
+    def get(cls, maze: str) -> Layout:
         if maze not in _LAYOUTS:
             raise ValueError(f"unknown maze {maze!r}; expected one of {', '.join(MAZES)}")
         return _cached_layout(maze)

@@ -19,7 +19,7 @@ Built on gymnasium-robotics (AntMaze v5, PointMaze v3). What this module changes
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 import gymnasium as gym
@@ -145,7 +145,7 @@ def make(
     return gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _standing_pose(agent: str) -> np.ndarray:
     """The ant's initial pose (model qpos0): z, quaternion and joint angles, as a read-only array."""
     if agent == "point":
