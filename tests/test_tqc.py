@@ -121,6 +121,20 @@ def test_update_changes_everything_and_train_matches_repeated_updates():
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
 
 
+def test_metrics_on_demand_do_not_change_the_update():
+    cfg = tqc.TQCConfig(hidden=(16,), batch_size=8)
+    state = tqc.init(jax.random.PRNGKey(2), 3, 1, cfg)
+    rng = np.random.default_rng(1)
+    batch = {"obs": rng.normal(size=(8, 3)), "action": rng.uniform(-1, 1, (8, 1)), "reward": rng.normal(size=8),
+             "next_obs": rng.normal(size=(8, 3)), "done": np.zeros(8)}
+    batch = {k: jnp.asarray(v, jnp.float32) for k, v in batch.items()}
+    with_value, m1 = tqc.update(state, batch, True)
+    without, m0 = tqc.update(state, batch, False)
+    for a, b in zip(jax.tree.leaves(with_value), jax.tree.leaves(without)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(m0["critic_loss"]) == 0.0 and float(m1["critic_loss"]) > 0.0
+
+
 def test_replay_ring_wraps_and_keeps_insertion_order():
     buf = replay.init(4, 1, 1)
     for i in range(6):

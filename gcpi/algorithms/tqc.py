@@ -10,6 +10,8 @@ Reads top to bottom: config, networks, losses, one update, the fused many-update
   atoms with the quantile Huber loss (kappa = 1): the loss of the paper, per critic, summed.
 * Actor: tanh-squashed Gaussian, log-std clipped to [-20, 2], maximises the mean atom minus
   ``alpha log pi``; ``log alpha`` is learned with target entropy ``-|A|``.
+* Critic and actor losses use the critics as they are before the step (the TQC authors' code does
+  the same), so both gradients come from one backward pass.
 * Adam everywhere; Polyak averaging of the target critics after every update.
 
 The state is one pytree (``TQCState``); the config rides along as static data, so
@@ -191,46 +193,67 @@ def quantile_fractions(n_quantiles: int) -> jax.Array:
     return (jnp.arange(n_quantiles, dtype=jnp.float32) + 0.5) / n_quantiles
 
 
-def _loss_and_grad(quantiles, target, mask, kappa):
-    """The loss and its gradient w.r.t. ``quantiles`` in one pass over the pairwise TD errors.
+def _pairwise(quantiles, target, mask, kappa):
+    """The quantile weights and clipped TD errors over (critic, batch, quantile) rows and target atoms.
 
-    With ``c = clip(delta, -kappa, kappa)`` the Huber term is ``c (delta - c / 2)`` and its derivative
-    ``c``; both sums over the target atoms are written as matrix products, which XLA's CPU backend
-    runs several times faster than its reduction loops over the (C, B, M, K) tensor.
+    ``delta = y_k - z_m``; ``weight = |tau_m - 1{delta < 0}|`` on kept atoms, 0 on dropped ones;
+    ``clipped = clip(delta, -kappa, kappa)``. Rows are flattened to (C * B * M, K) so that the sums
+    over atoms are matrix products, which XLA's CPU backend runs several times faster than its
+    reduction loops.
     """
     n_atoms = target.shape[-1]
     tau = quantile_fractions(quantiles.shape[-1])[None, None, :, None]
     delta = target[None, :, None, :] - quantiles[..., None]  # (C, B, M, K)
     weight = jnp.where(delta < 0, 1.0 - tau, tau) * mask[None, :, None, :].astype(delta.dtype)
     clipped = jnp.clip(delta, -kappa, kappa)
-    ones = jnp.ones((n_atoms, 1), delta.dtype)
-    huber_sum = (weight * clipped * (delta - 0.5 * clipped)).reshape(-1, n_atoms) @ ones
-    slope_sum = (weight * clipped).reshape(-1, n_atoms) @ ones
     norm = kappa * quantiles.shape[-1] * jnp.sum(mask)
-    return jnp.sum(huber_sum) / norm, -slope_sum.reshape(quantiles.shape) / norm
+    return delta.reshape(-1, n_atoms), weight.reshape(-1, n_atoms), clipped.reshape(-1, n_atoms), norm
+
+
+def _huber_value(quantiles, target, mask, kappa):
+    """The loss itself: the Huber term is ``c (delta - c / 2)`` with ``c`` the clipped TD error."""
+    delta, weight, clipped, norm = _pairwise(quantiles, target, mask, kappa)
+    ones = jnp.ones((delta.shape[-1], 1), delta.dtype)
+    return jnp.sum((weight * clipped * (delta - 0.5 * clipped)) @ ones) / norm
+
+
+def _huber_grad(quantiles, target, mask, kappa):
+    """d loss / d quantiles: the Huber term's derivative is the clipped TD error."""
+    _, weight, clipped, norm = _pairwise(quantiles, target, mask, kappa)
+    ones = jnp.ones((weight.shape[-1], 1), weight.dtype)
+    return -((weight * clipped) @ ones).reshape(quantiles.shape) / norm
+
+
+def _huber_value_if(with_value, quantiles, target, mask, kappa):
+    return jax.lax.cond(
+        with_value, lambda: _huber_value(quantiles, target, mask, kappa), lambda: jnp.zeros((), quantiles.dtype)
+    )
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(3,))
-def quantile_huber_loss(quantiles: jax.Array, target: jax.Array, mask: jax.Array, kappa: float = 1.0) -> jax.Array:
+def quantile_huber_loss(
+    quantiles: jax.Array, target: jax.Array, mask: jax.Array, kappa: float = 1.0, with_value: jax.Array | bool = True
+) -> jax.Array:
     """Quantile Huber loss of per-critic quantiles ``(C, B, M)`` against target atoms ``(B, K)``.
 
     Only atoms where ``mask`` (B, K) is True count (the truncation). Each critic uses its own
     fractions tau_m; the loss is averaged over batch, quantiles and kept atoms for each critic and
     summed over critics (TQC paper, eq. 11). The gradient flows to ``quantiles`` only, through a
-    hand-written VJP computed in the same pass as the loss (autodiff walks the (C, B, M, K) tensor
-    several times).
+    hand-written VJP (one fused pass; autodiff walks the (C, B, M, K) tensor several times).
+    ``with_value=False`` (a traced bool is fine) skips computing the value itself, returning 0:
+    the gradient does not need it, and it costs a pass as large as the gradient's.
     """
-    return _loss_and_grad(quantiles, target, mask, kappa)[0]
+    return _huber_value_if(with_value, quantiles, target, mask, kappa)
 
 
-def _qh_fwd(quantiles, target, mask, kappa):
-    loss, grad = _loss_and_grad(quantiles, target, mask, kappa)
-    return loss, (grad, target)
+def _qh_fwd(quantiles, target, mask, kappa, with_value):
+    value = _huber_value_if(with_value, quantiles, target, mask, kappa)
+    return value, (_huber_grad(quantiles, target, mask, kappa), target)
 
 
 def _qh_bwd(kappa, residuals, g):
     grad, target = residuals
-    return g * grad, jnp.zeros_like(target), None
+    return g * grad, jnp.zeros_like(target), None, None
 
 
 quantile_huber_loss.defvjp(_qh_fwd, _qh_bwd)
@@ -273,7 +296,9 @@ def truncated_target(
 # -- update ---------------------------------------------------------------------------------------
 
 
-def _update(state: TQCState, batch: dict[str, jax.Array]) -> tuple[TQCState, dict[str, jax.Array]]:
+def _update(
+    state: TQCState, batch: dict[str, jax.Array], with_metrics: jax.Array | bool = True
+) -> tuple[TQCState, dict[str, jax.Array]]:
     cfg = state.config
     actor, critic = _nets(cfg, state.act_dim)
     opt = _optimiser(cfg)
@@ -281,7 +306,7 @@ def _update(state: TQCState, batch: dict[str, jax.Array]) -> tuple[TQCState, dic
     key, k_next, k_pi = jax.random.split(state.key, 3)
     alpha = jnp.exp(state.log_alpha)
 
-    # Critic: regress onto the truncated mixture of target atoms.
+    # Target: the truncated mixture of the target critics' atoms at (s', a' ~ pi(s')).
     next_mean, next_log_std = actor.apply({"params": state.actor_params}, batch["next_obs"])
     next_action, next_log_prob = squashed_sample(next_mean, next_log_std, k_next)
     next_q = critic.apply({"params": state.target_critic_params}, batch["next_obs"], next_action)
@@ -290,22 +315,22 @@ def _update(state: TQCState, batch: dict[str, jax.Array]) -> tuple[TQCState, dic
     )
     target = jax.lax.stop_gradient(target)
 
-    def critic_loss_fn(params):
-        quantiles = critic.apply({"params": params}, batch["obs"], batch["action"])
-        return quantile_huber_loss(quantiles, target, keep, cfg.huber_kappa), quantiles
+    # Critic and actor losses on the same batch, both with the critics as they are before this step
+    # (as in the TQC authors' implementation), differentiated in one backward pass.
+    def losses(critic_params, actor_params):
+        quantiles = critic.apply({"params": critic_params}, batch["obs"], batch["action"])
+        critic_loss = quantile_huber_loss(quantiles, target, keep, cfg.huber_kappa, with_metrics)
+        mean, log_std = actor.apply({"params": actor_params}, batch["obs"])
+        action, log_prob = squashed_sample(mean, log_std, k_pi)
+        q = critic.apply({"params": jax.lax.stop_gradient(critic_params)}, batch["obs"], action)
+        actor_loss = jnp.mean(alpha * log_prob - jnp.mean(q, axis=(0, 2)))
+        return critic_loss + actor_loss, (critic_loss, actor_loss, log_prob, quantiles)
 
-    (critic_loss, quantiles), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+    (_, (critic_loss, actor_loss, log_prob, quantiles)), (critic_grads, actor_grads) = jax.value_and_grad(
+        losses, argnums=(0, 1), has_aux=True
+    )(state.critic_params, state.actor_params)
     updates, critic_opt = opt.update(critic_grads, state.critic_opt, state.critic_params)
     critic_params = optax.apply_updates(state.critic_params, updates)
-
-    # Actor: maximise the mean atom of the updated critics minus the entropy cost.
-    def actor_loss_fn(params):
-        mean, log_std = actor.apply({"params": params}, batch["obs"])
-        action, log_prob = squashed_sample(mean, log_std, k_pi)
-        q = critic.apply({"params": critic_params}, batch["obs"], action)
-        return jnp.mean(alpha * log_prob - jnp.mean(q, axis=(0, 2))), log_prob
-
-    (actor_loss, log_prob), actor_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params)
     updates, actor_opt = opt.update(actor_grads, state.actor_opt, state.actor_params)
     actor_params = optax.apply_updates(state.actor_params, updates)
 
@@ -328,7 +353,7 @@ def _update(state: TQCState, batch: dict[str, jax.Array]) -> tuple[TQCState, dic
         step=state.step + 1,
     )
     metrics = {
-        "critic_loss": critic_loss,
+        "critic_loss": critic_loss,  # 0 unless with_metrics: the value costs a pass of its own
         "actor_loss": actor_loss,
         "alpha_loss": alpha_loss,
         "alpha": alpha,
@@ -339,23 +364,26 @@ def _update(state: TQCState, batch: dict[str, jax.Array]) -> tuple[TQCState, dic
 
 
 update = jax.jit(_update)
-"""One TQC update on a batch: ``update(state, batch) -> (state, metrics)``."""
+"""One TQC update on a batch: ``update(state, batch, with_metrics=True) -> (state, metrics)``."""
 
 
-def _sampled_update(state: TQCState, buffer: replay.ReplayBuffer) -> tuple[TQCState, dict]:
+def _sampled_update(state: TQCState, buffer: replay.ReplayBuffer, with_metrics) -> tuple[TQCState, dict]:
     key, k_batch = jax.random.split(state.key)
-    return _update(state.replace(key=key), replay.sample(buffer, k_batch, state.config.batch_size))
+    return _update(state.replace(key=key), replay.sample(buffer, k_batch, state.config.batch_size), with_metrics)
 
 
-def _train(state: TQCState, buffer: replay.ReplayBuffer, n_updates: int) -> tuple[TQCState, dict]:
+def _train(state: TQCState, buffer: replay.ReplayBuffer, n_updates: int, with_metrics=True) -> tuple[TQCState, dict]:
     if n_updates == 1:
-        return _sampled_update(state, buffer)
-    state, metrics = jax.lax.scan(lambda s, _: _sampled_update(s, buffer), state, None, length=n_updates)
+        return _sampled_update(state, buffer, with_metrics)
+    state, metrics = jax.lax.scan(
+        lambda s, _: _sampled_update(s, buffer, with_metrics), state, None, length=n_updates
+    )
     return state, jax.tree.map(jnp.mean, metrics)
 
 
 train = jax.jit(_train, static_argnames="n_updates")
-"""``n_updates`` updates on batches sampled from the device buffer, fused in one ``lax.scan``."""
+"""``n_updates`` updates on batches sampled from the device buffer, fused in one ``lax.scan``;
+metrics are averaged over them (``critic_loss`` is 0 unless ``with_metrics``)."""
 
 
 # -- acting ---------------------------------------------------------------------------------------
@@ -395,11 +423,14 @@ def add_and_train(
 @partial(jax.jit, static_argnames=("n_updates", "deterministic"))
 def train_and_act(
     state: TQCState, buffer: replay.ReplayBuffer, obs: jax.Array, key: jax.Array, n_updates: int = 1,
-    deterministic: bool = False,
+    with_metrics: jax.Array | bool = False, deterministic: bool = False,
 ) -> tuple[TQCState, jax.Array, dict]:
-    """``n_updates`` updates, then actions for ``obs`` from the updated policy: one dispatch per env step."""
+    """``n_updates`` updates, then actions for ``obs`` from the updated policy: one dispatch per env step.
+
+    ``with_metrics`` (traced: no recompile) also computes the critic loss value.
+    """
     if n_updates:
-        state, metrics = _train(state, buffer, n_updates)
+        state, metrics = _train(state, buffer, n_updates, with_metrics)
     else:
         metrics = {}
     return state, _act(state, obs, key, deterministic), metrics

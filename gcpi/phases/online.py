@@ -164,7 +164,9 @@ def run_online(
             action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
         else:
             key, k_act = jax.random.split(key)
-            agent, action, metrics = tqc.train_and_act(agent, buffer, jnp.asarray(obs), k_act, n_updates=n_updates)
+            with_metrics = step + n >= next_report or step + n >= config.total_steps
+            agent, action, metrics = tqc.train_and_act(agent, buffer, jnp.asarray(obs), k_act, n_updates=n_updates,
+                                                       with_metrics=with_metrics)
             train_metrics = metrics or train_metrics
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
 
