@@ -51,6 +51,10 @@ def add(buffer: ReplayBuffer, transitions: Mapping[str, jax.Array]) -> ReplayBuf
     )
 
 
+add_inplace = jax.jit(add, donate_argnums=0)
+"""``add`` that writes into the given buffer's memory (donated: the argument is consumed)."""
+
+
 def sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> dict[str, jax.Array]:
     """A uniform batch (with replacement) of the valid rows; call it inside jit."""
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))

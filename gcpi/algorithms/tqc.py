@@ -401,25 +401,6 @@ act = jax.jit(_act, static_argnames="deterministic")
 """Actions in ``[-1, 1]`` for a batch of observations (sampled, or the tanh-mean if deterministic)."""
 
 
-_add = jax.jit(replay.add, donate_argnums=0)  # in place: the buffer is donated
-
-
-def add_and_train(
-    state: TQCState, buffer: replay.ReplayBuffer, transitions: dict[str, jax.Array] | None, n_updates: int = 1
-) -> tuple[TQCState, replay.ReplayBuffer, dict]:
-    """Insert the latest transitions (if any) into the device buffer in place, then run ``n_updates`` updates.
-
-    Two asynchronous dispatches. Fusing both into one jit makes XLA copy the whole buffer on every
-    call (the scatter and the sampling gather cannot share it in place): ~60 ms at 1M transitions.
-    """
-    if transitions is not None:
-        buffer = _add(buffer, transitions)
-    if n_updates == 0:
-        return state, buffer, {}
-    state, metrics = train(state, buffer, n_updates=n_updates)
-    return state, buffer, metrics
-
-
 @partial(jax.jit, static_argnames=("n_updates", "deterministic"))
 def train_and_act(
     state: TQCState, buffer: replay.ReplayBuffer, obs: jax.Array, key: jax.Array, n_updates: int = 1,
@@ -427,7 +408,10 @@ def train_and_act(
 ) -> tuple[TQCState, jax.Array, dict]:
     """``n_updates`` updates, then actions for ``obs`` from the updated policy: one dispatch per env step.
 
-    ``with_metrics`` (traced: no recompile) also computes the critic loss value.
+    ``with_metrics`` (traced: no recompile) also computes the critic loss value. Insert new
+    transitions beforehand with ``replay.add_inplace``: fusing the insert into this jit makes XLA copy
+    the whole buffer on every call (its scatter and the sampling gather cannot share the memory),
+    ~60 ms at 1M transitions.
     """
     if n_updates:
         state, metrics = _train(state, buffer, n_updates, with_metrics)

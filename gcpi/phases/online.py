@@ -137,9 +137,8 @@ def run_online(
         rng.bit_generator.state = resume.rng_state
         obs, _ = envs.reset(seed=[int(rng.integers(2**31)) for _ in range(n)])
 
-    pending: Batch | None = None  # transitions of the last step, inserted by the next dispatch
+    pending: Batch | None = None  # the last step's transitions, inserted before the next update
     ep_return = np.zeros(n)
-    ep_length = np.zeros(n, dtype=np.int64)
     recent_returns: deque[float] = deque(maxlen=20)
     train_metrics: dict[str, jax.Array] = {}
     last_report = time.perf_counter()
@@ -153,8 +152,7 @@ def run_online(
         # 1. Insert the previous step's transitions (in place), then update and act in one dispatch.
         #    The update schedule depends on the step count only, so resuming is exact.
         if pending is not None:
-            buffer = tqc.add_and_train(agent, buffer, pending, n_updates=0)[1]
-            pending = None
+            buffer, pending = replay.add_inplace(buffer, pending), None
         n_updates = 0
         if step >= config.learning_starts and step > 0:
             owed += config.utd * n
@@ -170,7 +168,7 @@ def run_online(
             train_metrics = metrics or train_metrics
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
 
-        # 3. Step the envs on the host.
+        # 2. Step the envs on the host.
         next_obs, env_reward, terminated, truncated, infos = envs.step(_scale_action(action, space))
         done = np.logical_or(terminated, truncated)
         batch: Batch = {
@@ -194,15 +192,14 @@ def run_online(
             "done": terminated.astype(np.float32),
         }
         ep_return += reward
-        ep_length += 1
         for i in np.flatnonzero(done):
             recent_returns.append(float(ep_return[i]))
-            ep_return[i], ep_length[i] = 0.0, 0
+            ep_return[i] = 0.0
             episodes += 1
         obs = next_obs
         step += n
 
-        # 4. Periodic work: evaluation, reports, checkpoints.
+        # 3. Periodic work: evaluation, reports, checkpoints.
         if next_eval is not None and step >= next_eval:
             next_eval += config.eval_every
             latest.update({f"eval/{k}": float(v) for k, v in evaluate(agent, step).items()} if evaluate else {})
@@ -221,7 +218,7 @@ def run_online(
         if next_ckpt is not None and step >= next_ckpt and on_checkpoint is not None:
             next_ckpt += config.checkpoint_every
             if pending is not None:  # a snapshot holds every transition taken so far
-                buffer, pending = tqc.add_and_train(agent, buffer, pending, n_updates=0)[1], None
+                buffer, pending = replay.add_inplace(buffer, pending), None
             # The loop donates its buffer to the next insert, so the snapshot keeps a copy of its own.
             on_checkpoint(Snapshot(agent, jax.tree.map(jnp.copy, buffer), step, episodes, key,
                                    rng.bit_generator.state, owed))
@@ -229,7 +226,7 @@ def run_online(
             break
 
     if pending is not None:
-        buffer = tqc.add_and_train(agent, buffer, pending, n_updates=0)[1]
+        buffer = replay.add_inplace(buffer, pending)
     snapshot = Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed)
     return Result(agent=agent, buffer=buffer, step=step, episodes=episodes, metrics=latest, snapshot=snapshot)
 
