@@ -1,9 +1,12 @@
 """TQC training throughput on AntMaze U-maze: gcpi against sbx and sb3-contrib, side by side.
 
 Same hyper-parameters for all (batch 512, 2x256, 2 critics, 25 quantiles, 2 dropped per critic, one
-gradient update per env step), the same env (``gcpi.envs.make("ant", "umaze")``), one process.
-After ``--learning-starts`` random steps and a compile warm-up, the learners take turns for
-``--rounds`` rounds of ``--steps`` env steps each, so the machine's drift hits all of them alike;
+gradient update per env step), the same env (``gcpi.envs.make("ant", "umaze")``). Each learner lives
+in its own worker process of this one process tree, so each runs as it ships: gcpi with the XLA CPU
+settings it applies at import (``gcpi/_xla.py``), sbx with JAX's defaults, sb3-contrib on torch.
+``--peers-xla gcpi`` gives the peers gcpi's XLA settings too (then sbx gains as well).
+After ``--learning-starts`` random steps and a compile warm-up, the workers take turns (one at a
+time) for ``--rounds`` rounds of ``--steps`` env steps each, so the machine's drift hits all alike;
 the median steps/s of the rounds and the ratios (of the medians, and per round: neighbours in time
 share the machine's state) are printed.
 
@@ -15,19 +18,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing as mp
 import os
 import statistics
 import time
 import warnings
-
-os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-warnings.filterwarnings("ignore")
-
-import jax
-
-from gcpi import envs
-from gcpi.algorithms import tqc
-from gcpi.phases import online
 
 BATCH, HIDDEN, CRITICS, QUANTILES, DROP = 512, (256, 256), 2, 25, 2
 
@@ -36,6 +31,13 @@ class Gcpi:
     name = "gcpi"
 
     def __init__(self, args: argparse.Namespace) -> None:
+        import jax
+
+        import gcpi.envs as envs
+        from gcpi.algorithms import tqc
+        from gcpi.phases import online
+
+        self.online = online
         self.envs = online.make_vector_env([lambda: envs.make("ant", "umaze") for _ in range(args.envs)])
         config = tqc.TQCConfig(hidden=HIDDEN, n_critics=CRITICS, n_quantiles=QUANTILES, drop_per_critic=DROP,
                                batch_size=BATCH)
@@ -49,7 +51,7 @@ class Gcpi:
     def run(self, steps: int) -> float:
         cfg = dataclasses.replace(self.config, total_steps=self.result.step + steps)
         start = time.perf_counter()
-        self.result = online.run_online(self.envs, self.result.agent, cfg, resume=self.result.snapshot)
+        self.result = self.online.run_online(self.envs, self.result.agent, cfg, resume=self.result.snapshot)
         return time.perf_counter() - start
 
 
@@ -60,6 +62,8 @@ class _SB3Like:
 
     def __init__(self, cls, args: argparse.Namespace) -> None:
         from stable_baselines3.common.env_util import make_vec_env
+
+        import gcpi.envs as envs
 
         env = make_vec_env(lambda: envs.make("ant", "umaze"), n_envs=args.envs, seed=args.seed)
         self.model = cls(
@@ -96,6 +100,24 @@ class SB3(_SB3Like):
         super().__init__(TQC, args)
 
 
+MAKERS = {"gcpi": Gcpi, "sbx": Sbx, "sb3-contrib": SB3}
+
+
+def worker(name: str, args: argparse.Namespace, conn) -> None:
+    """Build one learner in this process, then run ``steps`` env steps whenever asked; reply seconds."""
+    warnings.filterwarnings("ignore")
+    try:
+        learner = MAKERS[name](args)
+    except ImportError as err:
+        conn.send(("skip", f"{err} (make bench installs the peers)"))
+        return
+    import jax
+
+    conn.send(("ready", f"jax {jax.__version__}, XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}"))
+    while (steps := conn.recv()) is not None:
+        conn.send(learner.run(steps))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=300, help="env steps per learner per round")
@@ -106,25 +128,45 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=1)
     parser.add_argument("--utd", type=float, default=1.0, help="gradient updates per env step")
     parser.add_argument("--peers", default="sbx,sb3-contrib")
+    parser.add_argument("--peers-xla", choices=["default", "gcpi"], default="default",
+                        help="the peers' XLA settings: JAX's defaults (as they ship) or gcpi's")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    makers = {"gcpi": Gcpi, "sbx": Sbx, "sb3-contrib": SB3}
-    learners = []
+    ctx = mp.get_context("spawn")
+    workers = {}
     for name in ["gcpi", *[p for p in args.peers.split(",") if p]]:
-        try:
-            learners.append(makers[name](args))
-        except ImportError as err:
-            print(f"skipping {name}: {err} (make bench installs the peers)")
+        peer_env = name != "gcpi" and args.peers_xla == "default"
+        os.environ["GCPI_XLA_DEFAULTS"] = "0" if peer_env else "1"
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=worker, args=(name, args, child), daemon=True)
+        proc.start()
+        status, info = parent.recv()
+        if status == "skip":
+            print(f"skipping {name}: {info}")
+            proc.join()
+            continue
+        print(f"{name:12s} {info}")
+        workers[name] = (proc, parent)
+    os.environ.pop("GCPI_XLA_DEFAULTS", None)
     print(f"AntMaze U-maze, {args.envs} env(s), utd {args.utd}, batch {BATCH}, {HIDDEN}, {CRITICS} critics x "
-          f"{QUANTILES} quantiles; {os.cpu_count()} CPU cores; jax {jax.__version__} on {jax.default_backend()}")
-    for learner in learners:  # random steps, then compile and warm up
-        learner.run(args.learning_starts + args.warmup)
-    rates: dict[str, list[float]] = {learner.name: [] for learner in learners}
+          f"{QUANTILES} quantiles; {os.cpu_count()} CPU cores")
+
+    def run(name: str, steps: int) -> float:
+        conn = workers[name][1]
+        conn.send(steps)
+        return conn.recv()
+
+    for name in workers:  # random steps, then compile and warm up
+        run(name, args.learning_starts + args.warmup)
+    rates: dict[str, list[float]] = {name: [] for name in workers}
     for r in range(args.rounds):
-        for learner in learners:
-            rates[learner.name].append(args.steps / learner.run(args.steps))
+        for name in workers:
+            rates[name].append(args.steps / run(name, args.steps))
         print(f"round {r + 1}: " + "  ".join(f"{k} {v[-1]:.1f}" for k, v in rates.items()), flush=True)
+    for proc, conn in workers.values():
+        conn.send(None)
+        proc.join()
     median = {k: statistics.median(v) for k, v in rates.items()}
     print("\nlearner        steps/s (median of rounds)")
     for k, v in median.items():

@@ -154,3 +154,13 @@ def test_goal_conditioned_rewards_and_vector_envs():
     obs, rewards, *_ = vec.step(np.zeros((3, 2)))
     expected = envs.xy_distance_reward(obs[:, :4], obs[:, 4:])
     np.testing.assert_allclose(rewards, expected, rtol=1e-5)
+
+
+def test_xla_defaults_keep_the_users_flags():
+    from gcpi._xla import CPU_FLAGS, apply_defaults
+
+    env = {"XLA_FLAGS": "--xla_cpu_use_xnnpack=false --foo=1"}
+    value = apply_defaults(env)
+    assert "--xla_cpu_use_xnnpack=false" in value and "--xla_cpu_use_xnnpack=true" not in value
+    assert all(k in value for k in CPU_FLAGS) and value.startswith("--xla_cpu_use_xnnpack=false --foo=1")
+    assert apply_defaults({"GCPI_XLA_DEFAULTS": "0"}) == ""

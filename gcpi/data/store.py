@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import shutil
 import time
@@ -35,6 +36,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 FORMAT = "gcpi-dataset"
 VERSION = 1
@@ -235,6 +238,8 @@ class DatasetWriter:
             self.recovery.adopted_shards.append(shard.name)
         self._init_state()
         self._write_manifest()
+        if self.recovery.dropped_shard or self.recovery.adopted_shards:
+            log.warning("reopened dataset %s after a crash: %s", self.root, self.recovery)
         return self
 
     # -- appending ----------------------------------------------------------------------------------
