@@ -156,6 +156,14 @@ def test_goal_conditioned_rewards_and_vector_envs():
     np.testing.assert_allclose(rewards, expected, rtol=1e-5)
 
 
+def test_representation_reward_is_negative_squared_distance_of_encodings():
+    weights = np.arange(12, dtype=np.float32).reshape(4, 3) / 10
+    reward = envs.representation_reward(lambda s: np.tanh(s @ weights))
+    s, g = np.ones((2, 4), np.float32), np.zeros((2, 4), np.float32)
+    expected = -np.sum((np.tanh(s @ weights) - np.tanh(g @ weights)) ** 2, axis=-1)
+    np.testing.assert_allclose(reward(s, g), expected, rtol=1e-6)
+
+
 def test_xla_defaults_keep_the_users_flags():
     from gcpi._xla import CPU_FLAGS, apply_defaults
 

@@ -103,13 +103,6 @@ class Layout:
                     queue.append(nxt)
         return dist
 
-    @property
-    def extent(self) -> tuple[float, float, float, float]:
-        """(x_min, x_max, y_min, y_max) of the whole grid, walls included."""
-        rows, cols = self.grid.shape
-        lo = -CELL / 2 - CELL * START[1]
-        return (lo, lo + CELL * cols, -CELL / 2 - CELL * START[0], -CELL / 2 - CELL * START[0] + CELL * rows)
-
     def gym_map(self) -> list[list[int | str]]:
         """The map for gymnasium-robotics, whose row 0 is the top (largest y): rows reversed, 'r' at start."""
         rows = self.grid.shape[0]

@@ -125,12 +125,6 @@ class MazeEnv(gym.Env):
     def close(self) -> None:
         self._inner.close()
 
-    @property
-    def physics_dt(self) -> float:
-        """Seconds of simulated time per agent step."""
-        inner = self._inner.ant_env if self.agent == "ant" else self._inner.point_env
-        return float(inner.dt)
-
 
 def make(
     agent: str = "ant",
