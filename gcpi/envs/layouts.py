@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -111,15 +111,11 @@ class Layout:
         return out
 
 
-_CACHE: dict[str, Layout] = {}
-
-
+@cache
 def _cached_layout(maze: str) -> Layout:
-    if maze not in _CACHE:
-        grid = np.array(_LAYOUTS[maze], dtype=np.int8)
-        grid.setflags(write=False)
-        _CACHE[maze] = Layout(maze, grid)
-    return _CACHE[maze]
+    grid = np.array(_LAYOUTS[maze], dtype=np.int8)
+    grid.setflags(write=False)
+    return Layout(maze, grid)
 
 
 def free_cell_centres(maze: str) -> np.ndarray:

@@ -71,14 +71,26 @@ class Snapshot:
 
 @dataclasses.dataclass
 class Result:
-    """What ``run_online`` hands back: the final agent and buffer, and the last report."""
+    """What ``run_online`` hands back: the last report and a snapshot (pass as ``resume=`` to continue)."""
 
-    agent: tqc.TQCState
-    buffer: replay.ReplayBuffer
-    step: int
-    episodes: int
     metrics: dict[str, float]
-    snapshot: Snapshot  # pass as ``resume=`` to continue the run
+    snapshot: Snapshot
+
+    @property
+    def agent(self) -> tqc.TQCState:
+        return self.snapshot.agent
+
+    @property
+    def buffer(self) -> replay.ReplayBuffer:
+        return self.snapshot.buffer
+
+    @property
+    def step(self) -> int:
+        return self.snapshot.step
+
+    @property
+    def episodes(self) -> int:
+        return self.snapshot.episodes
 
 
 def _scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
@@ -227,8 +239,7 @@ def run_online(
 
     if pending is not None:
         buffer = replay.add_inplace(buffer, pending)
-    snapshot = Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed)
-    return Result(agent=agent, buffer=buffer, step=step, episodes=episodes, metrics=latest, snapshot=snapshot)
+    return Result(metrics=latest, snapshot=Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed))
 
 
 def evaluate_returns(
