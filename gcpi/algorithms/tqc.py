@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from gcpi._fields import option
 from gcpi.algorithms import replay
 
 
@@ -37,19 +38,19 @@ from gcpi.algorithms import replay
 class TQCConfig:
     """Hyper-parameters; the defaults are the thesis' (chapter 4) and the TQC paper's."""
 
-    hidden: tuple[int, ...] = (256, 256)
-    n_critics: int = 2
-    n_quantiles: int = 25
-    drop_per_critic: int = 2
-    gamma: float = 0.99
-    polyak: float = 0.005
-    learning_rate: float = 3e-4
-    batch_size: int = 512
-    init_alpha: float = 1.0
-    target_entropy: float | None = None  # None: -act_dim
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
-    huber_kappa: float = 1.0
+    hidden: tuple[int, ...] = option((256, 256), "hidden layer widths of the actor and of each critic")
+    n_critics: int = option(2, "critics in the ensemble", ge=1)
+    n_quantiles: int = option(25, "quantiles per critic", ge=1)
+    drop_per_critic: int = option(2, "target atoms dropped per critic from the pooled sorted atoms", ge=0)
+    gamma: float = option(0.99, "discount", ge=0.0, le=1.0)
+    polyak: float = option(0.005, "target-critic averaging rate", gt=0.0, le=1.0)
+    learning_rate: float = option(3e-4, "Adam step size (actor, critics, alpha)", gt=0.0)
+    batch_size: int = option(512, "replay batch per update", ge=1)
+    init_alpha: float = option(1.0, "initial entropy temperature", gt=0.0)
+    target_entropy: float | None = option(None, "entropy target; null = -|A|")
+    log_std_min: float = option(-20.0, "policy log-std lower clip")
+    log_std_max: float = option(2.0, "policy log-std upper clip")
+    huber_kappa: float = option(1.0, "quantile Huber threshold", gt=0.0)
 
     def __post_init__(self) -> None:
         if not 0 <= self.drop_per_critic < self.n_quantiles:

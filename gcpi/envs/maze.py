@@ -19,12 +19,14 @@ Built on gymnasium-robotics (AntMaze v5, PointMaze v3). What this module changes
 
 from __future__ import annotations
 
+import dataclasses
 from functools import cache
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 
+from gcpi._fields import option
 from gcpi.envs.layouts import CELL, START, Layout
 
 AGENTS = ("ant", "point")
@@ -137,6 +139,25 @@ def make(
     """Build a maze env in the D4RL frame with 1000-step episodes (``options`` go to gymnasium-robotics)."""
     env = MazeEnv(agent=agent, maze=maze, reset_noise=reset_noise, **options)
     return gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Which maze to build and how; ``make()`` builds it (the platform's ``env`` section)."""
+
+    agent: Literal["ant", "point"] = option("ant", "the agent: ant (29-d state) or point (4-d)")
+    maze: Literal["umaze", "medium", "large"] = option("umaze", "the D4RL layout")
+    max_episode_steps: int = option(EPISODE_STEPS, "time limit of an episode, agent steps", ge=1)
+    reset_noise: float = option(0.1, "uniform start noise around (0, 0), units", ge=0.0, lt=CELL / 2)
+
+    def __post_init__(self) -> None:
+        _check_agent(self.agent)
+        Layout.get(self.maze)
+
+    def make(self, **options: Any) -> gym.Env:
+        """The env this config describes."""
+        return make(self.agent, self.maze, max_episode_steps=self.max_episode_steps,
+                    reset_noise=self.reset_noise, **options)
 
 
 @cache

@@ -14,7 +14,8 @@ Hooks let a phase shape the loop without copying it:
 * ``reward_fn(batch) -> (N,)`` replaces the env reward (goal distance, intrinsic bonus, ...);
 * ``on_transition(batch)`` sees every transition as host arrays (the explorer records through it);
 * ``evaluate(agent, step) -> metrics`` runs every ``eval_every`` env steps;
-* ``on_report(metrics, step)`` and ``on_checkpoint(snapshot)`` reach the platform;
+* ``on_report(metrics, step)`` and ``on_checkpoint(snapshot)`` reach the platform (an evaluation is
+  reported once, at its step; periodic reports carry the training metrics);
 * ``should_stop(metrics) -> bool`` ends the run early (checked after every env step's periodic work).
 
 No Ray, no MLflow, no files here: those belong to the platform behind the callbacks.
@@ -23,16 +24,19 @@ No Ray, no MLflow, no files here: those belong to the platform behind the callba
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import flax.serialization
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gcpi._fields import option
 from gcpi.algorithms import replay, tqc
 
 Batch = dict[str, np.ndarray]
@@ -42,14 +46,14 @@ Batch = dict[str, np.ndarray]
 class OnlineConfig:
     """Loop settings; the defaults are the thesis' single-env setup."""
 
-    total_steps: int = 1_000_000
-    n_envs: int = 1
-    learning_starts: int = 5_000
-    utd: float = 1.0  # gradient updates per env step
-    buffer_size: int = 1_000_000
-    eval_every: int = 0  # env steps between evaluations; 0 = never
-    report_every: int = 1_000
-    checkpoint_every: int = 0  # 0 = never
+    total_steps: int = option(1_000_000, "env steps to train, summed over envs", ge=0)
+    n_envs: int = option(1, "parallel envs (gymnasium vector env)", ge=1)
+    learning_starts: int = option(5_000, "env steps of uniform random actions before the first update", ge=0)
+    utd: float = option(1.0, "gradient updates per env step", ge=0.0)
+    buffer_size: int = option(1_000_000, "replay buffer capacity, transitions", ge=1)
+    eval_every: int = option(0, "env steps between evaluations; 0 = never", ge=0)
+    report_every: int = option(1_000, "env steps between reports", ge=1)
+    checkpoint_every: int = option(0, "env steps between checkpoints; 0 = never", ge=0)
 
     def __post_init__(self) -> None:
         if self.n_envs < 1 or self.total_steps < 0 or self.learning_starts < 0 or self.utd < 0:
@@ -91,6 +95,46 @@ class Result:
     @property
     def episodes(self) -> int:
         return self.snapshot.episodes
+
+
+def snapshot_state(snapshot: Snapshot) -> dict[str, Any]:
+    """A snapshot as a nested dict of arrays and numbers (what the platform checkpoints; no pickle).
+
+    The buffer keeps only its valid rows; numpy's 128-bit generator state travels as a JSON string.
+    """
+    buf = snapshot.buffer
+    size = int(buf.size)
+    return {
+        "agent": flax.serialization.to_state_dict(snapshot.agent),
+        "buffer": {"data": {k: np.asarray(v[:size]) for k, v in buf.data.items()},
+                   "ptr": int(buf.ptr), "size": size, "capacity": buf.capacity,
+                   "obs_dim": buf.data["obs"].shape[1], "act_dim": buf.data["action"].shape[1]},
+        "step": snapshot.step,
+        "episodes": snapshot.episodes,
+        "key": np.asarray(snapshot.key),
+        "rng_state": json.dumps(snapshot.rng_state),
+        "owed_updates": float(snapshot.owed_updates),
+    }
+
+
+def restore_snapshot(state: Mapping[str, Any], agent: tqc.TQCState) -> Snapshot:
+    """The inverse of :func:`snapshot_state`; ``agent`` is a freshly initialised learner of the same shape."""
+    buf = state["buffer"]
+    size, capacity = int(buf["size"]), int(buf["capacity"])
+    template = replay.init(capacity, int(buf["obs_dim"]), int(buf["act_dim"]))
+    data = {k: template.data[k].at[:size].set(jnp.asarray(buf["data"][k])) if size else template.data[k]
+            for k in replay.FIELDS}
+    buffer = replay.ReplayBuffer(data=data, ptr=jnp.asarray(int(buf["ptr"]), jnp.int32),
+                                 size=jnp.asarray(size, jnp.int32))
+    return Snapshot(
+        agent=flax.serialization.from_state_dict(agent, state["agent"]),
+        buffer=buffer,
+        step=int(state["step"]),
+        episodes=int(state["episodes"]),
+        key=jnp.asarray(state["key"], jnp.uint32),
+        rng_state=json.loads(state["rng_state"]),
+        owed_updates=float(state["owed_updates"]),
+    )
 
 
 def _scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
@@ -214,19 +258,24 @@ def run_online(
         # 3. Periodic work: evaluation, reports, checkpoints.
         if next_eval is not None and step >= next_eval:
             next_eval += config.eval_every
-            latest.update({f"eval/{k}": float(v) for k, v in evaluate(agent, step).items()} if evaluate else {})
+            if evaluate is not None:
+                evals = {f"eval/{k}": float(v) for k, v in evaluate(agent, step).items()}
+                latest.update(evals)
+                if on_report is not None:  # evaluations are reported once, at the step they ran
+                    on_report(evals, step)
         if step >= next_report or step >= config.total_steps:
             now = time.perf_counter()
-            latest.update({
+            report = {
                 "steps_per_s": (step - steps_at_report) / max(now - last_report, 1e-9),
                 "episodes": float(episodes),
                 **({"episode_return": float(np.mean(recent_returns))} if recent_returns else {}),
                 **{f"train/{k}": float(v) for k, v in train_metrics.items()},
-            })
+            }
+            latest.update(report)
             last_report, steps_at_report = now, step
             next_report += config.report_every
             if on_report is not None:
-                on_report(dict(latest), step)
+                on_report(report, step)
         if next_ckpt is not None and step >= next_ckpt and on_checkpoint is not None:
             next_ckpt += config.checkpoint_every
             if pending is not None:  # a snapshot holds every transition taken so far

@@ -1,0 +1,1 @@
+"""Analysis: distance heatmaps, visitation maps, learning curves with seed bands, geodesic distances."""

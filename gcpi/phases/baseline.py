@@ -1,0 +1,186 @@
+"""The baseline phase (thesis 4.1): goal-conditioned TQC with simple rewards, no prior exploration.
+
+The agent sees [state, goal] and is rewarded ``-||f(s') - f(g)||^2`` with f the x, y position, the
+full state, or a randomly initialised 3x256 net (eq. 2.10/2.11). Training goals are the one
+evaluation goal (figure 4.1: (8, 0)), all evaluation goals (figure 4.2), or states the agent has
+visited. Every ``evaluation.every`` env steps (and at the end) the deterministic policy runs
+``evaluation.episodes`` episodes per evaluation goal; checkpoints every ``train.checkpoint_every``
+steps hold the agent, its replay buffer, RNGs and counters, so a killed run continues exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Literal
+
+import flax.linen as nn
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcpi._fields import option
+from gcpi.algorithms import tqc
+from gcpi.envs import (
+    ACT_DIM,
+    OBS_DIM,
+    GoalConditioned,
+    evaluation_goals,
+    goal_state,
+    state_distance_reward,
+    uniform_goals,
+    xy_distance_reward,
+)
+from gcpi.phases.context import RunContext
+from gcpi.phases.evaluation import GoalEvaluator
+from gcpi.phases.online import Snapshot, make_vector_env, restore_snapshot, run_online, snapshot_state
+
+if TYPE_CHECKING:
+    from gcpi.platform.config import RunConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineConfig:
+    """What the goal-conditioned agent is rewarded in and trained towards (the ``baseline`` section)."""
+
+    reward: Literal["xy", "state", "random"] = option(
+        "xy", "reward space of r = -||f(s') - f(g)||^2: x,y | full state | a random 3x256 net")
+    goals: Literal["eval_goal", "eval_goals", "states"] = option(
+        "eval_goal", "training goals: the one evaluation goal `goal` | all evaluation goals | visited states")
+    goal: tuple[float, float] = option((8.0, 0.0), "x, y of the evaluation goal when goals = eval_goal")
+    repr_hidden: tuple[int, ...] = option((256, 256), "hidden widths of the random representation net")
+    repr_dim: int = option(256, "output size of the random representation net (its third 256 layer)", ge=1)
+    goal_buffer_size: int = option(100_000, "visited states kept as goals when goals = states", ge=1)
+
+
+# -- rewards and goals ----------------------------------------------------------------------------
+
+
+class RandomRepresentation(nn.Module):
+    """The thesis' random representation: a randomly initialised, never trained 3x256 ReLU net."""
+
+    hidden: tuple[int, ...]
+    out: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        return nn.Dense(self.out)(x)
+
+
+def make_reward(kind: str, state_dim: int, config: BaselineConfig, seed: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """``r(s', g) = -||f(s') - f(g)||^2`` for f = x,y | identity | the random net (thesis eq. 2.10/2.11)."""
+    if kind == "xy":
+        return xy_distance_reward
+    if kind == "state":
+        return state_distance_reward
+    net = RandomRepresentation(tuple(config.repr_hidden), config.repr_dim)
+    params = net.init(jax.random.PRNGKey(seed + 7919), jnp.zeros((1, state_dim)))
+    distance = jax.jit(lambda s, g: -jnp.sum((net.apply(params, s) - net.apply(params, g)) ** 2, axis=-1))
+    return lambda s, g: np.asarray(distance(jnp.asarray(s), jnp.asarray(g)))
+
+
+class VisitedStates:
+    """Goals drawn from the states visited so far: a uniform reservoir sample of fixed capacity."""
+
+    def __init__(self, capacity: int, state_dim: int, rng: np.random.Generator) -> None:
+        self.states = np.zeros((capacity, state_dim), np.float32)
+        self.seen, self.rng = 0, rng
+
+    def add(self, states: np.ndarray) -> None:
+        for s in states:  # reservoir sampling (Algorithm R): every visited state kept with equal chance
+            slot = self.seen if self.seen < len(self.states) else int(self.rng.integers(self.seen + 1))
+            if slot < len(self.states):
+                self.states[slot] = s
+            self.seen += 1
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return self.states[rng.integers(min(self.seen, len(self.states)))]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"states": self.states[: min(self.seen, len(self.states))].copy(), "seen": self.seen,
+                "rng": json.dumps(self.rng.bit_generator.state)}
+
+    def load(self, state: dict[str, Any]) -> None:
+        kept = np.asarray(state["states"])
+        self.states[: len(kept)] = kept
+        self.seen = int(state["seen"])
+        self.rng.bit_generator.state = json.loads(state["rng"])
+
+
+# -- the phase --------------------------------------------------------------------------------------
+
+
+def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
+    """Train a goal-conditioned TQC with a simple reward and evaluate it on the maze's evaluation goals."""
+    env_cfg, base, eval_cfg = config.env_config(), config.baseline_config(), config.evaluation_config()
+    online_cfg, seed = config.online_config(), ctx.seed
+    state_dim = OBS_DIM[env_cfg.agent]
+    eval_goals = evaluation_goals(env_cfg.agent, env_cfg.maze)
+    reward = make_reward(base.reward, state_dim, base, seed)
+
+    visited: VisitedStates | None = None
+    if base.goals == "eval_goal":
+        sampler = uniform_goals(goal_state(env_cfg.agent, *base.goal)[None])
+    elif base.goals == "eval_goals":
+        sampler = uniform_goals(eval_goals)
+    else:
+        visited = VisitedStates(base.goal_buffer_size, state_dim, np.random.default_rng(seed + 1))
+
+        def sampler(rng: np.random.Generator) -> np.ndarray:
+            # Before anything was visited the only known state is the start: the first goal is "stay".
+            return visited.sample(rng) if visited.seen else goal_state(env_cfg.agent, 0.0, 0.0)
+
+    envs = make_vector_env([
+        lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)
+    ])
+    agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent], config.tqc_config())
+    evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
+
+    resume = None
+    saved = ctx.load_checkpoint()
+    if saved is not None:
+        resume = restore_snapshot(saved["online"], agent)
+        if visited is not None:
+            visited.load(saved["visited"])
+
+    def reward_fn(batch: dict[str, np.ndarray]) -> np.ndarray:
+        next_obs = batch["next_obs"]
+        return reward(next_obs[:, :state_dim], next_obs[:, state_dim:])
+
+    def on_transition(batch: dict[str, np.ndarray]) -> None:
+        if visited is not None:
+            visited.add(batch["next_obs"][:, :state_dim])
+
+    def on_report(metrics: dict[str, float], step: int) -> None:
+        ctx.report(metrics, step)
+        ctx.progress(step, online_cfg.total_steps, metrics)
+
+    def on_checkpoint(snapshot: Snapshot) -> None:
+        state = {"online": snapshot_state(snapshot)}
+        if visited is not None:
+            state["visited"] = visited.state_dict()
+        ctx.save_checkpoint(state, snapshot.step)
+
+    last_eval = {"step": -1}
+
+    def evaluate(agent: tqc.TQCState, step: int) -> dict[str, float]:
+        last_eval["step"] = step
+        return evaluator(agent)
+
+    try:
+        result = run_online(envs, agent, online_cfg, seed=seed, reward_fn=reward_fn, on_transition=on_transition,
+                            evaluate=evaluate, on_report=on_report, on_checkpoint=on_checkpoint, resume=resume)
+        metrics = dict(result.metrics)
+        if last_eval["step"] != result.step:  # the final policy is always evaluated
+            final = {f"eval/{k}": v for k, v in evaluator(result.agent).items()}
+            ctx.report(final, result.step)
+            metrics.update(final)
+        ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
+    finally:
+        envs.close()
+        evaluator.close()
+    return metrics

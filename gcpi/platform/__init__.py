@@ -1,0 +1,1 @@
+"""The platform: config, RunContext, sweeps, search, the MLflow ledger, resume and the CLI."""

@@ -1,0 +1,156 @@
+"""The ``gcpi`` command: run, sweep, resume, ledger, ui, defaults.
+
+A bad config stops before anything runs: exit code 2 and one line ``file:line: key: message``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from gcpi.platform.workdir import DEFAULT_WORKDIR, Workdir
+
+EXIT_CONFIG = 2
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--workdir", default=None,
+                        help=f"runs, ledger and Ray storage live here (default ./{DEFAULT_WORKDIR}, or $GCPI_WORKDIR)")
+    parser.add_argument("--tracking-uri", default=None,
+                        help="an MLflow tracking URI instead of the workdir's SQLite store (or $MLFLOW_TRACKING_URI)")
+
+
+def _ray_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--storage", default=None,
+                        help="Ray Tune storage (a path or s3://...; default <workdir>/tune, or $GCPI_STORAGE)")
+    parser.add_argument("--address", default=None, help="join a Ray cluster (`auto`, or $RAY_ADDRESS); default: local Ray")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gcpi", description="GC-pi experiments: runs, sweeps, the ledger.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser("run", help="run one experiment in this process",
+                         description="Run one experiment YAML in this process, logged to MLflow (experiment `runs`).")
+    run.add_argument("file", help="experiment YAML")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config value (typed, YAML syntax), e.g. --set train.total_steps=5000")
+    run.add_argument("--threads", type=int, default=0, help="pin XLA and BLAS to this many threads (0: all cores)")
+    run.add_argument("--resume", metavar="RUN_ID", default=None, help="continue a crashed run from its checkpoint")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _common(run)
+
+    sweep = sub.add_parser("sweep", help="run a sweep on Ray Tune",
+                           description="Run a sweep YAML (seeds x search space) as Ray Tune trials.")
+    sweep.add_argument("file", help="sweep YAML")
+    sweep.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a sweep value; experiment.* reaches into the experiment")
+    _common(sweep)
+    _ray_options(sweep)
+
+    resume = sub.add_parser("resume", help="finish a sweep whose driver died",
+                            description="Restore sweep NAME from Ray storage; errored and unfinished trials "
+                                        "continue from their last checkpoints in their own MLflow runs.")
+    resume.add_argument("name", help="the sweep's name")
+    _common(resume)
+    _ray_options(resume)
+
+    ledger = sub.add_parser("ledger", help="the runs table and compute totals",
+                            description="Every gcpi run in the ledger with phase, status, seed, key metrics, wall time.")
+    ledger.add_argument("--format", choices=("table", "json", "csv"), default="table")
+    ledger.add_argument("--sweep", default=None, help="only this sweep's trials")
+    _common(ledger)
+
+    ui = sub.add_parser("ui", help="the MLflow UI for the workdir's ledger",
+                        description="Serve the MLflow UI for the workdir's tracking store.")
+    ui.add_argument("--port", type=int, default=5000)
+    ui.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    _common(ui)
+
+    defaults = sub.add_parser("defaults", help="print every config key with its default and doc",
+                              description="Every experiment config key with its default, as commented YAML.")
+    del defaults
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``gcpi`` console script."""
+    args = _parser().parse_args(argv)
+    if args.command == "run" and args.threads:
+        from gcpi.platform.context import worker_environment
+
+        os.environ.update(worker_environment(args.threads))  # before JAX starts its backend
+    from gcpi.platform.config import ConfigError
+
+    try:
+        return _dispatch(args)
+    except ConfigError as err:
+        print(f"gcpi: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+
+
+def _workdir(args: argparse.Namespace) -> Workdir:
+    return Workdir.resolve(args.workdir, args.tracking_uri, getattr(args, "storage", None))
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    from gcpi.platform import config as cfg
+
+    if args.command == "defaults":
+        print(cfg.defaults_yaml(), end="")
+        return 0
+    if args.command == "run":
+        from gcpi.platform.report import print_results
+        from gcpi.platform.runner import run_local
+
+        config = cfg.load_run(args.file, args.overrides)
+        workdir = _workdir(args)
+        run_id, metrics = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume)
+        print_results(workdir, run_ids=[run_id])
+        return 0
+    if args.command in ("sweep", "resume"):
+        from gcpi.platform.report import print_results
+        from gcpi.platform.sweep import SweepError, resume_sweep, run_sweep
+
+        workdir = _workdir(args)
+        try:
+            if args.command == "sweep":
+                sweep = cfg.load_sweep(args.file, args.overrides)
+                rows = run_sweep(sweep, workdir, address=args.address)
+            else:
+                rows = resume_sweep(args.name, workdir, address=args.address)
+        except SweepError as err:
+            print(f"gcpi: {err}", file=sys.stderr)
+            return 1
+        print_results(workdir, rows=rows)
+        return 0 if all(r["status"] == "FINISHED" for r in rows) else 1
+    if args.command == "ledger":
+        from gcpi.platform import ledger
+
+        rows = ledger.ledger_rows(_workdir(args).tracking_uri, sweep=args.sweep)
+        print(ledger.format_rows(rows, args.format))
+        return 0
+    if args.command == "ui":
+        return _ui(_workdir(args), args.host, args.port)
+    raise AssertionError(args.command)
+
+
+def _ui(workdir: Workdir, host: str, port: int) -> int:
+    """``mlflow ui`` for the workdir's store, bound to 127.0.0.1 unless told otherwise."""
+    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", workdir.tracking_uri,
+               "--host", host, "--port", str(port)]
+    if workdir.tracking_uri.startswith("sqlite:"):
+        command += ["--default-artifact-root", workdir.artifacts.as_uri()]
+    print(f"MLflow UI for {workdir.tracking_uri} on http://{host}:{port}  (Ctrl-C stops it)", flush=True)
+    try:
+        return subprocess.call(command, cwd=Path(workdir.root) if workdir.root.exists() else None)
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

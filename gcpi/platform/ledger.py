@@ -1,0 +1,233 @@
+"""The MLflow ledger, read side: every gcpi run with its status, seed, compute time and latest metrics.
+
+Reads any MLflow tracking URI through one ``MlflowClient`` (never the global mlflow state). The tags
+and metric names are the platform's MLflow conventions (``gcpi.kind``, ``gcpi.sweep``, ``wall_s``, ...).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import re
+import time
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, Literal, TypeVar
+
+from mlflow import MlflowClient
+from mlflow.entities import Run, ViewType
+from rich.console import Console
+from rich.table import Table
+
+FIELDS = ("run_id", "sweep", "phase", "status", "seed", "variant", "name", "wall_s", "step", "metrics")
+"""The keys of one ledger row, in order (also the keys of every object in the JSON output)."""
+CSV_METRICS = ("eval/success", "eval/final_distance")
+"""The key metrics that get a column of their own in the CSV output."""
+CSV_COLUMNS = ("run_id", "sweep", "phase", "status", "seed", "variant", "wall_s", "step", *CSV_METRICS)
+
+_PAGE_SIZE = 1000  # MLflow's default page; results beyond it are fetched with page tokens
+T = TypeVar("T")
+History = list[tuple[int, float]]
+
+
+def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents: bool = False) -> list[dict]:
+    """Every gcpi run (kinds ``trial`` and ``run``; ``sweep`` parents on request) in every experiment,
+    optionally only one sweep's, newest first."""
+    client = MlflowClient(tracking_uri)
+    experiments = _paged(lambda token: client.search_experiments(max_results=_PAGE_SIZE, page_token=token))
+    experiment_ids = [e.experiment_id for e in experiments]
+    if not experiment_ids:
+        return []
+    runs: list[Run] = []
+    for kind in ("sweep", "trial", "run") if include_parents else ("trial", "run"):
+        filters = [f"tags.`gcpi.kind` = '{kind}'"]
+        if sweep is not None and "'" not in sweep:  # a quote cannot be escaped: filter client-side only
+            filters.append(f"tags.`gcpi.sweep` = '{sweep}'")
+        runs += _search_runs(client, experiment_ids, " and ".join(filters))
+    if sweep is not None:
+        runs = [r for r in runs if r.data.tags.get("gcpi.sweep") == sweep]
+    runs.sort(key=lambda r: (r.info.start_time or 0, r.info.run_id), reverse=True)
+    now_ms = time.time() * 1000
+    return [_row(run, now_ms) for run in runs]
+
+
+def totals(rows: Iterable[dict]) -> dict:
+    """Compute totals as in the thesis (6.1): ``runs``, ``mean_hours``, ``total_hours``, ``total_days``."""
+    hours = [row["wall_s"] / 3600 for row in rows]
+    total = sum(hours)
+    return {
+        "runs": len(hours),
+        "mean_hours": total / len(hours) if hours else 0.0,
+        "total_hours": total,
+        "total_days": total / 24,
+    }
+
+
+def format_totals(summary: dict) -> str:
+    """One line: ``371 runs, 12.18 h mean, 4519.00 h total (188.3 days)``."""
+    return (
+        f"{summary['runs']} runs, {summary['mean_hours']:.2f} h mean, "
+        f"{summary['total_hours']:.2f} h total ({summary['total_days']:.1f} days)"
+    )
+
+
+def format_rows(rows: list[dict], fmt: Literal["table", "json", "csv"], *, width: int = 160) -> str:
+    """Render ledger rows as a rich table with a totals line, a JSON list of rows, or CSV."""
+    if fmt == "json":
+        return json.dumps([_finite({k: row[k] for k in FIELDS}) for row in rows], indent=2, allow_nan=False)
+    if fmt == "csv":
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(CSV_COLUMNS)
+        for row in rows:
+            cells = [row[c] for c in CSV_COLUMNS[: -len(CSV_METRICS)]]
+            cells += [row["metrics"].get(m) for m in CSV_METRICS]
+            writer.writerow(["" if c is None else c for c in cells])
+        return buffer.getvalue()
+    if fmt == "table":
+        return _table(rows, width)
+    raise ValueError(f"unknown ledger format {fmt!r}: expected 'table', 'json' or 'csv'")
+
+
+def metric_histories(
+    tracking_uri: str, run_ids: Iterable[str], metric_names: Iterable[str]
+) -> dict[str, dict[str, History]]:
+    """The ``(step, value)`` history of each metric of each run, sorted by step; where a resumed run
+    logged a step twice, the later value wins."""
+    client = MlflowClient(tracking_uri)
+    names = list(metric_names)
+    return {run_id: {name: _history(client, run_id, name) for name in names} for run_id in run_ids}
+
+
+def sweep_goal_histories(
+    tracking_uri: str, sweep: str, *, metric: str = "final_distance"
+) -> dict[str, list[dict[str, History]]]:
+    """Per variant (``gcpi.variant``, or the sweep name where empty), one dict per trial (by seed) of
+    the histories of its ``eval/goal_*/<metric>`` metrics, in the order the run logged them."""
+    client = MlflowClient(tracking_uri)
+    pattern = re.compile(rf"eval/goal_[^/]+/{re.escape(metric)}")
+    rows = ledger_rows(tracking_uri, sweep)
+    rows.sort(key=lambda r: (r["variant"] or sweep, r["seed"] is None, r["seed"] or 0, r["run_id"]))
+    grouped: dict[str, list[dict[str, History]]] = {}
+    for row in rows:
+        names = [k for k in row["metrics"] if pattern.fullmatch(k)]
+        if names:  # a trial that has not evaluated yet contributes nothing
+            histories = {name: _history(client, row["run_id"], name) for name in names}
+            grouped.setdefault(row["variant"] or sweep, []).append(histories)
+    return grouped
+
+
+def _paged(fetch: Callable[[str | None], Any]) -> Iterator[Any]:
+    """Every item of a paginated MLflow search, following page tokens."""
+    token = None
+    while True:
+        page = fetch(token)
+        yield from page
+        token = page.token
+        if not token:
+            return
+
+
+def _search_runs(client: MlflowClient, experiment_ids: list[str], filter_string: str) -> list[Run]:
+    """All active runs matching a filter, over every page."""
+    return list(
+        _paged(
+            lambda token: client.search_runs(
+                experiment_ids,
+                filter_string,
+                run_view_type=ViewType.ACTIVE_ONLY,
+                max_results=_PAGE_SIZE,
+                order_by=["attributes.start_time DESC"],
+                page_token=token,
+            )
+        )
+    )
+
+
+def _row(run: Run, now_ms: float) -> dict[str, Any]:
+    """One ledger row from an MLflow run (tags, latest metrics, timing)."""
+    tags, metrics = run.data.tags, dict(run.data.metrics)
+    start = run.info.start_time or now_ms
+    if "wall_s" in metrics:
+        wall_s = float(metrics["wall_s"])
+    else:
+        wall_s = max(0.0, ((run.info.end_time or now_ms) - start) / 1000)
+    if "env_step" in metrics and math.isfinite(metrics["env_step"]):
+        step = int(metrics["env_step"])
+    else:
+        step = max((int(m.step) for m in run.data.to_proto().metrics), default=0)
+    return {
+        "run_id": run.info.run_id,
+        "sweep": tags.get("gcpi.sweep"),
+        "phase": tags.get("gcpi.phase"),
+        "status": run.info.status,
+        "seed": _int_or_none(tags.get("gcpi.seed")),
+        "variant": tags.get("gcpi.variant"),
+        "name": run.info.run_name,
+        "wall_s": wall_s,
+        "step": step,
+        "metrics": metrics,
+    }
+
+
+def _int_or_none(value: str | None) -> int | None:
+    """A tag as an int, or None where it is missing or not an integer."""
+    try:
+        return int(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+
+
+def _history(client: MlflowClient, run_id: str, key: str) -> History:
+    """One metric's history, one value per step (the latest logged), sorted by step."""
+    by_step: dict[int, float] = {}
+    for m in sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp)):
+        by_step[int(m.step)] = float(m.value)
+    return sorted(by_step.items())
+
+
+def _finite(value: Any) -> Any:
+    """NaN and infinities as None, recursively, so that the JSON output is strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    return value
+
+
+def _hms(seconds: float) -> str:
+    """Seconds as ``h:mm:ss`` (hours unbounded)."""
+    minutes, secs = divmod(round(seconds), 60)
+    return f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}"
+
+
+def _number(value: float | None) -> str:
+    """A metric cell: two decimals, ``-`` where missing."""
+    return "-" if value is None else f"{value:.2f}"
+
+
+def _table(rows: list[dict], width: int) -> str:
+    """The rows as a plain-text rich table followed by the totals line."""
+    table = Table(box=None, pad_edge=False)
+    for column in ("run", "sweep", "phase", "status", "seed", "variant"):
+        table.add_column(column, overflow="fold")
+    for column in ("step", "success", "final dist", "wall time"):
+        table.add_column(column, justify="right", no_wrap=True)
+    for row in rows:
+        table.add_row(
+            row["run_id"][:8],
+            row["sweep"] or "-",
+            row["phase"] or "-",
+            row["status"],
+            "-" if row["seed"] is None else str(row["seed"]),
+            row["variant"] or "-",
+            str(row["step"]),
+            _number(row["metrics"].get("eval/success")),
+            _number(row["metrics"].get("eval/final_distance")),
+            _hms(row["wall_s"]),
+        )
+    console = Console(file=io.StringIO(), width=width, no_color=True, highlight=False, force_terminal=False)
+    console.print(table)
+    console.print(format_totals(totals(rows)))
+    return console.file.getvalue()

@@ -1,0 +1,49 @@
+"""The results a finished run or sweep prints: per-trial success on every evaluation goal, then where to look."""
+
+from __future__ import annotations
+
+import re
+import sys
+from collections.abc import Sequence
+from typing import Any, TextIO
+
+from rich.console import Console
+from rich.table import Table
+
+from gcpi.analysis.curves import goal_title
+from gcpi.platform import ledger
+from gcpi.platform.workdir import Workdir
+
+_GOAL = re.compile(r"^eval/(goal_[^/]+)/success$")
+
+
+def results_table(rows: Sequence[dict[str, Any]]) -> Table:
+    """One row per run: seed, variant, steps, then the final success on each evaluation goal."""
+    goals: list[str] = []
+    for row in rows:
+        goals += [m for m in row["metrics"] if _GOAL.match(m) and m not in goals]
+    table = Table(title="final evaluation: success per goal (x,y within the success radius)")
+    for column in ("run", "seed", "variant", "status", "steps"):
+        table.add_column(column)
+    for metric in goals:
+        table.add_column(goal_title(metric), justify="right")
+    table.add_column("mean", justify="right")
+    for row in sorted(rows, key=lambda r: (r.get("variant") or "", r.get("seed") or 0)):
+        m = row["metrics"]
+        table.add_row(row["run_id"][:8], str(row.get("seed")), row.get("variant") or "-", row["status"],
+                      str(row["step"]), *(f"{m[g]:.2f}" if g in m else "-" for g in goals),
+                      f"{m['eval/success']:.2f}" if "eval/success" in m else "-")
+    return table
+
+
+def print_results(workdir: Workdir, rows: Sequence[dict[str, Any]] | None = None,
+                  run_ids: Sequence[str] | None = None, out: TextIO = sys.stdout) -> None:
+    """Print the results table of ``rows`` (or of ``run_ids``) and the command that opens the MLflow UI."""
+    if rows is None:
+        wanted = set(run_ids or ())
+        rows = [r for r in ledger.ledger_rows(workdir.tracking_uri) if r["run_id"] in wanted]
+    console = Console(file=out, width=160)
+    console.print(results_table(rows))
+    console.print(ledger.format_totals(ledger.totals(rows)))
+    ui = "gcpi ui" + (f" --workdir {workdir.root}" if workdir.root.name != "gcpi-runs" else "")
+    console.print(f"ledger: {workdir.tracking_uri}\nbrowse it: [bold]{ui}[/bold]  (http://127.0.0.1:5000)")

@@ -1,0 +1,90 @@
+"""Running one experiment: the phase registry, and a run in-process (``gcpi run``) or as a Tune trial.
+
+Both paths build the same phase call ``run(config, ctx)``; they differ only in the RunContext
+(checkpoints local vs. in Ray's storage, a progress bar vs. the trial table).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from gcpi.phases.context import RunContext
+from gcpi.platform import tracking
+from gcpi.platform.config import RunConfig, from_dict
+from gcpi.platform.context import LocalContext, TuneContext
+from gcpi.platform.workdir import Workdir, enable_compilation_cache
+
+PHASES = {"baseline": "gcpi.phases.baseline:run"}
+"""Each phase name -> ``module:function`` of its ``run(config, ctx) -> metrics``."""
+
+
+def phase_runner(name: str) -> Callable[[RunConfig, RunContext], dict[str, float]]:
+    """The ``run`` function of phase ``name``."""
+    module, _, function = PHASES[name].partition(":")
+    return getattr(importlib.import_module(module), function)
+
+
+def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
+    """The tags every gcpi run carries (DESIGN.md, MLflow layout)."""
+    return {"gcpi.kind": kind, "gcpi.phase": config.phase, "gcpi.seed": str(config.seed),
+            "gcpi.pid": str(os.getpid()), **{f"gcpi.{k}": str(v) for k, v in extra.items()}}
+
+
+def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
+              resume_run: str | None = None) -> tuple[str, dict[str, float]]:
+    """Run ``config`` in this process, logged to experiment ``runs``; returns (run_id, final metrics).
+
+    ``resume_run`` continues an earlier in-process run that crashed, from its last checkpoint.
+    """
+    workdir.create()
+    enable_compilation_cache(workdir.jax_cache)
+    mlflow = tracking.client(workdir.tracking_uri)
+    experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifacts)
+    if resume_run is None:
+        run_id = tracking.start_run(mlflow, experiment, config.name, run_tags(config, "run"))
+    else:
+        run_id = resume_run
+        tracking.reopen(mlflow, run_id)
+    ctx = LocalContext(workdir, run_id, config.seed, show_progress=show_progress)
+    return run_id, _run_phase(config, ctx)
+
+
+def run_trial(params: Mapping[str, Any]) -> None:
+    """The Ray Tune function trainable: one trial of a sweep, resumable from Tune's last checkpoint."""
+    from ray import tune
+
+    spec = params["trial"]
+    workdir = Workdir.resolve(spec["workdir"], spec["tracking_uri"], spec["storage"])
+    enable_compilation_cache(workdir.jax_cache)
+    config = from_dict(spec["config"], file=f"trial {spec['index']} of sweep {spec['sweep']}")
+    mlflow = tracking.client(workdir.tracking_uri)
+    identity = {"gcpi.sweep": spec["sweep"], "gcpi.trial_index": str(spec["index"])}
+    run_id = tracking.find_run(mlflow, spec["experiment_id"], identity)
+    tags = run_tags(config, "trial", sweep=spec["sweep"], trial_index=spec["index"], variant=spec["variant"],
+                    trial_id=tune.get_context().get_trial_id())
+    if run_id is None:
+        run_id = tracking.start_run(mlflow, spec["experiment_id"], config.name, tags, parent_id=spec["parent_run_id"])
+    else:  # a retry after a crash, or a restored sweep: continue the trial's own run
+        restarts = int(mlflow.get_run(run_id).data.tags.get("gcpi.restarts", "0")) + 1
+        tracking.reopen(mlflow, run_id)
+        tracking.set_tags(mlflow, run_id, {**tags, "gcpi.restarts": str(restarts)})
+    ctx = TuneContext(workdir, run_id, config.seed, config.train.total_steps)
+    _run_phase(config, ctx)
+
+
+def _run_phase(config: RunConfig, ctx: LocalContext | TuneContext) -> dict[str, float]:
+    """Log the config, run the phase, and close the MLflow run with the right status."""
+    ctx.log_config(config)
+    try:
+        metrics = phase_runner(config.phase)(config, ctx)
+    except KeyboardInterrupt:
+        ctx.finish("KILLED")
+        raise
+    except BaseException:
+        ctx.finish("FAILED")
+        raise
+    ctx.finish("FINISHED")
+    return metrics

@@ -1,0 +1,408 @@
+"""Experiment and sweep configs: typed loading, located errors, overrides, sweep expansion, defaults."""
+
+from __future__ import annotations
+
+import dataclasses
+import textwrap
+from pathlib import Path
+
+import pydantic
+import pytest
+import yaml
+
+from gcpi._fields import option
+from gcpi.algorithms.tqc import TQCConfig
+from gcpi.envs import EnvConfig
+from gcpi.phases.baseline import BaselineConfig
+from gcpi.platform.config import (
+    ConfigError,
+    RunConfig,
+    defaults_yaml,
+    expand_trials,
+    flatten,
+    from_dict,
+    load_run,
+    load_sweep,
+    section_model,
+    to_yaml,
+    variant_label,
+)
+
+
+def write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text).lstrip("\n"))
+    return path
+
+
+def error_of(load, *args) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        load(*args)
+    return info.value
+
+
+# -- experiment files -----------------------------------------------------------------------------
+
+
+def test_valid_file_converts_to_dataclasses(tmp_path):
+    path = write(tmp_path, "run.yaml", """
+        name: point-medium
+        seed: 3
+        env:
+          agent: point
+          maze: medium
+        tqc:
+          hidden: [64, 64]
+          batch_size: 256
+          learning_rate: 1.0e-3
+        train:
+          total_steps: 5000
+        evaluation:
+          every: 1000
+        baseline:
+          reward: state
+          goal: [8, 8]
+    """)
+    cfg = load_run(path)
+    assert (cfg.name, cfg.phase, cfg.seed) == ("point-medium", "baseline", 3)
+    assert cfg.env_config() == EnvConfig(agent="point", maze="medium")
+    tqc = cfg.tqc_config()
+    assert isinstance(tqc, TQCConfig) and tqc.hidden == (64, 64) and isinstance(tqc.hidden, tuple)
+    assert (tqc.batch_size, tqc.learning_rate, tqc.gamma) == (256, 1e-3, TQCConfig().gamma)
+    online = cfg.online_config()
+    assert (online.total_steps, online.eval_every) == (5000, 1000)
+    assert cfg.evaluation_config().every == 1000
+    assert cfg.baseline_config() == cfg.phase_config() == BaselineConfig(reward="state", goal=(8.0, 8.0))
+
+
+def test_unknown_key_names_file_line_and_key(tmp_path):
+    path = write(tmp_path, "run.yaml", """
+        name: demo
+        tqc:
+          batch_sizee: 3
+    """)
+    err = error_of(load_run, path)
+    assert str(err).startswith(f"{path}:3: tqc.batch_sizee: unknown key (expected one of: hidden, n_critics,")
+    assert (err.file, err.line, err.key) == (str(path), 3, "tqc.batch_sizee")
+    assert "\n" not in str(err)
+
+
+@pytest.mark.parametrize(("section", "key", "value", "message"), [
+    ("train", "total_steps", "many", "Input should be a valid integer (got 'many')"),
+    ("train", "total_steps", "2.5", "Input should be a valid integer (got 2.5)"),
+    ("tqc", "batch_size", "0", "Input should be greater than or equal to 1 (got 0)"),
+    ("env", "reset_noise", "3", "Input should be less than 2 (got 3)"),
+    ("env", "agent", "cat", "Input should be 'ant' or 'point' (got 'cat')"),
+])
+def test_bad_values_are_located(tmp_path, section, key, value, message):
+    path = write(tmp_path, "run.yaml", f"seed: 1\n{section}:\n\n  {key}: {value}\n")
+    assert str(error_of(load_run, path)) == f"{path}:4: {section}.{key}: {message}"
+
+
+def test_dataclass_post_init_error_lands_on_its_section(tmp_path):
+    path = write(tmp_path, "run.yaml", """
+        seed: 0
+        tqc:
+          n_quantiles: 5
+          drop_per_critic: 5
+    """)
+    assert str(error_of(load_run, path)) == f"{path}:2: tqc: drop_per_critic must lie in [0, n_quantiles)"
+
+
+def test_yaml_syntax_missing_file_and_non_mapping(tmp_path):
+    bad = write(tmp_path, "bad.yaml", "name: x\nenv:\n  agent: [ant\n")
+    err = error_of(load_run, bad)
+    assert (err.file, err.line, err.key) == (str(bad), 4, "")
+    assert err.message.startswith("YAML syntax error:")
+    listed = write(tmp_path, "list.yaml", "- 1\n- 2\n")
+    message = "expected a mapping of keys at the top level, not list"
+    assert str(error_of(load_run, listed)) == f"{listed}:1: {message}"
+    missing = tmp_path / "nowhere.yaml"
+    err = error_of(load_run, missing)
+    assert str(err) == f"{missing}: no such file"
+    assert (err.file, err.line, err.key, err.message) == (str(missing), None, "", "no such file")
+    duplicate = write(tmp_path, "dup.yaml", "seed: 1\nseed: 2\n")
+    assert str(error_of(load_run, duplicate)) == f"{duplicate}:2: seed: duplicate key"
+
+
+def test_empty_file_is_the_default_config(tmp_path):
+    assert load_run(write(tmp_path, "empty.yaml", "")) == RunConfig()
+
+
+def test_goal_must_be_a_free_cell_of_the_maze(tmp_path):
+    path = write(tmp_path, "run.yaml", """
+        baseline:
+          reward: xy
+          goal: [1, 1]
+    """)
+    err = error_of(load_run, path)
+    assert (err.line, err.key) == (3, "baseline.goal")
+    assert err.message == ("not an evaluation goal of umaze; "
+                           "expected one of (0,0) (4,0) (8,0) (8,4) (8,8) (4,8) (0,8)")
+    assert load_run(path, ["baseline.goals=states"]).baseline.goal == (1.0, 1.0)  # unused there
+    assert str(error_of(load_run, path, ["env.maze=medium", "baseline.goal=[8, 0]"])).startswith(
+        "--set: baseline.goal=[8, 0]: not an evaluation goal of medium; expected one of (0,0) (4,0) (0,4)")
+
+
+def test_name_must_match_the_pattern(tmp_path):
+    path = write(tmp_path, "run.yaml", "name: -bad\n")
+    err = error_of(load_run, path)
+    assert (err.line, err.key) == (1, "name") and err.message.startswith("String should match pattern")
+
+
+# -- overrides ------------------------------------------------------------------------------------
+
+
+def test_set_overrides_are_typed(tmp_path):
+    path = write(tmp_path, "run.yaml", "env:\n  agent: point\n")
+    cfg = load_run(path, ["tqc.batch_size=256", "tqc.hidden=[32, 16]", "baseline.reward=state",
+                          "train.utd=0.5", "name=x1", "env.agent=ant"])
+    assert cfg.tqc.batch_size == 256 and type(cfg.tqc.batch_size) is int
+    assert cfg.tqc_config().hidden == (32, 16)
+    assert (cfg.baseline.reward, cfg.train.utd, cfg.name, cfg.env.agent) == ("state", 0.5, "x1", "ant")
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("tqc.batch_size", "expected KEY=VALUE, a dotted KEY, e.g. tqc.batch_size=256"),
+    ("tqc..batch_size=3", "expected KEY=VALUE, a dotted KEY, e.g. tqc.batch_size=256"),
+    ("tqc.batch_size=abc", "Input should be a valid integer (got 'abc')"),
+    ("tqc.batch_size=0", "Input should be greater than or equal to 1 (got 0)"),
+    ("env.agent.kind=x", "env.agent is not a mapping"),
+    ("seed=-1", "Input should be greater than or equal to 0 (got -1)"),
+])
+def test_set_errors_name_the_override(tmp_path, override, message):
+    path = write(tmp_path, "run.yaml", "env:\n  agent: point\n")
+    err = error_of(load_run, path, [override])
+    assert (err.file, err.line, err.key, err.message) == ("--set", None, override, message)
+    assert str(err) == f"--set: {override}: {message}"
+
+
+def test_set_unknown_key(tmp_path):
+    path = write(tmp_path, "run.yaml", "seed: 0\n")
+    assert str(error_of(load_run, path, ["tqc.batch_sizee=3"])).startswith(
+        "--set: tqc.batch_sizee=3: unknown key (expected one of: hidden, n_critics,")
+    assert str(error_of(load_run, path, ["trian.utd=2"])) == (
+        "--set: trian.utd=2: unknown key (expected one of: name, phase, seed, env, tqc, train, evaluation,"
+        " baseline)")
+
+
+# -- sweeps ---------------------------------------------------------------------------------------
+
+SWEEP = """
+    name: demo
+    experiment: experiments/exp.yaml
+    seeds: [0, 1, 2]
+    search:
+      baseline.reward: {grid: [xy, state]}
+      tqc.learning_rate: {loguniform: [1.0e-4, 1.0e-3]}
+      train.utd: {randint: [1, 4]}
+      tqc.batch_size: {choice: [256, 512]}
+    num_samples: 2
+    search_seed: 7
+"""
+
+
+def sweep_files(tmp_path: Path, sweep: str = SWEEP) -> Path:
+    (tmp_path / "experiments").mkdir(exist_ok=True)
+    write(tmp_path, "experiments/exp.yaml", "env:\n  agent: point\ntrain:\n  total_steps: 2000\n")
+    return write(tmp_path, "sweep.yaml", sweep)
+
+
+def test_sweep_expansion_order_and_ranges(tmp_path):
+    path = sweep_files(tmp_path)
+    sweep = load_sweep(path)
+    assert (sweep.source, sweep.experiment_file) == (str(path), str(tmp_path / "experiments/exp.yaml"))
+    assert sweep.experiment_config.env.agent == "point"
+    trials = expand_trials(sweep)
+    assert len(trials) == 12
+    assert [t.index for t in trials] == list(range(12))
+    assert [t.seed for t in trials] == [0, 1, 2] * 4
+    assert [t.variant["baseline.reward"] for t in trials] == ["xy"] * 6 + ["state"] * 6
+    groups = [trials[i : i + 3] for i in range(0, 12, 3)]
+    for group in groups:
+        assert group[0].variant == group[1].variant == group[2].variant
+    assert len({tuple(g[0].variant.items()) for g in groups}) == 4  # fresh draws per grid point
+    for t in trials:
+        assert list(t.variant) == ["baseline.reward", "tqc.learning_rate", "train.utd", "tqc.batch_size"]
+        assert 1e-4 <= t.variant["tqc.learning_rate"] < 1e-3
+        assert t.variant["train.utd"] in (1, 2, 3, 4) and type(t.variant["train.utd"]) is int
+        assert t.variant["tqc.batch_size"] in (256, 512)
+        cfg = t.config
+        assert (cfg.name, cfg.seed) == (f"demo-{t.index:03d}", t.seed)
+        assert (cfg.baseline.reward, cfg.tqc.learning_rate, cfg.train.utd, cfg.tqc.batch_size) == tuple(
+            t.variant.values())
+        assert (cfg.env.agent, cfg.train.total_steps) == ("point", 2000)
+    again = expand_trials(load_sweep(path))
+    assert [t.variant for t in again] == [t.variant for t in trials]
+    other = expand_trials(load_sweep(path, ["search_seed=8"]))
+    assert [t.variant for t in other] != [t.variant for t in trials]
+
+
+def test_sweep_without_random_dimensions_ignores_num_samples(tmp_path):
+    path = sweep_files(tmp_path, """
+        name: g
+        experiment: {env: {agent: point}}
+        search:
+          env.maze: {grid: [umaze]}
+          baseline.goals: {grid: [eval_goals, states]}
+        num_samples: 5
+    """)
+    trials = expand_trials(load_sweep(path))
+    assert [t.variant for t in trials] == [{"env.maze": "umaze", "baseline.goals": "eval_goals"},
+                                           {"env.maze": "umaze", "baseline.goals": "states"}]
+    assert [t.seed for t in trials] == [0, 0]
+    assert variant_label(trials[1].variant) == "env.maze=umaze, baseline.goals=states"
+    assert variant_label({}) == "default"
+    assert variant_label({"tqc.gamma": 0.981234}) == "tqc.gamma=0.9812"
+
+
+def test_sweep_missing_reference(tmp_path):
+    path = write(tmp_path, "sweep.yaml", "name: demo\nexperiment: nowhere.yaml\n")
+    err = error_of(load_sweep, path)
+    assert (err.file, err.line, err.key) == (str(path), 2, "experiment")
+    assert str(err) == f"{path}:2: experiment: missing reference: no such file {tmp_path / 'nowhere.yaml'}"
+    write(tmp_path, "list.yaml", "- 1\n")
+    err = error_of(load_sweep, path, ["experiment=list.yaml"])
+    assert (err.file, err.key) == ("--set", "experiment=list.yaml")
+    assert err.message.startswith("missing reference:") and err.message.endswith("is not a mapping of keys")
+    assert str(error_of(load_sweep, write(tmp_path, "s2.yaml", "name: demo\n"))) == (
+        f"{tmp_path / 's2.yaml'}:1: experiment: required key missing")
+
+
+@pytest.mark.parametrize(("key", "message"), [
+    ("tqc.batch_sizee", "not a config key: 'batch_sizee' is not one of: hidden, n_critics,"),
+    ("seed", "seeds go in `seeds`, not in `search`"),
+    ("name", "name cannot be searched"),
+    ("phase", "phase cannot be searched"),
+    ("tqc.hidden.width", "not a config key: tqc.hidden has no sub-keys"),
+])
+def test_bad_search_key(tmp_path, key, message):
+    path = sweep_files(tmp_path, f"""
+        name: demo
+        experiment: experiments/exp.yaml
+        search:
+          tqc.gamma: {{uniform: [0.9, 0.99]}}
+          {key}: {{grid: [1]}}
+    """)
+    err = error_of(load_sweep, path)
+    assert (err.file, err.line, err.key) == (str(path), 5, f"search.{key}")
+    assert err.message.startswith(message)
+
+
+@pytest.mark.parametrize(("spec", "key", "message"), [
+    ("{grid: []}", "search.tqc.gamma.grid", "List should have at least 1 item after validation, not 0"),
+    ("{uniform: [0.99, 0.9]}", "search.tqc.gamma.uniform", "need lo < hi, got [0.99, 0.9]"),
+    ("{loguniform: [0, 0.9]}", "search.tqc.gamma.loguniform", "need lo > 0, got 0.0"),
+    ("{randint: [1, 2.5]}", "search.tqc.gamma.randint.1", "Input should be a valid integer (got 2.5)"),
+    ("{grid: [0.9], choice: [0.9]}", "search.tqc.gamma",
+     "give exactly one of: grid, choice, uniform, loguniform, randint"),
+    ("{grdi: [0.9]}", "search.tqc.gamma.grdi",
+     "unknown key (expected one of: grid, choice, uniform, loguniform, randint)"),
+])
+def test_bad_search_spec(tmp_path, spec, key, message):
+    path = sweep_files(tmp_path, f"name: d\nexperiment: experiments/exp.yaml\nsearch:\n  tqc.gamma: {spec}\n")
+    assert str(error_of(load_sweep, path)) == f"{path}:4: {key}: {message}"
+
+
+def test_bad_grid_value_is_reported_at_its_search_key(tmp_path):
+    path = sweep_files(tmp_path, """
+        name: demo
+        experiment: experiments/exp.yaml
+        search:
+          tqc.gamma: {uniform: [0.9, 0.99]}
+          tqc.batch_size:
+            grid: [256, 0]
+    """)
+    assert str(error_of(load_sweep, path)) == (
+        f"{path}:5: search.tqc.batch_size: Input should be greater than or equal to 1 (got 0)")
+
+
+def test_sweep_fields_are_validated(tmp_path):
+    path = sweep_files(tmp_path)
+    assert str(error_of(load_sweep, path, ["seeds=[]"])) == (
+        "--set: seeds=[]: List should have at least 1 item after validation, not 0")
+    dup = write(tmp_path, "dup.yaml", SWEEP.replace("[0, 1, 2]", "[0, 1, 0]"))
+    assert str(error_of(load_sweep, dup)) == f"{dup}:3: seeds.2: duplicate seed 0"
+    assert error_of(load_sweep, path, ["resources.cpu=0"]).message == "Input should be greater than 0 (got 0)"
+    sweep = load_sweep(path, ["resources={cpu: 2, gpu: 0.5}", "stop={train/step: 1000}"])
+    assert (sweep.resources.cpu, sweep.resources.gpu, sweep.stop) == (2.0, 0.5, {"train/step": 1000.0})
+    assert (sweep.max_concurrent, sweep.max_failures, sweep.num_samples) == (0, 2, 2)
+
+
+def test_sweep_overrides_reach_the_experiment(tmp_path):
+    path = sweep_files(tmp_path)
+    sweep = load_sweep(path, ["experiment.train.total_steps=500", "seeds=[0]",
+                              "search.tqc.batch_size={grid: [128]}"])
+    assert sweep.seeds == [0] and sweep.experiment_config.train.total_steps == 500
+    trials = expand_trials(sweep)
+    assert len(trials) == 4 and {t.config.train.total_steps for t in trials} == {500}
+    assert {t.config.tqc.batch_size for t in trials} == {128}
+    err = error_of(load_sweep, path, ["experiment.train.total_steps=lots"])
+    assert str(err) == ("--set: experiment.train.total_steps=lots: "
+                        "Input should be a valid integer (got 'lots')")
+
+
+def test_inline_experiment_errors_are_located_in_the_sweep(tmp_path):
+    path = write(tmp_path, "sweep.yaml", """
+        name: inline
+        experiment:
+          env:
+            agent: point
+          tqc:
+            batch_size: 0
+    """)
+    assert str(error_of(load_sweep, path)) == (
+        f"{path}:6: experiment.tqc.batch_size: Input should be greater than or equal to 1 (got 0)")
+    sweep = load_sweep(path, ["experiment.tqc.batch_size=64"])
+    assert (sweep.experiment_file, sweep.experiment_config.tqc.batch_size) == (str(path), 64)
+
+
+# -- defaults, flattening, round trips ------------------------------------------------------------
+
+
+def test_defaults_yaml_documents_and_round_trips(tmp_path):
+    text = defaults_yaml()
+    assert from_dict(yaml.safe_load(text)) == RunConfig()
+    assert load_run(write(tmp_path, "defaults.yaml", text)) == RunConfig()
+    lines = text.splitlines()
+    assert f"  batch_size: {TQCConfig().batch_size}  # replay batch per update (>= 1)" in lines
+    assert "  hidden: [256, 256]  # hidden layer widths of the actor and of each critic" in lines
+    assert all("  # " in line for line in lines[1:])
+    assert "eval_every" not in text  # train's evaluation cadence comes from evaluation.every
+
+
+def test_flatten_and_round_trips(tmp_path):
+    cfg = load_run(write(tmp_path, "run.yaml", "env: {agent: point}\ntqc: {hidden: [64]}\n"))
+    flat = flatten(cfg)
+    assert flat["env.agent"] == "point" and flat["tqc.hidden"] == "[64]" and flat["seed"] == "0"
+    assert flat["baseline.goal"] == "[8.0, 0.0]" and flat["tqc.target_entropy"] == "None"
+    assert len(flat) == len(flatten(RunConfig()))
+    assert from_dict(cfg.model_dump(mode="json")) == cfg
+    assert load_run(write(tmp_path, "again.yaml", to_yaml(cfg))) == cfg
+    assert "  hidden: [64]\n" in to_yaml(cfg)
+    err = error_of(from_dict, {"seed": "x"}, "trial-3")
+    assert str(err) == "trial-3: seed: Input should be a valid integer (got 'x')"
+
+
+def test_section_model_mirrors_a_dataclass():
+    @dataclasses.dataclass(frozen=True)
+    class Toy:
+        width: int = option(4, "a width", ge=1)
+        ratio: float = option(0.5, "a ratio", gt=0.0, le=1.0)
+        sizes: tuple[int, ...] = option((1, 2), "sizes")
+        hidden_knob: int = option(0, "left out")
+
+        def __post_init__(self) -> None:
+            if self.width < len(self.sizes):
+                raise ValueError("width must cover sizes")
+
+    Model = section_model(Toy, exclude={"hidden_knob"})
+    assert list(Model.model_fields) == ["width", "ratio", "sizes"]
+    assert Model.model_fields["ratio"].description == "a ratio"
+    assert Model().to_dataclass() == Toy()
+    made = Model.model_validate({"sizes": [3, 4, 5], "width": 3}).to_dataclass(hidden_knob=9)
+    assert made == Toy(width=3, sizes=(3, 4, 5), hidden_knob=9) and isinstance(made.sizes, tuple)
+    for bad in ({"width": 0}, {"width": "4"}, {"width": True}, {"ratio": 1.5}, {"hidden_knob": 1},
+                {"width": 1, "sizes": [1, 2]}):
+        with pytest.raises(pydantic.ValidationError):
+            Model.model_validate(bad)

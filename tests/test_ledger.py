@@ -1,0 +1,219 @@
+"""The MLflow ledger's read side and the goal-distance curves, on a SQLite store written by hand."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+from mlflow import MlflowClient
+from mlflow.entities import Metric
+
+from gcpi.analysis.curves import goal_title, mean_std_over_seeds, plot_goal_distances
+from gcpi.platform import ledger
+
+T0 = 1_700_000_000_000  # ms; every run's start time is fixed so that the order is known
+GOALS = ("eval/goal_0_0/final_distance", "eval/goal_8_0/final_distance", "eval/goal_m4p5_8/final_distance")
+
+
+def _log(client: MlflowClient, run_id: str, step: int, metrics: dict[str, float], ts: int) -> None:
+    client.log_batch(run_id, metrics=[Metric(k, v, ts, step) for k, v in metrics.items()])
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A sweep (parent + 2 seeds), a single finished run, a failed run and one non-gcpi run."""
+    uri = f"sqlite:///{tmp_path_factory.mktemp('ledger')}/mlflow.db"
+    client = MlflowClient(uri)
+    sweep_exp = client.create_experiment("demo")
+    runs_exp = client.create_experiment("runs")
+    sweep_tags = {"gcpi.sweep": "demo", "gcpi.phase": "baseline", "gcpi.git_commit": "abc", "gcpi.host": "h"}
+    parent = client.create_run(sweep_exp, T0, {**sweep_tags, "gcpi.kind": "sweep"}, "demo").info.run_id
+    trials = []
+    for seed in (0, 1):
+        tags = {
+            **sweep_tags,
+            "gcpi.kind": "trial",
+            "gcpi.seed": str(seed),
+            "gcpi.trial_id": f"t{seed}",
+            "gcpi.variant": "baseline.reward=xy",
+            "mlflow.parentRunId": parent,
+        }
+        run_id = client.create_run(sweep_exp, T0 + 1000 * (seed + 1), tags, f"trial-{seed}").info.run_id
+        for i, step in enumerate((0, 100, 200)):
+            goals = {g: 10.0 - step / 100 * (j + 1) - seed for j, g in enumerate(GOALS)}
+            metrics = {**goals, "eval/success": 0.5 * i, "eval/final_distance": 5.0 - i, "env_step": step}
+            _log(client, run_id, step, {**metrics, "wall_s": 1800.0 * (seed + 1) * (i + 1) / 3}, T0 + i)
+        client.set_terminated(run_id, "FINISHED", T0 + 10**7)
+        trials.append(run_id)
+    client.set_terminated(parent, "FINISHED", T0 + 10**7)
+    single = client.create_run(
+        runs_exp, T0 + 5000, {"gcpi.kind": "run", "gcpi.phase": "explore", "gcpi.seed": "7"}
+    )
+    _log(client, single.info.run_id, 50, {"steps_per_s": 60.0}, T0)
+    _log(client, single.info.run_id, 120, {"steps_per_s": 62.0}, T0 + 1)
+    client.set_terminated(single.info.run_id, "FINISHED", T0 + 5000 + 3_600_000)  # 1 h by the clock
+    failed = client.create_run(runs_exp, T0 + 6000, {"gcpi.kind": "run", "gcpi.phase": "goal"}, "broken")
+    client.set_terminated(failed.info.run_id, "FAILED", T0 + 6000 + 90_000)
+    client.create_run(runs_exp, T0 + 7000, {"other": "x"})  # not a gcpi run: ignored
+    return {
+        "uri": uri,
+        "parent": parent,
+        "trials": trials,
+        "single": single.info.run_id,
+        "failed": failed.info.run_id,
+    }
+
+
+def test_rows_newest_first_with_fields(store):
+    rows = ledger.ledger_rows(store["uri"])
+    assert [r["run_id"] for r in rows] == [store["failed"], store["single"], *reversed(store["trials"])]
+    assert all(tuple(r) == ledger.FIELDS for r in rows)
+    failed, single, trial1, trial0 = rows
+    assert failed == {
+        "run_id": store["failed"],
+        "sweep": None,
+        "phase": "goal",
+        "status": "FAILED",
+        "seed": None,
+        "variant": None,
+        "name": "broken",
+        "wall_s": 90.0,
+        "step": 0,
+        "metrics": {},
+    }
+    assert single["status"] == "FINISHED" and single["seed"] == 7 and single["phase"] == "explore"
+    assert single["wall_s"] == 3600.0 and single["step"] == 120 and single["metrics"] == {"steps_per_s": 62.0}
+    assert trial0["seed"] == 0 and trial1["seed"] == 1 and trial0["name"] == "trial-0"
+    assert trial0["sweep"] == "demo" and trial0["variant"] == "baseline.reward=xy"
+    assert trial0["wall_s"] == 1800.0 and trial1["wall_s"] == 3600.0  # the metric, not the clock
+    assert trial0["step"] == 200
+    assert trial1["metrics"] == {
+        **{g: 10.0 - 2 * (j + 1) - 1 for j, g in enumerate(GOALS)},
+        "eval/success": 1.0,
+        "eval/final_distance": 3.0,
+        "env_step": 200.0,
+        "wall_s": 3600.0,
+    }
+
+
+def test_sweep_filter_parents_and_pagination(store, monkeypatch):
+    assert [r["run_id"] for r in ledger.ledger_rows(store["uri"], "demo")] == store["trials"][::-1]
+    with_parent = ledger.ledger_rows(store["uri"], "demo", include_parents=True)
+    assert [r["run_id"] for r in with_parent] == [*store["trials"][::-1], store["parent"]]
+    assert ledger.ledger_rows(store["uri"], "nope") == []
+    everything = ledger.ledger_rows(store["uri"])
+    monkeypatch.setattr(ledger, "_PAGE_SIZE", 1)  # every run and experiment on a page of its own
+    assert [r["run_id"] for r in ledger.ledger_rows(store["uri"])] == [r["run_id"] for r in everything]
+
+
+def test_totals_by_hand(store):
+    summary = ledger.totals(ledger.ledger_rows(store["uri"]))
+    total_h = (90 + 3600 + 3600 + 1800) / 3600
+    assert summary["runs"] == 4
+    assert summary["total_hours"] == pytest.approx(total_h)
+    assert summary["mean_hours"] == pytest.approx(total_h / 4)
+    assert summary["total_days"] == pytest.approx(total_h / 24)
+    assert ledger.totals([]) == {"runs": 0, "mean_hours": 0.0, "total_hours": 0.0, "total_days": 0.0}
+    assert (
+        ledger.format_totals(
+            {"runs": 371, "mean_hours": 12.18, "total_hours": 4519.0, "total_days": 4519 / 24}
+        )
+        == "371 runs, 12.18 h mean, 4519.00 h total (188.3 days)"
+    )
+
+
+def test_formats(store):
+    rows = ledger.ledger_rows(store["uri"])
+    parsed = json.loads(ledger.format_rows(rows, "json"))
+    assert isinstance(parsed, list) and len(parsed) == 4
+    assert all(set(r) == set(ledger.FIELDS) for r in parsed)
+    assert parsed[1]["seed"] == 7 and parsed[3]["metrics"]["eval/success"] == 1.0
+
+    lines = list(csv.reader(io.StringIO(ledger.format_rows(rows, "csv"))))
+    assert lines[0] == list(ledger.CSV_COLUMNS) and len(lines) == 5
+    assert lines[0][-2:] == ["eval/success", "eval/final_distance"]
+    assert lines[4][4] == "0" and lines[4][-2:] == ["1.0", "3.0"] and lines[1][-2:] == ["", ""]
+
+    table = ledger.format_rows(rows, "table")
+    assert all(r["run_id"][:8] in table for r in rows)
+    for header in ("run", "sweep", "phase", "status", "seed", "variant", "step", "success", "final dist"):
+        assert header in table
+    assert "1:00:00" in table and "0:01:30" in table
+    assert table.strip().splitlines()[-1] == ledger.format_totals(ledger.totals(rows))
+    with pytest.raises(ValueError, match="unknown ledger format"):
+        ledger.format_rows(rows, "xml")  # type: ignore[arg-type]
+
+
+def test_json_is_strict_with_nan():
+    row = {k: None for k in ledger.FIELDS} | {"metrics": {"loss": math.nan}, "wall_s": 1.0}
+    assert json.loads(ledger.format_rows([row], "json"))[0]["metrics"] == {"loss": None}
+
+
+def test_metric_histories_sorted_latest_per_step(store):
+    client = MlflowClient(store["uri"])
+    run_id = client.create_run(client.get_experiment_by_name("runs").experiment_id, T0).info.run_id  # no kind
+    _log(client, run_id, 50, {"steps_per_s": 60.0}, T0)
+    _log(client, run_id, 120, {"steps_per_s": 62.0}, T0 + 1)
+    # logged out of order, and step 50 again later (a resumed run repeating a step): the later value wins
+    client.log_batch(run_id, metrics=[Metric("loss", 3.0, T0 + 5, 80), Metric("loss", 1.0, T0 + 6, 10)])
+    client.log_batch(run_id, metrics=[Metric("loss", 2.0, T0 + 7, 50), Metric("loss", 9.0, T0 + 8, 50)])
+    histories = ledger.metric_histories(store["uri"], [run_id], ["loss", "steps_per_s", "missing"])
+    assert histories == {
+        run_id: {
+            "loss": [(10, 1.0), (50, 9.0), (80, 3.0)],
+            "steps_per_s": [(50, 60.0), (120, 62.0)],
+            "missing": [],
+        }
+    }
+
+
+def test_sweep_goal_histories_groups_by_variant(store):
+    grouped = ledger.sweep_goal_histories(store["uri"], "demo")
+    assert list(grouped) == ["baseline.reward=xy"]
+    seed0, seed1 = grouped["baseline.reward=xy"]
+    assert list(seed0) == list(GOALS)  # the order the run logged them
+    assert seed0[GOALS[1]] == [(0, 10.0), (100, 8.0), (200, 6.0)]
+    assert seed1[GOALS[1]] == [(0, 9.0), (100, 7.0), (200, 5.0)]
+    assert ledger.sweep_goal_histories(store["uri"], "nope") == {}
+
+
+def test_mean_std_over_seeds_aligned_and_interpolated():
+    a, b = [(0, 1.0), (10, 3.0), (20, 5.0)], [(10, 2.0), (0, 4.0), (20, 0.0)]  # b out of order
+    steps, mean, std = mean_std_over_seeds([a, b])
+    seeds = np.array([[1.0, 3.0, 5.0], [4.0, 2.0, 0.0]])
+    np.testing.assert_array_equal(steps, [0, 10, 20])
+    np.testing.assert_allclose(mean, seeds.mean(axis=0))
+    np.testing.assert_allclose(std, seeds.std(axis=0))
+    # c covers 5..15 only: interpolated at 10, absent at 0 and 20
+    steps, mean, std = mean_std_over_seeds([a, [(5, 0.0), (15, 2.0)]])
+    np.testing.assert_array_equal(steps, [0, 5, 10, 15, 20])
+    np.testing.assert_allclose(mean, [1.0, (2.0 + 0.0) / 2, (3.0 + 1.0) / 2, (4.0 + 2.0) / 2, 5.0])
+    np.testing.assert_allclose(std, [0.0, 1.0, 1.0, 1.0, 0.0])
+    steps, mean, std = mean_std_over_seeds([a])
+    np.testing.assert_allclose(mean, [1.0, 3.0, 5.0])
+    np.testing.assert_allclose(std, 0.0)
+    assert all(len(x) == 0 for x in mean_std_over_seeds([[]]))
+
+
+def test_goal_title():
+    assert goal_title("eval/goal_8_0/final_distance") == "(8, 0)"
+    assert goal_title("eval/goal_m4p5_8/final_distance") == "(-4.5, 8)"
+
+
+@pytest.mark.parametrize("seeds, goals", [(2, GOALS), (1, GOALS[:1])])
+def test_plot_goal_distances_writes_png(store, tmp_path, seeds, goals):
+    histories = ledger.sweep_goal_histories(store["uri"], "demo")
+    other = [{g: [(s, v + 1) for s, v in run[g]] for g in goals} for run in histories["baseline.reward=xy"]]
+    histories = {
+        "xy": [{g: run[g] for g in goals} for run in histories["baseline.reward=xy"]][:seeds],
+        "state": other[:seeds],
+    }
+    path = plot_goal_distances(histories, tmp_path / "figs" / "goals.png", title="demo")
+    assert path == tmp_path / "figs" / "goals.png"
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 1000
+    with pytest.raises(ValueError):
+        plot_goal_distances({}, tmp_path / "empty.png")
