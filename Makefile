@@ -24,9 +24,9 @@ bench: $(VENV)/.installed-bench
 	$(PY) benchmarks/tqc_throughput.py
 	$(PY) benchmarks/dataset_io.py
 
+# A fresh sweep name each time, so `make demo` can be run again into the same ./gcpi-runs ledger.
 demo: $(VENV)/.installed-dev
-	@echo "make demo arrives with the platform issue (#3): it will run sweeps/demo.yaml." >&2
-	@exit 2
+	$(VENV)/bin/gcpi sweep sweeps/demo.yaml --set name=demo-$$(date +%Y%m%d-%H%M%S)
 
 lint: $(VENV)/.installed-dev
 	$(PY) -m ruff check gcpi tests benchmarks

@@ -153,6 +153,11 @@ def _final_next_obs(next_obs: np.ndarray, done: np.ndarray, infos: Mapping[str, 
     return real
 
 
+def _next_multiple(step: int, every: int) -> int:
+    """The first multiple of ``every`` after ``step``."""
+    return (step // every + 1) * every
+
+
 def make_vector_env(env_fns: list[Callable[[], gym.Env]]) -> gym.vector.VectorEnv:
     """A synchronous vector env that resets finished episodes in the same step (``final_obs`` in info)."""
     return gym.vector.SyncVectorEnv(env_fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
@@ -199,9 +204,10 @@ def run_online(
     train_metrics: dict[str, jax.Array] = {}
     last_report = time.perf_counter()
     steps_at_report = step
-    next_report = step + config.report_every
-    next_eval = step + config.eval_every if config.eval_every else None
-    next_ckpt = step + config.checkpoint_every if config.checkpoint_every else None
+    # Periodic work sits on a fixed grid of env steps, so a resumed run keeps the schedule of the first.
+    next_report = _next_multiple(step, config.report_every)
+    next_eval = _next_multiple(step, config.eval_every) if config.eval_every else None
+    next_ckpt = _next_multiple(step, config.checkpoint_every) if config.checkpoint_every else None
     latest: dict[str, float] = {}
 
     while step < config.total_steps:

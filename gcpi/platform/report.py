@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import re
+import shlex
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, TextIO
 
 from rich.console import Console
@@ -45,5 +47,7 @@ def print_results(workdir: Workdir, rows: Sequence[dict[str, Any]] | None = None
     console = Console(file=out, width=160)
     console.print(results_table(rows))
     console.print(ledger.format_totals(ledger.totals(rows)))
-    ui = "gcpi ui" + (f" --workdir {workdir.root}" if workdir.root.name != "gcpi-runs" else "")
+    command = sys.argv[0] if Path(sys.argv[0]).name == "gcpi" else "gcpi"
+    default = Workdir.resolve().root == workdir.root
+    ui = f"{shlex.quote(command)} ui" + ("" if default else f" --workdir {shlex.quote(str(workdir.root))}")
     console.print(f"ledger: {workdir.tracking_uri}\nbrowse it: [bold]{ui}[/bold]  (http://127.0.0.1:5000)")

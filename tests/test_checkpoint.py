@@ -1,0 +1,193 @@
+"""Checkpoint files: exact round trips, atomic replacement, no pickle, and the platform's snapshot path."""
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gcpi import envs
+from gcpi.algorithms import tqc
+from gcpi.phases import online
+from gcpi.platform import checkpoint
+
+SMALL = tqc.TQCConfig(hidden=(32, 32), batch_size=32)
+CAPACITY = 256  # smaller than the 300 steps taken below: the snapshot at 300 holds a wrapped ring
+BIG = checkpoint.NPY_MIN_BYTES // 4 + 1000  # float32/int32/uint32 elements of an array above the .npy bound
+
+
+def nested_state():
+    rng = np.random.default_rng(0)
+    return {
+        "small_f32": rng.normal(size=(3, 4)).astype(np.float32),
+        "small_i32": np.array([-7, 0, 2**31 - 1], np.int32),
+        "small_u32": np.array([0, 1, 2**32 - 1], np.uint32),
+        "scalar_f32": np.asarray(2.5, np.float32),
+        "big_f32": rng.normal(size=BIG).astype(np.float32),
+        "big_i32": rng.integers(-(2**31), 2**31 - 1, size=BIG, dtype=np.int32),
+        "big_u32": rng.integers(0, 2**32 - 1, size=BIG, dtype=np.uint32, endpoint=True),
+        "jax_key": jax.random.PRNGKey(123),
+        "jax_big": jnp.arange(BIG, dtype=jnp.float32) * 0.5,
+        "int": -12, "float": 0.1, "str": "ünïcode / text", "none": None, "flag": True,
+        "nested": {"level2": {"level3": {"a": np.arange(5, dtype=np.int32), "b": 7}, "empty": {}},
+                   "big": np.full((BIG,), 3, np.uint32)},
+    }
+
+
+def assert_trees_equal(expected, actual, path=""):
+    """Same keys, same types of leaves, and arrays with equal values, dtypes and shapes."""
+    if isinstance(expected, dict):
+        assert isinstance(actual, dict) and set(actual) == set(expected), path
+        for k in expected:
+            assert_trees_equal(expected[k], actual[k], f"{path}/{k}")
+    elif isinstance(expected, (np.ndarray, jax.Array)):
+        expected = np.asarray(expected)
+        assert isinstance(actual, np.ndarray), path
+        assert actual.dtype == expected.dtype and actual.shape == expected.shape, path
+        np.testing.assert_array_equal(actual, expected, err_msg=path)
+    else:
+        assert type(actual) is type(expected) and actual == expected, path
+
+
+def test_save_load_round_trip_keeps_values_and_dtypes_and_puts_large_arrays_in_npy(tmp_path):
+    state = nested_state()
+    path = checkpoint.save(tmp_path / "ckpt", state)
+    assert path == tmp_path / "ckpt" and checkpoint.exists(path)
+    assert_trees_equal(state, checkpoint.load(path))
+    # exactly the five arrays above NPY_MIN_BYTES are .npy files, holding those arrays' bytes
+    files = sorted((path / "arrays").glob("*.npy"))
+    assert [f.name for f in files] == [f"{i}.npy" for i in range(5)]
+    on_disk = [np.load(f, allow_pickle=False) for f in files]
+    big = [np.asarray(state[k]) for k in ("big_f32", "big_i32", "big_u32", "jax_big")] + [state["nested"]["big"]]
+    assert sorted(a.dtype.str for a in on_disk) == sorted(a.dtype.str for a in big)
+    assert {a.tobytes() for a in on_disk} == {a.tobytes() for a in big}
+    # the small ones stayed inside the msgpack tree: it alone is smaller than one big array
+    assert (path / "state.msgpack").stat().st_size < checkpoint.NPY_MIN_BYTES
+
+
+def test_saving_over_a_checkpoint_replaces_it_and_leaves_no_tmp_or_old_sibling(tmp_path):
+    first = {"a": np.zeros(BIG, np.float32), "b": np.ones(BIG, np.int32), "tag": "first"}
+    second = {"a": np.arange(BIG, dtype=np.float32), "tag": "second", "extra": {"x": 1}}
+    checkpoint.save(tmp_path / "ckpt", first)
+    (tmp_path / "ckpt.tmp").mkdir()  # debris of a save that crashed before its rename
+    (tmp_path / "ckpt.tmp" / "junk").write_text("x")
+    checkpoint.save(tmp_path / "ckpt", second)
+    assert_trees_equal(second, checkpoint.load(tmp_path / "ckpt"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
+    # the first checkpoint's second array does not linger in the replacement
+    assert sorted(p.name for p in (tmp_path / "ckpt" / "arrays").iterdir()) == ["0.npy"]
+
+
+def _leave_marker(path):
+    """What the crafted pickle below runs when it is unpickled."""
+    Path(path).write_text("unpickled")
+    return "boom"
+
+
+class _Bomb:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return _leave_marker, (str(self.marker),)
+
+
+def test_load_never_unpickles_an_object_npy(tmp_path):
+    path = checkpoint.save(tmp_path / "ckpt", {"weights": np.zeros(BIG, np.float32)})
+    marker = tmp_path / "executed"
+    bomb = np.empty(1, dtype=object)
+    bomb[0] = _Bomb(marker)
+    np.save(path / "arrays" / "0.npy", bomb, allow_pickle=True)  # an attacker swaps the array file
+    with pytest.raises(ValueError, match="allow_pickle"):
+        checkpoint.load(path)
+    assert not marker.exists()
+    # the crafted file really is a pickle bomb: a loader that allowed pickles would have run it
+    np.load(path / "arrays" / "0.npy", allow_pickle=True)
+    assert marker.read_text() == "unpickled"
+
+
+@pytest.mark.parametrize("leaf, name", [({1, 2}, "set"), (object(), "object"), ([1, 2], "list"),
+                                        (b"raw", "bytes")])
+def test_save_rejects_unsupported_leaves_naming_the_type_and_keeps_the_old_checkpoint(tmp_path, leaf, name):
+    checkpoint.save(tmp_path / "ckpt", {"ok": 1})
+    with pytest.raises(TypeError, match=rf"cannot checkpoint a {name}\b"):
+        checkpoint.save(tmp_path / "ckpt", {"ok": 2, "deep": {"bad": leaf}})
+    assert checkpoint.load(tmp_path / "ckpt") == {"ok": 1}
+
+
+# -- the platform's path: snapshot -> state -> files -> state -> snapshot -----------------------------
+
+
+def point_envs():
+    goals = envs.evaluation_goals("point", "umaze")
+    return online.make_vector_env([
+        lambda: envs.GoalConditioned(envs.make("point", "umaze", max_episode_steps=60), envs.uniform_goals(goals))
+    ])
+
+
+# utd 0.5 from step 99: 101 and 201 loop iterations have accrued an unspent half update by 200 and 300.
+CONFIG = online.OnlineConfig(total_steps=300, learning_starts=99, utd=0.5, buffer_size=CAPACITY,
+                             report_every=1000, checkpoint_every=100)
+
+
+@pytest.fixture(scope="module")
+def snapshots():
+    agent = tqc.init(jax.random.PRNGKey(0), 8, 2, SMALL)
+    snaps = []
+    online.run_online(point_envs(), agent, CONFIG, seed=4, on_checkpoint=snaps.append)
+    assert [s.step for s in snaps] == [100, 200, 300]
+    return {s.step: s for s in snaps}
+
+
+def leaves_equal(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.dtype == y.dtype and x.shape == y.shape
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("step, wrapped", [(200, False), (300, True)])
+def test_snapshot_through_checkpoint_files_restores_everything_and_continues_identically(
+        snapshots, tmp_path, monkeypatch, step, wrapped):
+    monkeypatch.setattr(checkpoint, "NPY_MIN_BYTES", 4096)  # the buffer's columns go to .npy files too
+    snap = snapshots[step]
+    state = online.snapshot_state(snap)
+    loaded = checkpoint.load(checkpoint.save(tmp_path / "ckpt", state))
+    assert len(list((tmp_path / "ckpt" / "arrays").glob("*.npy"))) >= 2
+    fresh = tqc.init(jax.random.PRNGKey(99), 8, 2, SMALL)  # a template with other values
+    restored = online.restore_snapshot(loaded, fresh)
+
+    # agent: parameters, target critics, log alpha, all three Adam states, its key and update count
+    leaves_equal(snap.agent, restored.agent)
+    assert restored.agent.config == SMALL and restored.agent.act_dim == 2
+    assert int(restored.agent.step) == int(snap.agent.step) == (step - 99) // 2
+    for opt in ("actor_opt", "critic_opt", "alpha_opt"):
+        leaves_equal(getattr(snap.agent, opt), getattr(restored.agent, opt))
+    # buffer: every row (the unwritten ones stay zero), pointer and size
+    for k in snap.buffer.data:
+        np.testing.assert_array_equal(np.asarray(restored.buffer.data[k]), np.asarray(snap.buffer.data[k]))
+    assert int(restored.buffer.size) == int(snap.buffer.size) == min(step, CAPACITY)
+    assert int(restored.buffer.ptr) == int(snap.buffer.ptr) == step % CAPACITY
+    assert int(restored.buffer.ptr) != 0 and (int(restored.buffer.size) == CAPACITY) == wrapped
+    # counters and generators
+    np.testing.assert_array_equal(np.asarray(restored.key), np.asarray(snap.key))
+    assert restored.key.dtype == jnp.uint32
+    assert restored.rng_state == snap.rng_state
+    assert (restored.step, restored.episodes, restored.owed_updates) == (snap.step, snap.episodes, 0.5)
+    assert snap.episodes == step // 60
+
+    # continuing from the files or from memory is the same run, bit for bit
+    more = dataclasses.replace(CONFIG, total_steps=step + 40, checkpoint_every=0)
+    from_files = online.run_online(point_envs(), fresh, more, resume=restored)
+    from_memory = online.run_online(point_envs(), snap.agent, more, resume=snap)
+    assert from_files.step == from_memory.step == step + 40
+    assert int(from_files.agent.step) == (step + 40 - 99) // 2
+    leaves_equal(from_memory.agent, from_files.agent)
+    leaves_equal(from_memory.buffer, from_files.buffer)
+    assert from_files.snapshot.rng_state == from_memory.snapshot.rng_state
+    # ... and it did move on from the snapshot
+    assert not np.array_equal(np.asarray(from_files.agent.actor_params["MLP_0"]["Dense_0"]["kernel"]),
+                              np.asarray(restored.agent.actor_params["MLP_0"]["Dense_0"]["kernel"]))

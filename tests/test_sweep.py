@@ -1,0 +1,243 @@
+"""The platform end to end: the CLI, a sweep on local Ray with its MLflow ledger, faults and resume, reproducibility.
+
+Every test drives the real ``gcpi`` command in a subprocess (as a user would) on PointMaze with tiny
+networks, and reads the ledger back with ``mlflow.MlflowClient``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from mlflow import MlflowClient
+
+GCPI = [sys.executable, "-m", "gcpi.platform.cli"]
+TIMING = {"steps_per_s", "wall_s", "eta_s"}
+REPORT_EVERY, CHECKPOINT_EVERY = 100, 400
+
+
+def experiment(total_steps: int) -> dict:
+    return {
+        "phase": "baseline",
+        "env": {"agent": "point", "maze": "umaze", "max_episode_steps": 100},
+        "tqc": {"hidden": [32, 32], "batch_size": 32},
+        "train": {"total_steps": total_steps, "learning_starts": 200, "report_every": REPORT_EVERY,
+                  "checkpoint_every": CHECKPOINT_EVERY, "buffer_size": 5000},
+        "evaluation": {"every": 500, "episodes": 1, "max_episode_steps": 20},
+        "baseline": {"reward": "xy", "goals": "eval_goals"},
+    }
+
+
+def write(path: Path, data: dict) -> Path:
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def gcpi(*args: str, workdir: Path, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([*GCPI, *args, "--workdir", str(workdir)], capture_output=True, text=True, timeout=timeout)
+
+
+def client(workdir: Path) -> MlflowClient:
+    return MlflowClient(tracking_uri=f"sqlite:///{workdir / 'mlflow.db'}")
+
+
+def runs_of(mlflow: MlflowClient, experiment_name: str) -> list:
+    exp = mlflow.get_experiment_by_name(experiment_name)
+    return mlflow.search_runs([exp.experiment_id]) if exp else []
+
+
+def trial_runs(mlflow: MlflowClient, sweep: str) -> dict[int, object]:
+    return {int(r.data.tags["gcpi.trial_index"]): r for r in runs_of(mlflow, sweep)
+            if r.data.tags.get("gcpi.kind") == "trial"}
+
+
+def history_steps(mlflow: MlflowClient, run_id: str, metric: str) -> list[int]:
+    return [m.step for m in mlflow.get_metric_history(run_id, metric)]
+
+
+def histories(mlflow: MlflowClient, run_id: str) -> dict[str, list[tuple[int, float]]]:
+    names = [n for n in mlflow.get_run(run_id).data.metrics if n not in TIMING]
+    return {n: sorted((m.step, m.value) for m in mlflow.get_metric_history(run_id, n)) for n in names}
+
+
+def wait_for(condition, timeout: float, what: str, proc: subprocess.Popen | None = None):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the sweep ended (rc {proc.returncode}) before {what}:\n{proc.stdout.read()[-3000:]}")
+        time.sleep(0.25)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def progress(mlflow: MlflowClient, sweep: str, index: int) -> float:
+    run = trial_runs(mlflow, sweep).get(index)
+    return run.data.metrics.get("env_step", 0.0) if run is not None else 0.0
+
+
+def assert_complete_history(mlflow: MlflowClient, run_id: str, total: int) -> None:
+    """Training reports at every REPORT_EVERY step, once each: no gap, no duplicate."""
+    assert history_steps(mlflow, run_id, "episodes") == list(range(REPORT_EVERY, total + 1, REPORT_EVERY))
+    assert history_steps(mlflow, run_id, "eval/success") == [*range(500, total + 1, 500)]
+
+
+# -- config errors ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("text", "where", "key"), [
+    ("phase: baseline\ntqc:\n  batch_sizee: 3\n", ":3:", "tqc.batch_sizee"),
+    ("train:\n  total_steps: many\n", ":2:", "train.total_steps"),
+    ("env:\n  agent: point\n  reset_noise: 3.0\n", ":3:", "env.reset_noise"),
+])
+def test_a_bad_experiment_stops_with_exit_2_naming_file_line_and_key(tmp_path, text, where, key):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    result = gcpi("run", str(path), workdir=tmp_path / "w", timeout=120)
+    assert result.returncode == 2, result.stderr
+    line = result.stderr.strip().splitlines()[-1]
+    assert line.startswith(f"gcpi: {path}{where} {key}:"), line
+    assert not (tmp_path / "w" / "mlflow.db").exists()  # nothing ran
+
+
+def test_a_sweep_with_a_missing_reference_stops_with_exit_2(tmp_path):
+    path = tmp_path / "sweep.yaml"
+    path.write_text("name: s\nseeds: [0]\nexperiment: nowhere.yaml\n")
+    result = gcpi("sweep", str(path), workdir=tmp_path / "w", timeout=120)
+    assert result.returncode == 2
+    line = result.stderr.strip().splitlines()[-1]
+    assert line.startswith(f"gcpi: {path}:3: experiment:"), line
+
+
+# -- a sweep on local Ray, with a worker killed mid-run --------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def killed_sweep(tmp_path_factory):
+    """A 2-trial sweep whose trial 0 has its worker SIGKILLed after its first checkpoint."""
+    root = tmp_path_factory.mktemp("sweep")
+    total = 1500
+    path = write(root / "sweep.yaml", {"name": "ksweep", "seeds": [0, 1], "resources": {"cpu": 1},
+                                       "max_failures": 2, "experiment": experiment(total)})
+    workdir = root / "w"
+    proc = subprocess.Popen([*GCPI, "sweep", str(path), "--workdir", str(workdir)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        mlflow = wait_for(lambda: (workdir / "tune" / "ksweep").exists() and client(workdir), 120, "Tune", proc)
+        wait_for(lambda: progress(mlflow, "ksweep", 0) >= CHECKPOINT_EVERY + REPORT_EVERY, 300,
+                 "trial 0 past its first checkpoint", proc)
+        victim = trial_runs(mlflow, "ksweep")[0]
+        killed_at = progress(mlflow, "ksweep", 0)
+        assert killed_at < total, "trial 0 finished before it could be killed: make it longer"
+        os.kill(int(victim.data.tags["gcpi.pid"]), signal.SIGKILL)
+        out, _ = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return {"rc": proc.returncode, "out": out, "workdir": workdir, "total": total, "config": experiment(total)}
+
+
+def test_a_sweep_leaves_a_parent_and_a_child_run_per_trial_with_params_metrics_and_artifacts(killed_sweep):
+    assert killed_sweep["rc"] == 0, killed_sweep["out"][-3000:]
+    mlflow = client(killed_sweep["workdir"])
+    runs = runs_of(mlflow, "ksweep")
+    parents = [r for r in runs if r.data.tags["gcpi.kind"] == "sweep"]
+    children = trial_runs(mlflow, "ksweep")
+    assert len(runs) == 3 and len(parents) == 1 and sorted(children) == [0, 1]
+    parent = parents[0]
+    assert parent.info.status == "FINISHED"
+    assert [a.path for a in mlflow.list_artifacts(parent.info.run_id, "plots")] == ["plots/goal_distances.png"]
+    for index, run in children.items():
+        tags = run.data.tags
+        assert run.info.status == "FINISHED"
+        assert tags["mlflow.parentRunId"] == parent.info.run_id
+        assert tags["gcpi.phase"] == "baseline" and tags["gcpi.seed"] == str(index) and tags["gcpi.sweep"] == "ksweep"
+        assert tags["gcpi.trial_id"] and tags["gcpi.git_commit"] and tags["gcpi.host"]
+        assert run.data.params["env.agent"] == "point" and run.data.params["tqc.hidden"] == "[32, 32]"
+        assert run.data.params["seed"] == str(index)
+        assert run.data.metrics["env_step"] == killed_sweep["total"]
+        assert {"eval/goal_8_0/success", "eval/goal_8_0/final_distance", "eval/escapes"} <= set(run.data.metrics)
+        artifacts = {a.path for a in mlflow.list_artifacts(run.info.run_id)}
+        assert {"config.yaml", "final_agent"} <= artifacts
+    assert "final evaluation: success per goal" in killed_sweep["out"]
+
+
+def test_a_killed_worker_is_retried_from_its_checkpoint_with_no_gap_or_duplicate_step(killed_sweep):
+    mlflow = client(killed_sweep["workdir"])
+    runs = trial_runs(mlflow, "ksweep")
+    assert runs[0].data.tags.get("gcpi.restarts") == "1" and "gcpi.restarts" not in runs[1].data.tags
+    for run in runs.values():
+        assert_complete_history(mlflow, run.info.run_id, killed_sweep["total"])
+
+
+def test_the_same_config_and_seed_give_identical_metrics_in_process_twice_and_on_ray(killed_sweep, tmp_path):
+    """Trial 1 (never interrupted) on Ray equals the same experiment run twice with `gcpi run`."""
+    config = {**killed_sweep["config"], "seed": 1}
+    path = write(tmp_path / "exp.yaml", config)
+    mlflow_ray = client(killed_sweep["workdir"])
+    on_ray = histories(mlflow_ray, trial_runs(mlflow_ray, "ksweep")[1].info.run_id)
+    for attempt in range(2):
+        workdir = tmp_path / f"w{attempt}"
+        result = gcpi("run", str(path), "--threads", "1", "--no-progress", workdir=workdir)
+        assert result.returncode == 0, result.stderr[-3000:]
+        mlflow = client(workdir)
+        (run,) = runs_of(mlflow, "runs")
+        assert run.info.status == "FINISHED"
+        local = histories(mlflow, run.info.run_id)
+        assert local.keys() == on_ray.keys()
+        for name in local:
+            assert local[name] == on_ray[name], name
+
+
+def test_the_ledger_lists_the_sweep_runs_as_json(killed_sweep):
+    result = gcpi("ledger", "--format", "json", workdir=killed_sweep["workdir"], timeout=120)
+    assert result.returncode == 0, result.stderr
+    rows = json.loads(result.stdout)
+    assert len(rows) == 2
+    for row in rows:
+        assert set(row) >= {"run_id", "sweep", "phase", "status", "seed", "wall_s", "metrics"}
+        assert row["sweep"] == "ksweep" and row["phase"] == "baseline" and row["status"] == "FINISHED"
+        assert row["wall_s"] > 0 and "eval/success" in row["metrics"]
+    assert sorted(r["seed"] for r in rows) == [0, 1]
+
+
+# -- the driver killed: gcpi resume finishes the sweep in the same runs ------------------------------
+
+
+def test_after_the_driver_is_killed_resume_finishes_the_sweep_in_the_same_mlflow_runs(tmp_path):
+    total = 1500
+    path = write(tmp_path / "sweep.yaml", {"name": "dsweep", "seeds": [0, 1], "resources": {"cpu": 1},
+                                           "experiment": experiment(total)})
+    workdir = tmp_path / "w"
+    proc = subprocess.Popen([*GCPI, "sweep", str(path), "--workdir", str(workdir)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        mlflow = wait_for(lambda: (workdir / "tune" / "dsweep").exists() and client(workdir), 120, "Tune", proc)
+        wait_for(lambda: min(progress(mlflow, "dsweep", i) for i in (0, 1)) >= CHECKPOINT_EVERY + REPORT_EVERY,
+                 300, "both trials past a checkpoint", proc)
+        before = {i: r.info.run_id for i, r in trial_runs(mlflow, "dsweep").items()}
+        assert max(progress(mlflow, "dsweep", i) for i in (0, 1)) < total
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and the local Ray it started
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    time.sleep(2)
+
+    result = gcpi("resume", "dsweep", workdir=workdir)
+    assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
+    runs = trial_runs(mlflow, "dsweep")
+    assert {i: r.info.run_id for i, r in runs.items()} == before  # no new run
+    assert len(runs_of(mlflow, "dsweep")) == 3
+    for run in runs.values():
+        assert run.info.status == "FINISHED" and run.data.metrics["env_step"] == total
+        assert int(run.data.tags["gcpi.restarts"]) >= 1
+        assert_complete_history(mlflow, run.info.run_id, total)
