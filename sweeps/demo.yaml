@@ -11,10 +11,10 @@ experiment:
   env: {agent: point, maze: umaze, max_episode_steps: 300}
   tqc: {batch_size: 256}
   train:
-    total_steps: 15000
+    total_steps: 12000
     learning_starts: 2000
     report_every: 1000
-    checkpoint_every: 5000
+    checkpoint_every: 4000
     buffer_size: 100000
-  evaluation: {every: 5000, episodes: 10}
+  evaluation: {every: 4000, episodes: 10}
   baseline: {reward: xy, goals: eval_goal, goal: [8.0, 0.0]}

@@ -1,6 +1,8 @@
 """The baseline phase: rewards against numpy, the visited-state reservoir, the goal evaluator's bookkeeping
 reproduced by hand, and the whole phase (reports, evaluations, checkpoints, resume) through MemoryContext."""
 
+import itertools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -47,7 +49,7 @@ def numpy_random_net(config, state_dim, seed):
               for i in range(len(params))]
     widths = [w.shape for w, _ in layers]
     dims = [state_dim, *config.repr_hidden, config.repr_dim]
-    assert widths == list(zip(dims[:-1], dims[1:], strict=True))
+    assert widths == list(itertools.pairwise(dims))
 
     def f(x):
         h = np.asarray(x, np.float64)
@@ -292,7 +294,7 @@ def test_phase_runs_with_every_reward_and_goal_mode(reward, goals):
         env={"max_episode_steps": 40},
         train={"total_steps": 120, "learning_starts": 40, "report_every": 40, "checkpoint_every": 120},
         evaluation={"every": 0},
-        baseline={"reward": reward, "goals": goals, "repr_hidden": [32, 32], "repr_dim": 16, "goal_buffer_size": 64},
+        baseline={"reward": reward, "goals": goals, "repr_hidden": [32, 32], "repr_dim": 16, "goal_buffer_size": 1000},
     )
     ctx = MemoryContext(seed=1)
     metrics = baseline.run(config, ctx)
@@ -322,6 +324,23 @@ def test_phase_runs_with_every_reward_and_goal_mode(reward, goals):
         for start in (40, 80):
             np.testing.assert_array_equal(s[start:start + 40], np.tile(s[start], (40, 1)))
             assert (g[:start] == s[start]).all(axis=1).any()
-        visited = state["visited"]
-        assert visited["seen"] == 120 and visited["states"].shape == (64, 4)
-        assert np.all((visited["states"][:, None] == g[None]).all(axis=2).any(axis=1))
+        # below its capacity the reservoir holds every visited state, in order
+        assert state["visited"]["seen"] == 120
+        np.testing.assert_array_equal(state["visited"]["states"], g)
+
+
+def test_visited_state_goals_stay_fixed_for_the_whole_episode():
+    config = phase_config(
+        env={"max_episode_steps": 40},
+        train={"total_steps": 120, "learning_starts": 120, "report_every": 120, "checkpoint_every": 120},
+        evaluation={"every": 0},
+        baseline={"goals": "states", "goal_buffer_size": 64},  # full after 64 steps: slots get replaced
+    )
+    ctx = MemoryContext(seed=1)
+    baseline.run(config, ctx)
+    data = ctx.checkpoints[0][1]["online"]["buffer"]["data"]
+    assert ctx.checkpoints[0][1]["visited"]["seen"] == 120
+    for start in (0, 40, 80):  # one goal per 40-step episode, the same in s and s' of every transition
+        episode = slice(start, start + 40)
+        np.testing.assert_array_equal(data["obs"][episode, 4:], np.tile(data["obs"][start, 4:], (40, 1)))
+        np.testing.assert_array_equal(data["next_obs"][episode, 4:], data["obs"][episode, 4:])

@@ -75,9 +75,9 @@ class GoalConditioned(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         state, info = self.env.reset(seed=seed, options=options)
         if options and "goal" in options:
-            goal = np.asarray(options["goal"], dtype=np.float32)
+            goal = np.array(options["goal"], dtype=np.float32)
         else:
-            goal = np.asarray(self.goal_sampler(self.np_random), dtype=np.float32)
+            goal = np.array(self.goal_sampler(self.np_random), dtype=np.float32)  # a copy: samplers may share
         if goal.shape != (self.state_dim,):
             raise ValueError(f"a goal must have shape ({self.state_dim},), got {goal.shape}")
         self.goal = goal

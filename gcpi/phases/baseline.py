@@ -98,7 +98,7 @@ class VisitedStates:
             self.seen += 1
 
     def sample(self, rng: np.random.Generator) -> np.ndarray:
-        return self.states[rng.integers(min(self.seen, len(self.states)))]
+        return self.states[rng.integers(min(self.seen, len(self.states)))].copy()
 
     def state_dict(self) -> dict[str, Any]:
         return {"states": self.states[: min(self.seen, len(self.states))].copy(), "seen": self.seen,

@@ -46,7 +46,11 @@ def save(directory: str | os.PathLike, state: Mapping[str, Any]) -> Path:
             return node.item()
         raise TypeError(f"cannot checkpoint a {type(node).__name__}; use arrays, numbers, strings and dicts")
 
-    tree = split(state)
+    try:
+        tree = split(state)
+    except TypeError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     for i, value in enumerate(arrays):
         np.save(tmp / "arrays" / f"{i}.npy", value, allow_pickle=False)
     (tmp / "state.msgpack").write_bytes(flax.serialization.msgpack_serialize(tree))
@@ -59,9 +63,19 @@ def save(directory: str | os.PathLike, state: Mapping[str, Any]) -> Path:
     return final
 
 
+def _complete(directory: str | os.PathLike) -> Path | None:
+    """The checkpoint to read: ``directory``, or its ``.old`` twin if a save died between the two renames."""
+    for path in (Path(directory), Path(directory).with_name(Path(directory).name + ".old")):
+        if (path / "state.msgpack").is_file():
+            return path
+    return None
+
+
 def load(directory: str | os.PathLike) -> dict[str, Any]:
     """Read a checkpoint directory written by :func:`save`."""
-    root = Path(directory)
+    root = _complete(directory)
+    if root is None:
+        raise FileNotFoundError(f"no checkpoint at {directory}")
     tree = flax.serialization.msgpack_restore((root / "state.msgpack").read_bytes())
 
     def join(node: Any) -> Any:
@@ -76,4 +90,4 @@ def load(directory: str | os.PathLike) -> dict[str, Any]:
 
 def exists(directory: str | os.PathLike) -> bool:
     """True if ``directory`` holds a complete checkpoint."""
-    return (Path(directory) / "state.msgpack").is_file()
+    return _complete(directory) is not None

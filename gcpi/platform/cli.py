@@ -142,12 +142,14 @@ def _dispatch(args: argparse.Namespace) -> int:
 def _ui(workdir: Workdir, host: str, port: int) -> int:
     """``mlflow ui`` for the workdir's store, bound to 127.0.0.1 unless told otherwise."""
     command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", workdir.tracking_uri,
-               "--host", host, "--port", str(port)]
+               "--host", host, "--port", str(port), "--workers", "1"]
+    # Browsing needs neither several workers nor MLflow's background job consumers (a process each).
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     if workdir.tracking_uri.startswith("sqlite:"):
         command += ["--default-artifact-root", workdir.artifacts.as_uri()]
     print(f"MLflow UI for {workdir.tracking_uri} on http://{host}:{port}  (Ctrl-C stops it)", flush=True)
     try:
-        return subprocess.call(command, cwd=Path(workdir.root) if workdir.root.exists() else None)
+        return subprocess.call(command, env=env, cwd=Path(workdir.root) if workdir.root.exists() else None)
     except KeyboardInterrupt:
         return 0
 
