@@ -222,14 +222,14 @@ def first_run():
 
 def test_phase_reports_evaluates_checkpoints_and_logs_the_final_agent(first_run):
     ctx, metrics = first_run
-    assert [s for s, _ in ctx.reports] == [100, 150, 200, 300, 300]
+    assert [s for s, _ in ctx.reports] == [0, 100, 150, 200, 300, 300]
     train, evals = split_reports(ctx)
     assert [s for s, _ in train] == [100, 200, 300]
     base = {"steps_per_s", "episodes", "episode_return"}
     assert set(train[0][1]) == base  # no update before learning_starts = 100
     assert set(train[1][1]) == set(train[2][1]) == base | TRAIN_KEYS
     assert [m["episodes"] for _, m in train] == [1.0, 2.0, 3.0]  # 100-step episodes
-    assert [s for s, _ in evals] == [150, 300]
+    assert [s for s, _ in evals] == [0, 150, 300]  # the initial policy, then every 150 steps
     for _, m in evals:
         assert set(m) == EVAL_KEYS and m["eval/escapes"] == 0.0 and m["eval/flips"] == 0.0
         assert m["eval/success"] == pytest.approx(np.mean([m[f"eval/{g}/success"] for g in UMAZE_LABELS]))
@@ -277,7 +277,7 @@ def test_phase_resumes_from_a_checkpoint_through_the_fake(first_run):
 
 
 def test_resumed_phase_evaluates_on_the_same_steps_as_an_uninterrupted_run(first_run):
-    # Uninterrupted: evaluations at 150 and 300. Resumed at 200, the next is due at 300 (the grid of
+    # Uninterrupted: evaluations at 0, 150 and 300. Resumed at 200, the next is due at 300 (the grid of
     # multiples of evaluation.every), not at 200 + 150 = 350.
     first, _ = first_run
     ctx = MemoryContext(seed=0)

@@ -87,7 +87,7 @@ def progress(mlflow: MlflowClient, sweep: str, index: int) -> float:
 def assert_complete_history(mlflow: MlflowClient, run_id: str, total: int) -> None:
     """Training reports at every REPORT_EVERY step, once each: no gap, no duplicate."""
     assert history_steps(mlflow, run_id, "episodes") == list(range(REPORT_EVERY, total + 1, REPORT_EVERY))
-    assert history_steps(mlflow, run_id, "eval/success") == [*range(500, total + 1, 500)]
+    assert history_steps(mlflow, run_id, "eval/success") == [*range(0, total + 1, 500)]
 
 
 # -- config errors ------------------------------------------------------------------------------------
@@ -241,3 +241,48 @@ def test_after_the_driver_is_killed_resume_finishes_the_sweep_in_the_same_mlflow
         assert run.info.status == "FINISHED" and run.data.metrics["env_step"] == total
         assert int(run.data.tags["gcpi.restarts"]) >= 1
         assert_complete_history(mlflow, run.info.run_id, total)
+
+
+# -- the MLflow UI ------------------------------------------------------------------------------------
+
+
+def listening_addresses(port: int) -> set[str]:
+    """Local IPv4 addresses listening on ``port`` (from /proc/net/tcp; state 0A = LISTEN)."""
+    found = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        address, port_hex = local.split(":")
+        if state == "0A" and int(port_hex, 16) == port:
+            found.add(".".join(str(int(address[i:i + 2], 16)) for i in (6, 4, 2, 0)))
+    return found
+
+
+def test_gcpi_ui_serves_the_sweep_on_loopback_only(killed_sweep):
+    import socket
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([*GCPI, "ui", "--port", str(port), "--workdir", str(killed_sweep["workdir"])],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+
+    def page() -> bytes | None:
+        try:
+            with urllib.request.urlopen(base + "/", timeout=5) as response:
+                return response.read() if response.status == 200 else None
+        except OSError:
+            return None
+
+    try:
+        assert b"<title>MLflow</title>" in wait_for(page, 180, "the MLflow UI", proc)
+        request = urllib.request.Request(base + "/ajax-api/2.0/mlflow/experiments/search", method="POST",
+                                         data=b'{"max_results": 100}', headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(request, timeout=20) as response:
+            names = [e["name"] for e in json.load(response)["experiments"]]
+        assert "ksweep" in names
+        assert listening_addresses(port) == {"127.0.0.1"}
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)

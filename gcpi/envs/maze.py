@@ -19,7 +19,10 @@ Built on gymnasium-robotics (AntMaze v5, PointMaze v3). What this module changes
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import importlib
+import io
 from functools import cache
 from typing import Any, Literal
 
@@ -50,6 +53,12 @@ def _gym_offset(layout: Layout) -> np.ndarray:
     return -np.array([gym_x, gym_y], dtype=np.float64)
 
 
+def _robotics(module: str, name: str) -> type:
+    """A gymnasium-robotics class, imported without the notice about Adroit envs it prints on import."""
+    with contextlib.redirect_stderr(io.StringIO()):  # exceptions still propagate
+        return getattr(importlib.import_module(module), name)
+
+
 def is_flipped(obs: np.ndarray) -> np.ndarray:
     """True where an ant's torso is upside down (its up axis points below the horizon)."""
     q = np.asarray(obs)[..., 3:7]
@@ -77,14 +86,12 @@ class MazeEnv(gym.Env):
         self.layout = Layout.get(maze)
         self.render_mode = render_mode
         if agent == "ant":
-            from gymnasium_robotics.envs.maze.ant_maze_v5 import AntMazeEnv
-
+            AntMazeEnv = _robotics("gymnasium_robotics.envs.maze.ant_maze_v5", "AntMazeEnv")
             robotics_kwargs.setdefault("include_cfrc_ext_in_observation", False)
             self._inner = AntMazeEnv(maze_map=self.layout.gym_map(), render_mode=render_mode, **robotics_kwargs)
             self._scale = 1.0
         else:
-            from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
-
+            PointMazeEnv = _robotics("gymnasium_robotics.envs.maze.point_maze", "PointMazeEnv")
             self._inner = PointMazeEnv(maze_map=self.layout.gym_map(), render_mode=render_mode, **robotics_kwargs)
             self._scale = POINT_SCALE
         # gymnasium-robotics draws reset noise as U(-range, range) * its cell size; its cell is 4 / scale.

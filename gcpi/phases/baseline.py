@@ -172,6 +172,8 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
         return evaluator(agent)
 
     try:
+        if resume is None and eval_cfg.every:  # the curves start from the initial (random) policy
+            ctx.report({f"eval/{k}": v for k, v in evaluate(agent, 0).items()}, 0)
         result = run_online(envs, agent, online_cfg, seed=seed, reward_fn=reward_fn, on_transition=on_transition,
                             evaluate=evaluate, on_report=on_report, on_checkpoint=on_checkpoint, resume=resume)
         metrics = dict(result.metrics)
