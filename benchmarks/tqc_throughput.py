@@ -33,7 +33,7 @@ class Gcpi:
     def __init__(self, args: argparse.Namespace) -> None:
         import jax
 
-        import gcpi.envs as envs
+        from gcpi import envs
         from gcpi.algorithms import tqc
         from gcpi.phases import online
 
@@ -63,7 +63,7 @@ class _SB3Like:
     def __init__(self, cls, args: argparse.Namespace) -> None:
         from stable_baselines3.common.env_util import make_vec_env
 
-        import gcpi.envs as envs
+        from gcpi import envs
 
         env = make_vec_env(lambda: envs.make("ant", "umaze"), n_envs=args.envs, seed=args.seed)
         self.model = cls(

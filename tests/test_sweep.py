@@ -41,7 +41,8 @@ def write(path: Path, data: dict) -> Path:
 
 
 def gcpi(*args: str, workdir: Path, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([*GCPI, *args, "--workdir", str(workdir)], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([*GCPI, *args, "--workdir", str(workdir)], capture_output=True, text=True, timeout=timeout,
+                          check=False)
 
 
 def client(workdir: Path) -> MlflowClient:
@@ -286,3 +287,35 @@ def test_gcpi_ui_serves_the_sweep_on_loopback_only(killed_sweep):
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
+
+
+# -- an in-process run killed: gcpi run --resume ----------------------------------------------------
+
+
+def test_a_killed_in_process_run_continues_from_its_checkpoint_with_gcpi_run_resume(tmp_path):
+    total = 1500
+    path = write(tmp_path / "exp.yaml", experiment(total))
+    workdir = tmp_path / "w"
+    proc = subprocess.Popen([*GCPI, "run", str(path), "--no-progress", "--workdir", str(workdir)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        checkpoints = workdir / "runs"
+        wait_for(lambda: any(checkpoints.glob("*/checkpoint/state.msgpack")), 300, "a checkpoint", proc)
+        mlflow = client(workdir)
+        (run,) = runs_of(mlflow, "runs")
+        wait_for(lambda: mlflow.get_run(run.info.run_id).data.metrics.get("env_step", 0) >= 500, 300,
+                 "step 500", proc)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert mlflow.get_run(run.info.run_id).data.metrics["env_step"] < total
+
+    result = gcpi("run", str(path), "--no-progress", "--resume", run.info.run_id, workdir=workdir)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (after,) = runs_of(mlflow, "runs")
+    assert after.info.run_id == run.info.run_id and after.info.status == "FINISHED"
+    assert after.data.metrics["env_step"] == total
+    assert_complete_history(mlflow, run.info.run_id, total)
+    assert not (checkpoints / run.info.run_id).exists()  # a finished run leaves no local checkpoint behind

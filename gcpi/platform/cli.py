@@ -109,7 +109,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         config = cfg.load_run(args.file, args.overrides)
         workdir = _workdir(args)
-        run_id, metrics = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume)
+        run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume)
         print_results(workdir, run_ids=[run_id])
         return 0
     if args.command in ("sweep", "resume"):

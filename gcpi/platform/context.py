@@ -94,8 +94,14 @@ class LocalContext(MlflowContext):
         self._ckpt = workdir.runs / run_id / "checkpoint"
         self._bar = None
         if show_progress:
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                                       TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
             self._bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                                  TextColumn("{task.fields[rate]} steps/s"), TimeElapsedColumn(), TextColumn("eta"),
@@ -166,6 +172,5 @@ def worker_environment(cpus: float) -> dict[str, str]:
            "MKL_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": str(threads)}
     if threads == 1:
         flags = os.environ.get("XLA_FLAGS", "")
-        env["XLA_FLAGS"] = " ".join([flags, "--xla_cpu_multi_thread_eigen=false",
-                                     "intra_op_parallelism_threads=1"]).strip()
+        env["XLA_FLAGS"] = f"{flags} --xla_cpu_multi_thread_eigen=false".strip()
     return env
