@@ -42,7 +42,7 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
     workdir.create()
     enable_compilation_cache(workdir.jax_cache)
     mlflow = tracking.client(workdir.tracking_uri)
-    experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifacts)
+    experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifact_root)
     if resume_run is None:
         run_id = tracking.start_run(mlflow, experiment, config.name, run_tags(config, "run"))
     else:

@@ -87,10 +87,13 @@ def run_sweep(sweep: SweepConfig, workdir: Workdir, address: str | None = None) 
     workdir.create()
     trials = expand_trials(sweep)
     mlflow = tracking.client(workdir.tracking_uri)
-    experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifacts)
-    if _parent_run(mlflow, experiment, sweep.name) is not None:
-        raise SweepError(f"sweep {sweep.name!r} already exists in {workdir.tracking_uri}: "
-                         f"`gcpi resume {sweep.name}` continues it, or choose another name")
+    experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root)
+    earlier = _parent_run(mlflow, experiment, sweep.name)
+    if earlier is not None:
+        if tune.Tuner.can_restore(_tune_path(workdir, sweep.name)):
+            raise SweepError(f"sweep {sweep.name!r} already exists in {workdir.tracking_uri}: "
+                             f"`gcpi resume {sweep.name}` continues it, or choose another name")
+        tracking.terminate(mlflow, earlier, "FAILED")  # it died before Tune started: nothing to resume
     phase = sweep.experiment_config.phase
     parent = tracking.start_run(mlflow, experiment, sweep.name, {
         "gcpi.kind": "sweep", "gcpi.sweep": sweep.name, "gcpi.phase": phase,
@@ -126,7 +129,7 @@ def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> lis
     mlflow = tracking.client(workdir.tracking_uri)
     found = mlflow.get_experiment_by_name(name)
     parent = _parent_run(mlflow, found.experiment_id, name) if found is not None else None
-    path = f"{workdir.storage.rstrip('/')}/{name}"
+    path = _tune_path(workdir, name)
     if parent is None or not tune.Tuner.can_restore(path):
         raise SweepError(f"no sweep {name!r} to resume in {workdir.tracking_uri} with Ray storage {path}")
     tags = mlflow.get_run(parent).data.tags
@@ -136,6 +139,10 @@ def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> lis
     tuner = tune.Tuner.restore(path, trainable=_trainable(resources["cpu"], resources["gpu"]),
                                resume_unfinished=True, resume_errored=True)
     return _finish(tuner.fit(), mlflow, found.experiment_id, parent, name, workdir)
+
+
+def _tune_path(workdir: Workdir, name: str) -> str:
+    return f"{workdir.storage.rstrip('/')}/{name}"
 
 
 def _trial_name(trial: Any) -> str:

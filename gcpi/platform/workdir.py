@@ -39,6 +39,11 @@ class Workdir:
         return self.root / "artifacts"
 
     @property
+    def artifact_root(self) -> Path | None:
+        """Where new MLflow experiments keep artifacts: the workdir's for the embedded store, else the server's."""
+        return self.artifacts if self.tracking_uri.startswith("sqlite:") else None
+
+    @property
     def datasets(self) -> Path:
         return self.root / "datasets"
 
