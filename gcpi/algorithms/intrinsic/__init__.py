@@ -1,0 +1,27 @@
+"""Intrinsic rewards of the exploration phase (thesis 2.4 and 5.1): pure JAX, no I/O.
+
+* ``rnd``: Random Network Distillation. Novelty = squared error of a trained predictor (6x256) against
+  a fixed random target (4x256) on normalised, clipped observations; reward = novelty(s') divided by
+  the running std of the discounted intrinsic return (the RND paper's normalisation).
+* ``noveld``: NovelD without a visitation count, ``max[r_RND(s') - alpha r_RND(s), beta]``
+  (alpha = 0.5, beta = 0).
+* ``e3b``: the elliptical episodic bonus ``phi(s)^T C^{-1} phi(s)``, ``C = sum phi phi^T + lambda I``
+  over the episode so far, kept per env by Sherman-Morrison updates; ``phi`` learned by inverse dynamics.
+* NovelD + E3B: ``combined_reward(noveld, e3b) = noveld * e3b`` (thesis 5.1).
+* ``normalizer``: running mean/std (observations) and the intrinsic-return scale (rewards).
+
+The off-policy rule. The replay learner (TQC) trains on old transitions, so:
+
+* a bonus that depends on the current predictor (RND, NovelD) is **recomputed when the batch is
+  sampled**: the phase calls ``rnd.reward(state, batch["next_obs"])`` (NovelD:
+  ``noveld.reward(state, batch["obs"], batch["next_obs"])``) on every sampled batch; storing it would
+  keep rewarding states the predictor has since learned;
+* an episodic bonus (E3B) is **computed when the step is taken and stored** with the transition: it
+  depends on the episode's earlier states, which a sampled transition does not carry.
+* NovelD + E3B multiplies the fresh NovelD term by the stored E3B bonus at sampling time.
+"""
+
+from gcpi.algorithms.intrinsic import e3b, normalizer, noveld, rnd
+from gcpi.algorithms.intrinsic.noveld import combined_reward
+
+__all__ = ["combined_reward", "e3b", "normalizer", "noveld", "rnd"]

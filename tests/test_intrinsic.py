@@ -1,0 +1,271 @@
+"""Intrinsic rewards (RND, NovelD, E3B) and their statistics against independent numpy references."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gcpi.algorithms.intrinsic import combined_reward, e3b, normalizer, noveld, rnd
+
+EPS_COUNT = normalizer.INITIAL_COUNT
+
+
+def np_stream_moments(x):
+    """Mean and variance of the rows of ``x`` pooled with the (mean 0, var 1, weight 1e-4) pseudo-sample."""
+    x = np.asarray(x, np.float64)
+    n = x.shape[0]
+    m, v = x.mean(axis=0), x.var(axis=0)
+    total = n + EPS_COUNT
+    mean = n * m / total
+    var = (EPS_COUNT * 1.0 + n * v + m**2 * EPS_COUNT * n / total) / total
+    return mean, var
+
+
+def np_mlp(params, x):
+    """ReLU MLP forward pass from a flax ``Dense_i`` params dict, in float64."""
+    layers = sorted(params, key=lambda name: int(name.split("_")[1]))
+    for i, name in enumerate(layers):
+        x = x @ np.asarray(params[name]["kernel"], np.float64) + np.asarray(params[name]["bias"], np.float64)
+        if i < len(layers) - 1:
+            x = np.maximum(x, 0.0)
+    return x
+
+
+# -- normalizer ---------------------------------------------------------------------------------
+
+
+def test_running_mean_std_matches_numpy_on_a_stream():
+    rng = np.random.default_rng(0)
+    loc, scale = np.array([1.0, -2.0, 5.0]), np.array([0.5, 2.0, 3.0])
+    sizes = [1, 7, 32] * 8  # few distinct shapes: each one is a compile
+    batches = [(loc + scale * rng.normal(size=(size, 3))).astype(np.float32) for size in sizes]
+    stats = normalizer.init((3,))
+    for b in batches:
+        stats = normalizer.update(stats, jnp.asarray(b))
+    data = np.concatenate(batches)
+    mean, var = np_stream_moments(data)
+    np.testing.assert_allclose(np.asarray(stats.mean), mean, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(stats.var), var, rtol=1e-5, atol=1e-5)
+    assert float(stats.count) == pytest.approx(len(data) + EPS_COUNT, rel=1e-6)
+    # the pseudo-sample is negligible: plain numpy moments agree to ~1e-4 / n
+    np.testing.assert_allclose(np.asarray(stats.mean), data.mean(axis=0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(stats.var), data.var(axis=0), rtol=1e-4)
+    # one batch of everything gives the same statistics as the stream
+    whole = normalizer.update(normalizer.init((3,)), jnp.asarray(data))
+    np.testing.assert_allclose(np.asarray(whole.mean), np.asarray(stats.mean), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(whole.var), np.asarray(stats.var), rtol=1e-5)
+
+
+def test_normalize_standardises_and_clips_to_five():
+    rng = np.random.default_rng(1)
+    stats = normalizer.update(normalizer.init((2,)), jnp.asarray(rng.normal([3.0, -1.0], [2.0, 0.1], (500, 2))))
+    x = np.array([[3.5, -1.05], [100.0, -1.0], [-100.0, 50.0]], np.float32)
+    out = np.asarray(normalizer.normalize(stats, jnp.asarray(x)))
+    expected = (x - np.asarray(stats.mean)) / np.sqrt(np.asarray(stats.var) + 1e-8)
+    np.testing.assert_allclose(out, np.clip(expected, -5.0, 5.0), rtol=1e-5)
+    assert out.max() == 5.0 and out.min() == -5.0
+    assert np.abs(out[0]).max() < 5.0  # in-range values are not clipped
+    # before any data: identity (mean 0, var 1)
+    np.testing.assert_allclose(np.asarray(normalizer.normalize(normalizer.init((2,)), x[:1])), x[:1], rtol=1e-6)
+
+
+def test_reward_scale_follows_the_discounted_returns():
+    rng = np.random.default_rng(2)
+    gamma, n_envs, steps = 0.9, 4, 30
+    rewards = rng.exponential(size=(steps, n_envs)).astype(np.float32)
+    scale = normalizer.reward_scale_init(n_envs, gamma)
+    ret, all_returns = np.zeros(n_envs), []
+    for r in rewards:
+        scale = normalizer.scale_update(scale, jnp.asarray(r))
+        ret = ret * gamma + r  # never reset: the RND paper's non-episodic intrinsic return
+        all_returns.append(ret.copy())
+    np.testing.assert_allclose(np.asarray(scale.ret), ret, rtol=1e-5)
+    _, var = np_stream_moments(np.concatenate(all_returns)[:, None])
+    np.testing.assert_allclose(float(scale.stats.var), var[0], rtol=1e-5)
+    probe = np.array([0.5, 1.0, 2.0, 4.0], np.float32)
+    np.testing.assert_allclose(
+        np.asarray(normalizer.scaled(scale, jnp.asarray(probe))), probe / np.sqrt(var[0] + 1e-8), rtol=1e-5
+    )
+    # a (T, n_envs) block of steps is the same as T single steps
+    block = normalizer.scale_update(normalizer.reward_scale_init(n_envs, gamma), jnp.asarray(rewards))
+    np.testing.assert_allclose(np.asarray(block.ret), np.asarray(scale.ret), rtol=1e-6)
+    np.testing.assert_allclose(float(block.stats.var), float(scale.stats.var), rtol=1e-5)
+
+
+# -- RND ----------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def rnd_state():
+    rng = np.random.default_rng(3)
+    state = rnd.init(jax.random.PRNGKey(0), obs_dim=8, n_envs=4)
+    for _ in range(5):  # warm-up: obs statistics away from (0, 1), so normalisation matters
+        state = rnd.observe(state, jnp.asarray(rng.normal(2.0, 3.0, (20, 8)), jnp.float32))
+    return state
+
+
+def test_rnd_shapes_and_thesis_sizes(rnd_state):
+    cfg = rnd_state.config
+    assert cfg.target_hidden == (256,) * 4 and cfg.predictor_hidden == (256,) * 6 and cfg.feature_dim == 512
+    assert len(rnd_state.target_params) == 5 and len(rnd_state.predictor_params) == 7
+    assert rnd_state.target_params["Dense_4"]["kernel"].shape == (256, 512)
+    obs = jnp.zeros((6, 8))
+    assert rnd.novelty(rnd_state, obs).shape == (6,)
+    assert rnd.reward(rnd_state, obs).shape == (6,)
+    assert noveld.reward(rnd_state, obs, obs).shape == (6,)
+
+
+def test_rnd_novelty_matches_numpy_forward_pass(rnd_state):
+    rng = np.random.default_rng(4)
+    obs = rng.normal(2.0, 3.0, (7, 8)).astype(np.float32)
+    obs[0, 0] = 1e3  # far beyond the clip
+    mean, var = np.asarray(rnd_state.obs_stats.mean, np.float64), np.asarray(rnd_state.obs_stats.var, np.float64)
+    x = np.clip((obs - mean) / np.sqrt(var + 1e-8), -5.0, 5.0)
+    err = np_mlp(rnd_state.target_params, x) - np_mlp(rnd_state.predictor_params, x)
+    expected = np.sum(err**2, axis=-1)  # eq. 2.9: squared norm over the features
+    np.testing.assert_allclose(np.asarray(rnd.novelty(rnd_state, jnp.asarray(obs))), expected, rtol=1e-4)
+
+
+def test_rnd_reward_is_novelty_over_return_std(rnd_state):
+    rng = np.random.default_rng(5)
+    state, ret = rnd_state, np.zeros(4)
+    returns = []
+    for _ in range(10):
+        next_obs = jnp.asarray(rng.normal(2.0, 3.0, (4, 8)), jnp.float32)
+        raw_expected = np.asarray(rnd.novelty(state, next_obs))
+        state, raw = rnd.observe_reward(state, next_obs)
+        np.testing.assert_allclose(np.asarray(raw), raw_expected, rtol=1e-6)
+        ret = ret * state.config.gamma + raw_expected
+        returns.append(ret.copy())
+    _, var = np_stream_moments(np.concatenate(returns)[:, None])
+    probe = jnp.asarray(rng.normal(2.0, 3.0, (5, 8)), jnp.float32)
+    np.testing.assert_allclose(
+        np.asarray(rnd.reward(state, probe)), np.asarray(rnd.novelty(state, probe)) / np.sqrt(var[0]), rtol=1e-4
+    )
+
+
+def test_rnd_predictor_learns_visited_states_and_target_stays_fixed():
+    rng = np.random.default_rng(0)
+    visited = rng.normal(size=(64, 8)).astype(np.float32)
+    held_out = rng.normal(size=(256, 8)).astype(np.float32)  # same region, never trained on
+    elsewhere = rng.normal(size=(256, 8)).astype(np.float32)
+    elsewhere[:, :2] += 4.0  # another part of the "maze": four std away in two coordinates
+    state = rnd.init(jax.random.PRNGKey(0), obs_dim=8, n_envs=1)
+    state = rnd.observe(state, jnp.asarray(visited))
+    target_before = jax.tree.map(np.array, state.target_params)
+    predictor_before = jax.tree.map(np.array, state.predictor_params)
+    before = float(jnp.mean(rnd.novelty(state, visited)))
+    losses = []
+    for _ in range(400):
+        state, metrics = rnd.update(state, jnp.asarray(visited))
+        losses.append(float(metrics["rnd_loss"]))
+    trained, held, far = (float(jnp.mean(rnd.novelty(state, x))) for x in (visited, held_out, elsewhere))
+    # measured from this seed: trained/far ~ 0.085, trained/held ~ 0.31, trained/before ~ 0.05
+    assert trained < 0.3 * far
+    assert trained < 0.6 * held
+    assert trained < 0.2 * before
+    assert losses[-1] < 0.2 * losses[0]
+    assert int(state.step) == 400
+    jax.tree.map(np.testing.assert_array_equal, target_before, jax.tree.map(np.array, state.target_params))
+    changed = jax.tree.map(lambda a, b: not np.array_equal(a, b), predictor_before, state.predictor_params)
+    assert all(jax.tree.leaves(changed))
+
+
+# -- NovelD -------------------------------------------------------------------------------------
+
+
+def test_noveld_formula_on_fixed_numbers():
+    nxt = jnp.array([3.0, 1.0, 2.0, 0.5])
+    now = jnp.array([2.0, 4.0, 1.0, 0.0])
+    np.testing.assert_allclose(np.asarray(noveld.noveld_reward(nxt, now)), [2.0, 0.0, 1.5, 0.5])
+    np.testing.assert_allclose(np.asarray(noveld.noveld_reward(nxt, now, 0.5, 0.25)), [2.0, 0.25, 1.5, 0.5])
+    np.testing.assert_allclose(np.asarray(noveld.noveld_reward(nxt, now, 1.0, 0.0)), [1.0, 0.0, 1.0, 0.5])
+    cfg = noveld.NovelDConfig()
+    assert (cfg.alpha, cfg.beta) == (0.5, 0.0)
+
+
+def test_noveld_plus_e3b_is_the_product():
+    nd = noveld.noveld_reward(jnp.array([3.0, 1.0, 2.0, 0.5]), jnp.array([2.0, 4.0, 1.0, 0.0]))
+    np.testing.assert_allclose(
+        np.asarray(combined_reward(nd, jnp.array([0.5, 2.0, 0.1, 4.0]))), [1.0, 0.0, 0.15, 2.0], rtol=1e-6
+    )
+
+
+def test_noveld_reward_uses_the_normalised_rnd_reward(rnd_state):
+    rng = np.random.default_rng(6)
+    obs, next_obs = (jnp.asarray(rng.normal(2.0, 3.0, (5, 8)), jnp.float32) for _ in range(2))
+    r_next, r_now = np.asarray(rnd.reward(rnd_state, next_obs)), np.asarray(rnd.reward(rnd_state, obs))
+    np.testing.assert_allclose(
+        np.asarray(noveld.reward(rnd_state, obs, next_obs, 0.5, 0.0)), np.maximum(r_next - 0.5 * r_now, 0.0),
+        rtol=1e-5,
+    )
+
+
+# -- E3B ----------------------------------------------------------------------------------------
+
+
+def np_e3b_bonus(history, phi, ridge):
+    """phi^T (sum_{i<t} phi_i phi_i^T + lambda I)^{-1} phi with an explicit inverse, float64."""
+    c = ridge * np.eye(len(phi)) + sum((np.outer(h, h) for h in history), np.zeros((len(phi), len(phi))))
+    return phi @ np.linalg.inv(c) @ phi
+
+
+def test_e3b_sherman_morrison_matches_explicit_inverse_over_an_episode_and_reset():
+    rng = np.random.default_rng(7)
+    n_envs, d, steps, ridge = 3, 16, 50, 0.1
+    phis = rng.normal(size=(steps, n_envs, d)).astype(np.float32)
+    cinv = e3b.episode_init(n_envs, d, ridge)
+    np.testing.assert_allclose(np.asarray(cinv), np.broadcast_to(np.eye(d) / ridge, (n_envs, d, d)), rtol=1e-6)
+    history = [[] for _ in range(n_envs)]
+    for t in range(steps):
+        bonus, cinv = e3b.bonus_and_update(cinv, jnp.asarray(phis[t]))
+        phi64 = phis[t].astype(np.float64)
+        expected = [np_e3b_bonus(history[n], phi64[n], ridge) for n in range(n_envs)]
+        np.testing.assert_allclose(np.asarray(bonus), expected, rtol=1e-4)
+        for n in range(n_envs):
+            history[n].append(phi64[n])
+    # episode ends in env 1 only: its matrix is fresh, the others keep their episode
+    before = np.asarray(cinv)
+    cinv = e3b.reset(cinv, jnp.array([False, True, False]), ridge)
+    np.testing.assert_allclose(np.asarray(cinv[1]), np.eye(d) / ridge, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(cinv)[[0, 2]], before[[0, 2]])
+    phi = rng.normal(size=(n_envs, d)).astype(np.float32)
+    bonus, cinv = e3b.bonus_and_update(cinv, jnp.asarray(phi))
+    phi64 = phi.astype(np.float64)
+    assert float(bonus[1]) == pytest.approx(phi64[1] @ phi64[1] / ridge, rel=1e-5)
+    for n in (0, 2):
+        assert float(bonus[n]) == pytest.approx(np_e3b_bonus(history[n], phi64[n], ridge), rel=1e-4)
+
+
+def test_e3b_encoder_sizes_and_episodic_bonus():
+    state = e3b.init(jax.random.PRNGKey(1), obs_dim=5, act_dim=2)
+    cfg = state.config
+    assert cfg.hidden == (256, 256) and cfg.ridge == 0.1
+    obs = jnp.asarray(np.random.default_rng(8).normal(size=(3, 5)), jnp.float32)
+    phi = e3b.embed(state, obs)
+    assert phi.shape == (3, cfg.feature_dim)
+    cinv = e3b.episode_init(3, cfg.feature_dim, cfg.ridge)
+    bonus, new_cinv = e3b.episodic_bonus(state, cinv, obs)
+    ref_bonus, ref_cinv = e3b.bonus_and_update(cinv, phi)
+    np.testing.assert_allclose(np.asarray(bonus), np.asarray(ref_bonus), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(new_cinv), np.asarray(ref_cinv), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(bonus), np.sum(np.asarray(phi) ** 2, axis=-1) / cfg.ridge, rtol=1e-5)
+
+
+def test_e3b_inverse_dynamics_loss_decreases_on_a_linear_task():
+    rng = np.random.default_rng(9)
+    obs_dim, act_dim, n = 6, 2, 256
+    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    next_obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    weights = rng.normal(size=(2 * obs_dim, act_dim)) / np.sqrt(2 * obs_dim)
+    action = (np.concatenate([obs, next_obs], axis=1) @ weights).astype(np.float32)  # linear in (s, s')
+    state = e3b.init(jax.random.PRNGKey(2), obs_dim, act_dim)
+    encoder_before = jax.tree.map(np.array, state.encoder_params)
+    losses = []
+    for _ in range(200):
+        state, metrics = e3b.update(state, jnp.asarray(obs), jnp.asarray(action), jnp.asarray(next_obs))
+        losses.append(float(metrics["inverse_loss"]))
+    assert losses[-1] < 0.1 * losses[0]
+    assert int(state.step) == 200
+    changed = jax.tree.map(lambda a, b: not np.array_equal(a, b), encoder_before, state.encoder_params)
+    assert all(jax.tree.leaves(changed))  # the encoder is trained by the inverse-dynamics loss
