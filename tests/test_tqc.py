@@ -121,6 +121,44 @@ def test_update_changes_everything_and_train_matches_repeated_updates():
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
 
 
+def _relabel_with_next_obs_sum(aux, batch):
+    """An auxiliary learner: reward := sum of next_obs (a function of the batch), count the batches seen."""
+    count, total = aux
+    batch = {**batch, "reward": jnp.sum(batch["next_obs"], axis=1)}
+    return (count + 1, total + jnp.sum(batch["reward"])), batch, {"aux_reward": jnp.mean(batch["reward"])}
+
+
+def test_an_auxiliary_learner_rewrites_every_sampled_batch_and_rides_the_scan():
+    cfg = tqc.TQCConfig(hidden=(32, 32), batch_size=16)
+    state = tqc.init(jax.random.PRNGKey(3), 4, 2, cfg)
+    rng = np.random.default_rng(3)
+    data = {"obs": rng.normal(size=(40, 4)), "action": rng.uniform(-1, 1, (40, 2)), "reward": rng.normal(size=40),
+            "next_obs": rng.normal(size=(40, 4)), "done": np.zeros(40)}
+    stored = replay.add(replay.init(64, 4, 2), data)
+    relabelled = replay.add(replay.init(64, 4, 2), {**data, "reward": data["next_obs"].sum(axis=1)})
+    aux0 = (jnp.zeros((), jnp.int32), jnp.zeros(()))
+    with_aux, (count, total), metrics = tqc.train_aux(state, aux0, stored, 3, True, _relabel_with_next_obs_sum)
+    plain, _ = tqc.train(state, relabelled, n_updates=3)
+    # the same keys sample the same rows: training on rewritten batches = training on rewritten data
+    for a, b in zip(jax.tree.leaves(with_aux), jax.tree.leaves(plain), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    assert int(count) == 3 and "aux_reward" in metrics and "critic_loss" in metrics
+    # the aux total is the sum of the rewards of the three sampled batches, recomputed by hand
+    key, expected = state.key, 0.0
+    for _ in range(3):
+        key, k_batch = jax.random.split(key)
+        rows = np.asarray(replay.sample(stored, k_batch, 16)["next_obs"])
+        expected += rows.sum()
+        key = jax.random.split(key, 3)[0]  # the update's own split of the state key
+    np.testing.assert_allclose(float(total), expected, rtol=1e-5)
+    # train_aux_and_act acts with the updated policy
+    obs = jnp.asarray(rng.normal(size=(2, 4)), jnp.float32)
+    s2, _, action, _ = tqc.train_aux_and_act(state, aux0, stored, obs, jax.random.PRNGKey(9), 3, True, True,
+                                              _relabel_with_next_obs_sum)
+    np.testing.assert_allclose(np.asarray(action), np.asarray(tqc.act(plain, obs, jax.random.PRNGKey(9), True)),
+                               rtol=1e-5, atol=1e-6)
+
+
 def test_metrics_on_demand_do_not_change_the_update():
     cfg = tqc.TQCConfig(hidden=(16,), batch_size=8)
     state = tqc.init(jax.random.PRNGKey(2), 3, 1, cfg)

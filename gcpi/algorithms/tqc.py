@@ -21,8 +21,9 @@ The state is one pytree (``TQCState``); the config rides along as static data, s
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -368,23 +369,54 @@ update = jax.jit(_update)
 """One TQC update on a batch: ``update(state, batch, with_metrics=True) -> (state, metrics)``."""
 
 
-def _sampled_update(state: TQCState, buffer: replay.ReplayBuffer, with_metrics) -> tuple[TQCState, dict]:
+AuxStep = Callable[[Any, dict[str, jax.Array]], tuple[Any, dict[str, jax.Array], dict[str, jax.Array]]]
+"""``aux_step(aux, batch) -> (aux, batch, metrics)``: a learner riding on the agent's batches.
+
+It sees every sampled batch before the TQC update, may rewrite it (an intrinsic reward recomputed
+with the current predictor: the off-policy rule for RND/NovelD) and may train on it (the RND
+predictor on the agent's batches). ``aux`` is any pytree; the function must be jittable and hashable
+(a module-level function or a ``functools.partial`` of one)."""
+
+
+def _sampled_update(
+    state: TQCState, buffer: replay.ReplayBuffer, with_metrics, aux: Any = None, aux_step: AuxStep | None = None
+) -> tuple[tuple[TQCState, Any], dict]:
     key, k_batch = jax.random.split(state.key)
-    return _update(state.replace(key=key), replay.sample(buffer, k_batch, state.config.batch_size), with_metrics)
+    batch = replay.sample(buffer, k_batch, state.config.batch_size)
+    aux_metrics: dict[str, jax.Array] = {}
+    if aux_step is not None:
+        aux, batch, aux_metrics = aux_step(aux, batch)
+    state, metrics = _update(state.replace(key=key), batch, with_metrics)
+    return (state, aux), {**metrics, **aux_metrics}
+
+
+def _train_aux(
+    state: TQCState, aux: Any, buffer: replay.ReplayBuffer, n_updates: int, with_metrics=True,
+    aux_step: AuxStep | None = None,
+) -> tuple[TQCState, Any, dict]:
+    if n_updates == 1:
+        (state, aux), metrics = _sampled_update(state, buffer, with_metrics, aux, aux_step)
+        return state, aux, metrics
+    (state, aux), metrics = jax.lax.scan(
+        lambda carry, _: _sampled_update(carry[0], buffer, with_metrics, carry[1], aux_step),
+        (state, aux), None, length=n_updates,
+    )
+    return state, aux, jax.tree.map(jnp.mean, metrics)
 
 
 def _train(state: TQCState, buffer: replay.ReplayBuffer, n_updates: int, with_metrics=True) -> tuple[TQCState, dict]:
-    if n_updates == 1:
-        return _sampled_update(state, buffer, with_metrics)
-    state, metrics = jax.lax.scan(
-        lambda s, _: _sampled_update(s, buffer, with_metrics), state, None, length=n_updates
-    )
-    return state, jax.tree.map(jnp.mean, metrics)
+    state, _, metrics = _train_aux(state, None, buffer, n_updates, with_metrics)
+    return state, metrics
 
 
 train = jax.jit(_train, static_argnames="n_updates")
 """``n_updates`` updates on batches sampled from the device buffer, fused in one ``lax.scan``;
 metrics are averaged over them (``critic_loss`` is 0 unless ``with_metrics``)."""
+
+
+train_aux = jax.jit(_train_aux, static_argnames=("n_updates", "aux_step"))
+"""``train`` with an auxiliary learner: ``train_aux(state, aux, buffer, n_updates, with_metrics, aux_step)
+-> (state, aux, metrics)``; see :data:`AuxStep`."""
 
 
 # -- acting ---------------------------------------------------------------------------------------
@@ -414,8 +446,19 @@ def train_and_act(
     the whole buffer on every call (its scatter and the sampling gather cannot share the memory),
     ~60 ms at 1M transitions.
     """
+    state, _, action, metrics = _train_aux_and_act(state, None, buffer, obs, key, n_updates, with_metrics,
+                                                   deterministic, None)
+    return state, action, metrics
+
+
+def _train_aux_and_act(state, aux, buffer, obs, key, n_updates, with_metrics, deterministic, aux_step):
+    metrics: dict = {}
     if n_updates:
-        state, metrics = _train(state, buffer, n_updates, with_metrics)
-    else:
-        metrics = {}
-    return state, _act(state, obs, key, deterministic), metrics
+        state, aux, metrics = _train_aux(state, aux, buffer, n_updates, with_metrics, aux_step)
+    return state, aux, _act(state, obs, key, deterministic), metrics
+
+
+train_aux_and_act = jax.jit(_train_aux_and_act, static_argnames=("n_updates", "deterministic", "aux_step"))
+"""``train_and_act`` with an auxiliary learner (:data:`AuxStep`):
+``train_aux_and_act(state, aux, buffer, obs, key, n_updates, with_metrics, deterministic, aux_step)
+-> (state, aux, action, metrics)``."""
