@@ -15,7 +15,6 @@ import json
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Literal
 
-import flax.linen as nn
 import flax.serialization
 import jax
 import jax.numpy as jnp
@@ -58,17 +57,9 @@ class BaselineConfig:
 # -- rewards and goals ----------------------------------------------------------------------------
 
 
-class RandomRepresentation(nn.Module):
-    """The thesis' random representation: a randomly initialised, never trained 3x256 ReLU net."""
-
-    hidden: tuple[int, ...]
-    out: int
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-        return nn.Dense(self.out)(x)
+RandomRepresentation = tqc.MLP
+"""The thesis' random representation: ReLU layers ``repr_hidden`` then a linear ``repr_dim`` head (3x256 by
+default), randomly initialised and never trained."""
 
 
 def make_reward(kind: str, state_dim: int, config: BaselineConfig, seed: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
