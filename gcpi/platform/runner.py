@@ -33,6 +33,11 @@ def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
             "gcpi.pid": str(os.getpid()), **{f"gcpi.{k}": str(v) for k, v in extra.items()}}
 
 
+def trial_identity(sweep: str, index: int, parent_run_id: str) -> dict[str, str]:
+    """The tags that find a trial's own MLflow run again (after a retry or a restore): sweep, index, parent."""
+    return {"gcpi.sweep": sweep, "gcpi.trial_index": str(index), "mlflow.parentRunId": parent_run_id}
+
+
 def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
               resume_run: str | None = None) -> tuple[str, dict[str, float]]:
     """Run ``config`` in this process, logged to experiment ``runs``; returns (run_id, final metrics).
@@ -61,7 +66,7 @@ def run_trial(params: Mapping[str, Any]) -> None:
     enable_compilation_cache(workdir.jax_cache)
     config = from_dict(spec["config"], file=f"trial {spec['index']} of sweep {spec['sweep']}")
     mlflow = tracking.client(workdir.tracking_uri)
-    identity = {"gcpi.sweep": spec["sweep"], "gcpi.trial_index": str(spec["index"])}
+    identity = trial_identity(spec["sweep"], spec["index"], spec["parent_run_id"])
     run_id = tracking.find_run(mlflow, spec["experiment_id"], identity)
     tags = run_tags(config, "trial", sweep=spec["sweep"], trial_index=spec["index"], variant=spec["variant"],
                     trial_id=tune.get_context().get_trial_id())

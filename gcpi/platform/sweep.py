@@ -21,7 +21,7 @@ from typing import Any
 from gcpi.platform import ledger, tracking
 from gcpi.platform.config import SweepConfig, expand_trials, variant_label
 from gcpi.platform.context import worker_environment
-from gcpi.platform.runner import run_trial
+from gcpi.platform.runner import run_trial, trial_identity
 from gcpi.platform.workdir import Workdir
 
 PROGRESS_COLUMNS = {"env_step": "steps", "steps_per_s": "steps/s", "eval/success": "success",
@@ -155,7 +155,7 @@ def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, 
     failed = 0
     for result in results:
         spec = result.config["trial"]
-        run_id = tracking.find_run(mlflow, experiment, {"gcpi.sweep": name, "gcpi.trial_index": str(spec["index"])})
+        run_id = tracking.find_run(mlflow, experiment, trial_identity(name, spec["index"], parent))
         if result.error is not None:
             failed += 1
         if run_id is not None:  # a trial stopped by the sweep's stop criteria ended without closing its run
