@@ -107,9 +107,15 @@ def _dispatch(args: argparse.Namespace) -> int:
         from gcpi.platform.report import print_results
         from gcpi.platform.runner import run_local
 
+        from mlflow.exceptions import MlflowException
+
         config = cfg.load_run(args.file, args.overrides)
         workdir = _workdir(args)
-        run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume)
+        try:
+            run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume)
+        except MlflowException as err:  # e.g. --resume with a run id the ledger does not know
+            print(f"gcpi: {err.message}", file=sys.stderr)
+            return 1
         print_results(workdir, run_ids=[run_id])
         return 0
     if args.command in ("sweep", "resume"):
