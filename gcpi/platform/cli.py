@@ -104,10 +104,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         print(cfg.defaults_yaml(), end="")
         return 0
     if args.command == "run":
+        from mlflow.exceptions import MlflowException
+
         from gcpi.platform.report import print_results
         from gcpi.platform.runner import run_local
-
-        from mlflow.exceptions import MlflowException
 
         config = cfg.load_run(args.file, args.overrides)
         workdir = _workdir(args)

@@ -52,7 +52,7 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
         run_id = tracking.start_run(mlflow, experiment, config.name, run_tags(config, "run"))
     else:
         run_id = resume_run
-        tracking.reopen(mlflow, run_id)
+        _continue(mlflow, run_id, run_tags(config, "run"))
     ctx = LocalContext(workdir, run_id, config.seed, show_progress=show_progress)
     return run_id, _run_phase(config, ctx)
 
@@ -73,11 +73,16 @@ def run_trial(params: Mapping[str, Any]) -> None:
     if run_id is None:
         run_id = tracking.start_run(mlflow, spec["experiment_id"], config.name, tags, parent_id=spec["parent_run_id"])
     else:  # a retry after a crash, or a restored sweep: continue the trial's own run
-        restarts = int(mlflow.get_run(run_id).data.tags.get("gcpi.restarts", "0")) + 1
-        tracking.reopen(mlflow, run_id)
-        tracking.set_tags(mlflow, run_id, {**tags, "gcpi.restarts": str(restarts)})
+        _continue(mlflow, run_id, tags)
     ctx = TuneContext(workdir, run_id, config.seed, config.train.total_steps)
     _run_phase(config, ctx)
+
+
+def _continue(mlflow: Any, run_id: str, tags: Mapping[str, str]) -> None:
+    """Reopen a run that crashed: RUNNING again, this process' tags, one more restart counted."""
+    restarts = int(mlflow.get_run(run_id).data.tags.get("gcpi.restarts", "0")) + 1
+    tracking.reopen(mlflow, run_id)
+    tracking.set_tags(mlflow, run_id, {**tags, "gcpi.restarts": str(restarts)})
 
 
 def _run_phase(config: RunConfig, ctx: LocalContext | TuneContext) -> dict[str, float]:
