@@ -153,7 +153,7 @@ def test_an_auxiliary_learner_rewrites_every_sampled_batch_and_rides_the_scan():
     np.testing.assert_allclose(float(total), expected, rtol=1e-5)
     # train_aux_and_act acts with the updated policy
     obs = jnp.asarray(rng.normal(size=(2, 4)), jnp.float32)
-    s2, _, action, _ = tqc.train_aux_and_act(state, aux0, stored, obs, jax.random.PRNGKey(9), 3, True, True,
+    _, _, action, _ = tqc.train_aux_and_act(state, aux0, stored, obs, jax.random.PRNGKey(9), 3, True, True,
                                               _relabel_with_next_obs_sum)
     np.testing.assert_allclose(np.asarray(action), np.asarray(tqc.act(plain, obs, jax.random.PRNGKey(9), True)),
                                rtol=1e-5, atol=1e-6)
