@@ -11,12 +11,12 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gcpi._fields import option
 from gcpi.algorithms import tqc
 from gcpi.envs import EnvConfig, is_flipped
+from gcpi.phases.online import scale_action
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,13 +53,10 @@ class GoalEvaluator:
         states = np.stack([env.reset(seed=self.seed * 100_003 + i)[0] for i, env in enumerate(self._envs)])
         start = np.linalg.norm(states[:, :2] - goals[:, :2], axis=1)
         min_dist, escaped, flipped = start.copy(), np.zeros(len(states), bool), np.zeros(len(states), bool)
-        goals_dev, key = jnp.asarray(goals), jax.random.PRNGKey(0)
-        space = self._envs[0].action_space
-        low, high = space.low, space.high
+        key, space = jax.random.PRNGKey(0), self._envs[0].action_space
         for _ in range(self.steps):
-            obs = jnp.concatenate([jnp.asarray(states), goals_dev], axis=1)
-            action = np.asarray(tqc.act(agent, obs, key, deterministic=True))
-            action = low + (action + 1.0) * 0.5 * (high - low)
+            obs = np.concatenate([states, goals], axis=1)
+            action = scale_action(np.asarray(tqc.act(agent, obs, key, deterministic=True)), space)
             for i, env in enumerate(self._envs):
                 states[i], _, _, _, info = env.step(action[i])
                 escaped[i] |= info["escaped"]

@@ -137,7 +137,7 @@ def restore_snapshot(state: Mapping[str, Any], agent: tqc.TQCState) -> Snapshot:
     )
 
 
-def _scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
+def scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
     """Map policy actions in [-1, 1] onto the env's box."""
     low, high = space.low, space.high
     return (low + (action + 1.0) * 0.5 * (high - low)).astype(space.dtype)
@@ -231,7 +231,7 @@ def run_online(
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
 
         # 2. Step the envs on the host.
-        next_obs, env_reward, terminated, truncated, infos = envs.step(_scale_action(action, space))
+        next_obs, env_reward, terminated, truncated, infos = envs.step(scale_action(action, space))
         done = np.logical_or(terminated, truncated)
         batch: Batch = {
             "obs": np.asarray(obs, np.float32),
@@ -308,7 +308,7 @@ def evaluate_returns(
         total, done = 0.0, False
         while not done:
             action = np.asarray(tqc.act(agent, jnp.asarray(obs)[None], jax.random.PRNGKey(0), deterministic=True))[0]
-            obs, reward, terminated, truncated, _ = env.step(_scale_action(action, space))
+            obs, reward, terminated, truncated, _ = env.step(scale_action(action, space))
             total += float(reward)
             done = terminated or truncated
         returns.append(total)
