@@ -103,15 +103,20 @@ class Recovery:
     dropped_shard: str | None = None
     lost_transitions: int = 0
     adopted_shards: list[str] = field(default_factory=list)
+    rolled_back_shards: list[str] = field(default_factory=list)
+    rolled_back_transitions: int = 0
 
     def __str__(self) -> str:
-        if self.dropped_shard is None and not self.adopted_shards:
+        if self.dropped_shard is None and not self.adopted_shards and not self.rolled_back_shards:
             return "clean"
         parts = []
         if self.dropped_shard:
             parts.append(f"dropped torn shard {self.dropped_shard} ({self.lost_transitions} transitions lost)")
         if self.adopted_shards:
             parts.append(f"adopted sealed shards missing from the manifest: {', '.join(self.adopted_shards)}")
+        if self.rolled_back_shards:
+            parts.append(f"rolled back {len(self.rolled_back_shards)} shard(s) written after the checkpoint "
+                         f"({self.rolled_back_transitions} transitions, to be collected again)")
         return "; ".join(parts)
 
 
@@ -164,11 +169,16 @@ class _ShardFiles:
         return meta
 
 
+def _stack(rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+
+
 class DatasetWriter:
     """Appends transitions of one or more envs to a dataset, sealing a shard every ``shard_size`` rows.
 
     ``add`` takes one row per env (the vector env's step); each env's running episode is kept in
-    memory and written when it terminates or is truncated. ``close`` writes unfinished episodes too.
+    memory and written when it terminates or is truncated. ``close`` writes unfinished episodes too,
+    marked truncated at their last step.
     """
 
     def __init__(
@@ -214,8 +224,13 @@ class DatasetWriter:
         self._running: dict[int, list[dict[str, np.ndarray]]] = {}
 
     @classmethod
-    def open(cls, root: str | os.PathLike) -> DatasetWriter:
-        """Reopen a dataset for appending: keeps every sealed shard, drops a torn one (see ``.recovery``)."""
+    def open(cls, root: str | os.PathLike, keep_shards: int | None = None) -> DatasetWriter:
+        """Reopen a dataset for appending: keeps every sealed shard, drops a torn one (see ``.recovery``).
+
+        ``keep_shards`` rolls the dataset back to its first ``keep_shards`` sealed shards (the position a
+        checkpoint recorded, see :meth:`position`): the shards sealed after it are deleted, since the
+        resumed run takes those steps again (no duplicates).
+        """
         self = cls.__new__(cls)
         self.root = Path(root)
         manifest_path = self.root / MANIFEST
@@ -236,11 +251,37 @@ class DatasetWriter:
                 continue
             self._register(shard.name, json.loads(meta_path.read_text()))
             self.recovery.adopted_shards.append(shard.name)
+        if keep_shards is not None:
+            self._roll_back(keep_shards)
         self._init_state()
         self._write_manifest()
         if self.recovery.dropped_shard or self.recovery.adopted_shards:
             log.warning("reopened dataset %s after a crash: %s", self.root, self.recovery)
         return self
+
+    def _roll_back(self, keep_shards: int) -> None:
+        shards = self.manifest["shards"]
+        if keep_shards > len(shards):
+            raise ValueError(f"{self.root} has {len(shards)} sealed shards, fewer than the {keep_shards} to keep: "
+                             "the dataset is older than the checkpoint that refers to it")
+        for shard in shards[keep_shards:]:
+            self.manifest["n_transitions"] -= shard["count"]
+            self.manifest["n_episodes"] -= shard["n_episodes"]
+            self.recovery.rolled_back_shards.append(shard["name"])
+            self.recovery.rolled_back_transitions += shard["count"]
+        self.manifest["shards"] = shards[:keep_shards]
+        self._write_manifest()  # first forget the shards, then delete them: a crash in between is harmless
+        for name in self.recovery.rolled_back_shards:
+            shutil.rmtree(self.root / name)
+
+    def position(self) -> dict[str, int]:
+        """Where the sealed data ends: what a checkpoint records to reopen with ``open(keep_shards=...)``."""
+        return {"shards": len(self.manifest["shards"]), "transitions": self.manifest["n_transitions"],
+                "episodes": self.manifest["n_episodes"]}
+
+    def running_episodes(self) -> dict[int, dict[str, np.ndarray]]:
+        """Each env's unfinished episode so far (env index -> field -> stacked rows), e.g. for a checkpoint."""
+        return {i: _stack(rows) for i, rows in self._running.items() if rows}
 
     # -- appending ----------------------------------------------------------------------------------
     def add(self, transitions: Mapping[str, np.ndarray]) -> None:
@@ -283,7 +324,7 @@ class DatasetWriter:
     def _commit_running(self, env_index: int) -> None:
         rows = self._running.pop(env_index, [])
         if rows:
-            self.add_episode({k: np.stack([r[k] for r in rows]) for k in rows[0]})
+            self.add_episode(_stack(rows))
 
     def _seal(self) -> None:
         shard, self._current = self._current, None
@@ -310,8 +351,10 @@ class DatasetWriter:
         self._seal()
 
     def close(self) -> None:
-        """Write every unfinished episode as it is and seal the last shard."""
+        """Write every unfinished episode, its last step marked truncated (the data stops there), and seal."""
         for i in sorted(self._running):
+            if self._running[i]:
+                self._running[i][-1]["truncated"] = np.asarray(True)
             self._commit_running(i)
         self._seal()
 

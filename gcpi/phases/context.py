@@ -22,6 +22,7 @@ class RunContext(Protocol):
 
     seed: int
     workdir: Path
+    run_id: str  # stable across restarts of the same run (names its dataset, for one)
 
     def report(self, metrics: Mapping[str, float], step: int) -> None:
         """Record metrics at env step ``step`` (the MLflow step)."""
@@ -48,8 +49,8 @@ class RunContext(Protocol):
 class MemoryContext:
     """A RunContext that keeps everything in memory: reports, checkpoints (deep copies) and artifacts."""
 
-    def __init__(self, seed: int = 0, workdir: str | Path | None = None) -> None:
-        self.seed = seed
+    def __init__(self, seed: int = 0, workdir: str | Path | None = None, run_id: str = "memory") -> None:
+        self.seed, self.run_id = seed, run_id
         self.workdir = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="gcpi-"))
         self.reports: list[tuple[int, dict[str, float]]] = []
         self.checkpoints: list[tuple[int, dict[str, Any]]] = []

@@ -11,7 +11,12 @@ lag, was measured and rejected: on two cores the env thread slows the XLA thread
 
 Hooks let a phase shape the loop without copying it:
 
-* ``reward_fn(batch) -> (N,)`` replaces the env reward (goal distance, intrinsic bonus, ...);
+* ``reward_fn(batch) -> (N,)`` replaces the env reward (goal distance, ...);
+* ``aux`` / ``aux_step`` / ``observe``: a learner riding beside the agent (the explorer's intrinsic
+  motivation). ``aux`` is its state (a pytree, carried in the snapshot), ``aux_step`` runs on every
+  sampled batch inside the update's jit (:data:`tqc.AuxStep`: it may rewrite the batch's reward and
+  train on it), ``observe(aux, batch) -> (aux, reward)`` runs once per env step and gives the reward
+  that is stored with the transition (it replaces ``reward_fn``);
 * ``on_transition(batch)`` sees every transition as host arrays (the explorer records through it);
 * ``evaluate(agent, step) -> metrics`` runs every ``eval_every`` env steps;
 * ``on_report(metrics, step)`` and ``on_checkpoint(snapshot)`` reach the platform (an evaluation is
@@ -71,6 +76,7 @@ class Snapshot:
     key: jax.Array
     rng_state: dict[str, Any]
     owed_updates: float = 0.0
+    aux: Any = None
 
 
 @dataclasses.dataclass
@@ -97,18 +103,22 @@ class Result:
         return self.snapshot.episodes
 
 
-def snapshot_state(snapshot: Snapshot) -> dict[str, Any]:
+def snapshot_state(snapshot: Snapshot, with_buffer: bool = True) -> dict[str, Any]:
     """A snapshot as a nested dict of arrays and numbers (what the platform checkpoints; no pickle).
 
-    The buffer keeps only its valid rows; numpy's 128-bit generator state travels as a JSON string.
+    The buffer keeps only its valid rows (``with_buffer=False`` leaves it out: a phase that can rebuild
+    it, like the explorer from its dataset); numpy's 128-bit generator state travels as a JSON string.
+    The auxiliary learner's state is a field of the caller's making: ``snapshot.aux`` is not included.
     """
-    buf = snapshot.buffer
-    size = int(buf.size)
+    state: dict[str, Any] = {"agent": flax.serialization.to_state_dict(snapshot.agent)}
+    if with_buffer:
+        buf = snapshot.buffer
+        size = int(buf.size)
+        state["buffer"] = {"data": {k: np.asarray(v[:size]) for k, v in buf.data.items()},
+                           "ptr": int(buf.ptr), "size": size, "capacity": buf.capacity,
+                           "obs_dim": buf.data["obs"].shape[1], "act_dim": buf.data["action"].shape[1]}
     return {
-        "agent": flax.serialization.to_state_dict(snapshot.agent),
-        "buffer": {"data": {k: np.asarray(v[:size]) for k, v in buf.data.items()},
-                   "ptr": int(buf.ptr), "size": size, "capacity": buf.capacity,
-                   "obs_dim": buf.data["obs"].shape[1], "act_dim": buf.data["action"].shape[1]},
+        **state,
         "step": snapshot.step,
         "episodes": snapshot.episodes,
         "key": np.asarray(snapshot.key),
@@ -117,15 +127,16 @@ def snapshot_state(snapshot: Snapshot) -> dict[str, Any]:
     }
 
 
-def restore_snapshot(state: Mapping[str, Any], agent: tqc.TQCState) -> Snapshot:
-    """The inverse of :func:`snapshot_state`; ``agent`` is a freshly initialised learner of the same shape."""
-    buf = state["buffer"]
-    size, capacity = int(buf["size"]), int(buf["capacity"])
-    template = replay.init(capacity, int(buf["obs_dim"]), int(buf["act_dim"]))
-    data = {k: template.data[k].at[:size].set(jnp.asarray(buf["data"][k])) if size else template.data[k]
-            for k in replay.FIELDS}
-    buffer = replay.ReplayBuffer(data=data, ptr=jnp.asarray(int(buf["ptr"]), jnp.int32),
-                                 size=jnp.asarray(size, jnp.int32))
+def restore_snapshot(
+    state: Mapping[str, Any], agent: tqc.TQCState, buffer: replay.ReplayBuffer | None = None, aux: Any = None
+) -> Snapshot:
+    """The inverse of :func:`snapshot_state`; ``agent`` is a freshly initialised learner of the same shape.
+
+    ``buffer`` replaces a buffer the state does not hold; ``aux`` is the restored auxiliary state.
+    """
+    if buffer is None:
+        buf = state["buffer"]
+        buffer = buffer_from_rows(int(buf["capacity"]), int(buf["obs_dim"]), int(buf["act_dim"]), buf["data"], int(buf["ptr"]))
     return Snapshot(
         agent=flax.serialization.from_state_dict(agent, state["agent"]),
         buffer=buffer,
@@ -134,7 +145,22 @@ def restore_snapshot(state: Mapping[str, Any], agent: tqc.TQCState) -> Snapshot:
         key=jnp.asarray(state["key"], jnp.uint32),
         rng_state=json.loads(state["rng_state"]),
         owed_updates=float(state["owed_updates"]),
+        aux=aux,
     )
+
+
+def buffer_from_rows(
+    capacity: int, obs_dim: int, act_dim: int, rows: Mapping[str, np.ndarray], ptr: int | None = None
+) -> replay.ReplayBuffer:
+    """A device buffer holding ``rows`` (field -> array, at most ``capacity``) in slots 0..n-1."""
+    size = len(rows["reward"])
+    if size > capacity:
+        raise ValueError(f"{size} rows do not fit a buffer of capacity {capacity}")
+    template = replay.init(capacity, obs_dim, act_dim)
+    data = {k: template.data[k].at[:size].set(jnp.asarray(rows[k])) if size else template.data[k]
+            for k in replay.FIELDS}
+    return replay.ReplayBuffer(data=data, ptr=jnp.asarray(size % capacity if ptr is None else ptr, jnp.int32),
+                               size=jnp.asarray(size, jnp.int32))
 
 
 def scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
@@ -170,6 +196,9 @@ def run_online(
     *,
     seed: int = 0,
     reward_fn: Callable[[Batch], np.ndarray] | None = None,
+    aux: Any = None,
+    aux_step: tqc.AuxStep | None = None,
+    observe: Callable[[Any, Batch], tuple[Any, np.ndarray]] | None = None,
     on_transition: Callable[[Batch], None] | None = None,
     evaluate: Callable[[tqc.TQCState, int], Mapping[str, float]] | None = None,
     on_report: Callable[[dict[str, float], int], None] | None = None,
@@ -193,7 +222,7 @@ def run_online(
         obs, _ = envs.reset(seed=[seed * 1000 + i for i in range(n)])
     else:
         agent, buffer, step, episodes, owed = resume.agent, resume.buffer, resume.step, resume.episodes, resume.owed_updates
-        key = resume.key
+        key, aux = resume.key, resume.aux
         rng = np.random.default_rng()
         rng.bit_generator.state = resume.rng_state
         obs, _ = envs.reset(seed=[int(rng.integers(2**31)) for _ in range(n)])
@@ -225,8 +254,12 @@ def run_online(
         else:
             key, k_act = jax.random.split(key)
             with_metrics = step + n >= next_report or step + n >= config.total_steps
-            agent, action, metrics = tqc.train_and_act(agent, buffer, jnp.asarray(obs), k_act, n_updates=n_updates,
-                                                       with_metrics=with_metrics)
+            if aux_step is None:
+                agent, action, metrics = tqc.train_and_act(agent, buffer, jnp.asarray(obs), k_act,
+                                                           n_updates=n_updates, with_metrics=with_metrics)
+            else:
+                agent, aux, action, metrics = tqc.train_aux_and_act(agent, aux, buffer, jnp.asarray(obs), k_act,
+                                                                    n_updates, with_metrics, False, aux_step)
             train_metrics = metrics or train_metrics
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
 
@@ -242,7 +275,11 @@ def run_online(
             "truncated": truncated,
             "infos": infos,
         }
-        reward = np.asarray(reward_fn(batch) if reward_fn is not None else env_reward, np.float32)
+        if observe is not None:
+            aux, reward = observe(aux, batch)
+        else:
+            reward = reward_fn(batch) if reward_fn is not None else env_reward
+        reward = np.asarray(reward, np.float32)
         batch["reward"] = reward
         if on_transition is not None:
             on_transition(batch)
@@ -288,13 +325,14 @@ def run_online(
                 buffer, pending = replay.add_inplace(buffer, pending), None
             # The loop donates its buffer to the next insert, so the snapshot keeps a copy of its own.
             on_checkpoint(Snapshot(agent, jax.tree.map(jnp.copy, buffer), step, episodes, key,
-                                   rng.bit_generator.state, owed))
+                                   rng.bit_generator.state, owed, aux))
         if should_stop is not None and latest and should_stop(latest):
             break
 
     if pending is not None:
         buffer = replay.add_inplace(buffer, pending)
-    return Result(metrics=latest, snapshot=Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed))
+    return Result(metrics=latest,
+                  snapshot=Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed, aux))
 
 
 def evaluate_returns(

@@ -33,14 +33,18 @@ from pydantic import (
 from pydantic.fields import FieldInfo
 from pydantic_core import ErrorDetails, to_jsonable_python
 
+from gcpi.algorithms.intrinsic.e3b import E3BConfig
+from gcpi.algorithms.intrinsic.noveld import NovelDConfig
+from gcpi.algorithms.intrinsic.rnd import RNDConfig
 from gcpi.algorithms.tqc import TQCConfig
 from gcpi.envs import EnvConfig, free_cell_centres
 from gcpi.phases.baseline import BaselineConfig
 from gcpi.phases.evaluation import EvaluationConfig
+from gcpi.phases.explore import ExploreConfig
 from gcpi.phases.online import OnlineConfig
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
-PHASE_SECTIONS = {"baseline": "baseline"}  # each phase -> the RunConfig section that configures it
+PHASE_SECTIONS = {"baseline": "baseline", "explore": "explore"}  # each phase -> the RunConfig section that configures it
 Loc = tuple[str | int, ...]
 M = TypeVar("M", bound=BaseModel)
 
@@ -115,6 +119,10 @@ TQCSection = section_model(TQCConfig)
 OnlineSection = section_model(OnlineConfig, exclude={"eval_every"})  # cadence: evaluation.every
 EvaluationSection = section_model(EvaluationConfig)
 BaselineSection = section_model(BaselineConfig)
+ExploreSection = section_model(ExploreConfig)
+RNDSection = section_model(RNDConfig)
+NovelDSection = section_model(NovelDConfig)
+E3BSection = section_model(E3BConfig)
 
 
 # -- the experiment -------------------------------------------------------------------------------
@@ -126,7 +134,8 @@ class RunConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: str = Field("run", pattern=NAME_PATTERN, description="run name (letters, digits, _ . -)")
-    phase: Literal["baseline"] = Field("baseline", description="the phase to run; its section configures it")
+    phase: Literal["baseline", "explore"] = Field(
+        "baseline", description="the phase to run; its section configures it")
     seed: StrictInt = Field(0, ge=0, description="seed of the run (networks, envs, replay)")
     env: EnvSection = Field(default_factory=EnvSection, description=_first_line(EnvConfig))
     tqc: TQCSection = Field(default_factory=TQCSection, description=_first_line(TQCConfig))
@@ -135,10 +144,14 @@ class RunConfig(BaseModel):
         default_factory=EvaluationSection, description=_first_line(EvaluationConfig))
     baseline: BaselineSection = Field(
         default_factory=BaselineSection, description=_first_line(BaselineConfig))
+    explore: ExploreSection = Field(default_factory=ExploreSection, description=_first_line(ExploreConfig))
+    rnd: RNDSection = Field(default_factory=RNDSection, description=_first_line(RNDConfig))
+    noveld: NovelDSection = Field(default_factory=NovelDSection, description=_first_line(NovelDConfig))
+    e3b: E3BSection = Field(default_factory=E3BSection, description=_first_line(E3BConfig))
 
     @model_validator(mode="after")
     def _goal_is_a_free_cell(self) -> RunConfig:
-        if self.baseline.goals == "eval_goal":
+        if self.phase == "baseline" and self.baseline.goals == "eval_goal":
             centres = free_cell_centres(self.env.maze)
             if not np.isclose(centres, self.baseline.goal).all(axis=1).any():
                 listed = " ".join(f"({x:g},{y:g})" for x, y in centres)
@@ -161,6 +174,18 @@ class RunConfig(BaseModel):
 
     def baseline_config(self) -> BaselineConfig:
         return self.baseline.to_dataclass()
+
+    def explore_config(self) -> ExploreConfig:
+        return self.explore.to_dataclass()
+
+    def rnd_config(self) -> RNDConfig:
+        return self.rnd.to_dataclass()
+
+    def noveld_config(self) -> NovelDConfig:
+        return self.noveld.to_dataclass()
+
+    def e3b_config(self) -> E3BConfig:
+        return self.e3b.to_dataclass()
 
     def phase_config(self) -> Any:
         """The dataclass of the section that configures ``phase``."""

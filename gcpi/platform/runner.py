@@ -17,7 +17,7 @@ from gcpi.platform.config import RunConfig, from_dict
 from gcpi.platform.context import LocalContext, TuneContext
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
-PHASES = {"baseline": "gcpi.phases.baseline:run"}
+PHASES = {"baseline": "gcpi.phases.baseline:run", "explore": "gcpi.phases.explore:run"}
 """Each phase name -> ``module:function`` of its ``run(config, ctx) -> metrics``."""
 
 

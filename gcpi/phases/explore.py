@@ -1,0 +1,292 @@
+"""Phase 1, prior intrinsic exploration (thesis 5.1): TQC on a pure intrinsic reward records a dataset.
+
+The agent sees the state only and is rewarded by RND, NovelD, E3B or NovelD+E3B
+(:mod:`gcpi.algorithms.intrinsic.motivation`); ``method: random`` is the control (uniform random
+actions, no learner). Every transition goes into the run's dataset (:mod:`gcpi.data.store`) at
+``<workdir>/datasets/<run id>``, with episode ids, x, y (in ``obs``), escape and flip flags; the
+manifest and a ``location.json`` are logged under the run's ``dataset/`` artifacts, so a later phase
+resolves ``run:<id>/dataset`` to the data.
+
+Reported over env steps: ``explore/coverage`` (fraction of the maze's free area visited on a
+``resolution``-unit x, y grid), ``explore/cells_reached``, ``explore/escapes`` / ``explore/flips``
+(episodes in which the agent got outside every free cell / turned over) and the steps spent so,
+``intrinsic/novelty`` (RND's raw squared error of s'), ``intrinsic/e3b_bonus``, ``intrinsic/reward``
+(the reward the agent gets at the step), ``dataset/transitions``, ``steps_per_s`` and the learners'
+losses. Every ``explore.plot_every`` steps and at the end the visitation map (coloured by the
+episode of first visit, thesis figures 5.1-5.5), the density map (figure 5.6) and the coverage curve
+are logged under ``plots/``.
+
+Crash safety. A checkpoint first seals the dataset's current shard, then saves the agent, the
+intrinsic learners, RNGs, counters, the coverage grid, each env's unfinished episode and the
+dataset's position (sealed shards). Resuming rolls the dataset back to that position (shards sealed
+later are deleted: the resumed run takes those steps again), writes the unfinished episodes as
+truncated at the checkpoint (the envs restart; a physics state is not checkpointed) and rebuilds the
+replay buffer from the dataset's tail: the buffer is not checkpointed twice. So the dataset holds
+exactly one transition per env step taken, with no gap and no duplicate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcpi._fields import option
+from gcpi.algorithms import replay, tqc
+from gcpi.algorithms.intrinsic import motivation
+from gcpi.analysis.coverage import Coverage
+from gcpi.analysis.maps import coverage_curve, plot_density, plot_visitation
+from gcpi.data.store import Dataset, DatasetWriter
+from gcpi.envs import ACT_DIM, OBS_DIM
+from gcpi.envs.layouts import Layout
+from gcpi.envs.maze import is_flipped
+from gcpi.phases.context import RunContext
+from gcpi.phases.online import (
+    Batch,
+    OnlineConfig,
+    Snapshot,
+    buffer_from_rows,
+    make_vector_env,
+    restore_snapshot,
+    run_online,
+    snapshot_state,
+)
+
+if TYPE_CHECKING:
+    from gcpi.platform.config import RunConfig
+
+Method = Literal["rnd", "noveld", "e3b", "noveld_e3b", "random"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ExploreConfig:
+    """What drives the explorer and how its dataset and maps are kept (the ``explore`` section)."""
+
+    method: Method = option("rnd", "intrinsic reward: rnd | noveld | e3b | noveld_e3b | random (the control)")
+    resolution: float = option(0.5, "side of the coverage grid's bins, units (must divide the 4-unit cell)", gt=0.0)
+    plot_every: int = option(100_000, "env steps between refreshes of the maps; 0 = only at the end", ge=0)
+    shard_size: int = option(1_000_000, "transitions per dataset shard (a checkpoint also seals one)", ge=1)
+
+
+# -- bookkeeping on the host ----------------------------------------------------------------------
+
+
+class Tally:
+    """Episode ids per env, escapes and flips (per episode and per step), intrinsic reward sums."""
+
+    def __init__(self, n_envs: int) -> None:
+        self.next_episode = n_envs
+        self.env_episode = np.arange(n_envs, dtype=np.int64)
+        self.escaped_now = np.zeros(n_envs, bool)  # this env's current episode escaped already
+        self.flipped_now = np.zeros(n_envs, bool)
+        self.counts = {"escapes": 0, "flips": 0, "escaped_steps": 0, "flipped_steps": 0}
+        self.sums: dict[str, float] = {}
+        self.steps_summed = 0
+
+    def step(self, escaped: np.ndarray, flipped: np.ndarray, done: np.ndarray) -> None:
+        self.counts["escapes"] += int(np.count_nonzero(escaped & ~self.escaped_now))
+        self.counts["flips"] += int(np.count_nonzero(flipped & ~self.flipped_now))
+        self.counts["escaped_steps"] += int(np.count_nonzero(escaped))
+        self.counts["flipped_steps"] += int(np.count_nonzero(flipped))
+        self.escaped_now |= escaped
+        self.flipped_now |= flipped
+        for i in np.flatnonzero(done):
+            self.env_episode[i] = self.next_episode
+            self.next_episode += 1
+            self.escaped_now[i] = self.flipped_now[i] = False
+
+    def add_rewards(self, values: dict[str, np.ndarray]) -> None:
+        for k, v in values.items():
+            self.sums[k] = self.sums.get(k, 0.0) + float(np.sum(v))
+        self.steps_summed += len(next(iter(values.values()))) if values else 0
+
+    def drain_rewards(self) -> dict[str, float]:
+        """Means of the intrinsic values since the last call."""
+        n = max(self.steps_summed, 1)
+        means = {f"intrinsic/{k}": v / n for k, v in self.sums.items()}
+        self.sums, self.steps_summed = {}, 0
+        return means
+
+    def restart(self) -> None:
+        """All envs start new episodes (a resume)."""
+        n = len(self.env_episode)
+        self.env_episode = self.next_episode + np.arange(n, dtype=np.int64)
+        self.next_episode += n
+        self.escaped_now[:] = self.flipped_now[:] = False
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"next_episode": self.next_episode, **self.counts}
+
+    def load(self, state: dict[str, Any]) -> None:
+        self.next_episode = int(state["next_episode"])
+        self.counts = {k: int(state[k]) for k in self.counts}
+        self.restart()
+
+
+def _aux_state_dict(m: motivation.Motivation) -> dict[str, Any]:
+    return {k: flax.serialization.to_state_dict(getattr(m, k)) for k in ("rnd", "e3b") if getattr(m, k) is not None}
+
+
+def _aux_restore(template: motivation.Motivation, state: dict[str, Any]) -> motivation.Motivation:
+    parts = {k: flax.serialization.from_state_dict(getattr(template, k), state[k]) for k in state}
+    return motivation.new_episodes(template.replace(**parts))  # the envs restart: fresh episodic C^-1
+
+
+def _buffer_from_tail(root: Path, capacity: int, obs_dim: int, act_dim: int) -> replay.ReplayBuffer:
+    """The replay buffer of a resumed run: the dataset's last ``capacity`` transitions."""
+    ds = Dataset(root)
+    index = np.arange(max(len(ds) - capacity, 0), len(ds))
+    rows = {k: ds.gather(k, index) for k in ("obs", "action", "next_obs", "reward")}
+    rows["done"] = ds.gather("terminated", index).astype(np.float32)
+    return buffer_from_rows(capacity, obs_dim, act_dim, rows)
+
+
+def dataset_root(ctx: RunContext) -> Path:
+    """Where a run's dataset lives: ``<workdir>/datasets/<run id>`` (stable across resumes)."""
+    return Path(ctx.workdir) / "datasets" / ctx.run_id
+
+
+# -- the phase --------------------------------------------------------------------------------------
+
+
+def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
+    """Explore the maze with intrinsic motivation (or at random), recording every transition."""
+    env_cfg, cfg, seed = config.env_config(), config.explore_config(), ctx.seed
+    online_cfg: OnlineConfig = config.online_config()
+    obs_dim, act_dim, n = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent], online_cfg.n_envs
+    rnd_cfg = config.rnd_config()
+    if cfg.method == "random":  # the control: uniform actions throughout, no learner, no buffer to speak of
+        online_cfg = dataclasses.replace(online_cfg, learning_starts=online_cfg.total_steps, buffer_size=1)
+    elif motivation.uses_rnd(cfg.method) and online_cfg.learning_starts < rnd_cfg.warmup_steps:
+        online_cfg = dataclasses.replace(online_cfg, learning_starts=rnd_cfg.warmup_steps)
+
+    agent = tqc.init(jax.random.PRNGKey(seed), obs_dim, act_dim, config.tqc_config())
+    aux = None
+    if cfg.method != "random":
+        aux = motivation.init(jax.random.PRNGKey(seed + 7919), cfg.method, obs_dim, act_dim, n,
+                              rnd_cfg, config.noveld_config(), config.e3b_config())
+    layout = Layout.get(env_cfg.maze)
+    coverage = Coverage(env_cfg.maze, cfg.resolution)
+    tally = Tally(n)
+    history: dict[str, list[float]] = {"step": [], "coverage": [], "cells": []}
+    root = dataset_root(ctx)
+
+    resume: Snapshot | None = None
+    saved = ctx.load_checkpoint()
+    if saved is None:
+        if (root / "manifest.json").exists():  # a start that died before its first checkpoint
+            writer = DatasetWriter.open(root, keep_shards=0)
+        else:
+            env_spec = {**dataclasses.asdict(env_cfg), "obs_dim": obs_dim, "act_dim": act_dim}
+            writer = DatasetWriter(root, obs_dim, act_dim, shard_size=cfg.shard_size, env_spec=env_spec,
+                                   run={"run_id": ctx.run_id, "phase": "explore", "method": cfg.method,
+                                        "seed": seed, "name": config.name})
+    else:
+        writer = DatasetWriter.open(root, keep_shards=int(saved["dataset"]["shards"]))
+        for episode in saved["running"].values():  # cut where the checkpoint was: the envs restart
+            episode = {k: np.array(v) for k, v in episode.items()}
+            episode["truncated"][-1] = True
+            writer.add_episode(episode)
+        writer.flush()
+        if writer.n_transitions != int(saved["online"]["step"]):
+            raise RuntimeError(f"dataset {root} holds {writer.n_transitions} transitions but the checkpoint is at "
+                               f"step {saved['online']['step']}: the two do not belong together")
+        buffer = _buffer_from_tail(root, online_cfg.buffer_size, obs_dim, act_dim)
+        restored_aux = _aux_restore(aux, saved["aux"]) if aux is not None else None
+        resume = restore_snapshot(saved["online"], agent, buffer=buffer, aux=restored_aux)
+        coverage = Coverage.from_state(env_cfg.maze, saved["coverage"])
+        tally.load(saved["tally"])
+        history = {k: [float(x) for x in np.atleast_1d(v)] for k, v in saved["history"].items()}
+
+    clock = {"step": resume.step if resume is not None else 0}  # env steps taken, for the RND warm-up
+    latest: dict[str, float] = {}
+
+    def observe(m: motivation.Motivation, batch: Batch) -> tuple[motivation.Motivation, np.ndarray]:
+        done = np.logical_or(batch["terminated"], batch["truncated"])
+        m, out = motivation.observe(m, jnp.asarray(batch["obs"]), jnp.asarray(batch["next_obs"]),
+                                    jnp.asarray(done), warm=clock["step"] >= rnd_cfg.warmup_steps)
+        out = jax.device_get(out)  # one transfer: the stored reward and the metrics
+        clock["step"] += n
+        tally.add_rewards({k: v for k, v in out.items() if k != "stored"})
+        return m, out["stored"]
+
+    def on_transition(batch: Batch) -> None:
+        next_obs = batch["next_obs"]
+        escaped = ~np.asarray(layout.is_free(next_obs[:, :2]), bool)
+        flipped = is_flipped(next_obs) if env_cfg.agent == "ant" else np.zeros(n, bool)
+        writer.add({"obs": batch["obs"], "action": batch["action"], "next_obs": next_obs,
+                    "reward": batch["reward"], "terminated": batch["terminated"], "truncated": batch["truncated"],
+                    "escaped": escaped, "flipped": flipped})
+        coverage.add(next_obs[:, :2], tally.env_episode)
+        tally.step(escaped, flipped, np.logical_or(batch["terminated"], batch["truncated"]))
+
+    def log_plots(step: int) -> None:
+        title = f"{config.name} ({cfg.method}, seed {seed}), {step:,} steps"
+        with tempfile.TemporaryDirectory(prefix="gcpi-maps-") as tmp:
+            plot_visitation(coverage, Path(tmp) / "visitation.png", title)
+            plot_density(coverage, Path(tmp) / "density.png", title)
+            coverage_curve(history["step"], history["coverage"], history["cells"], Path(tmp) / "coverage.png",
+                           coverage.cells_total(), title)
+            for name in ("visitation.png", "density.png", "coverage.png"):
+                ctx.log_artifact(Path(tmp) / name, "plots")
+
+    def log_dataset() -> None:
+        ctx.log_artifact(root / "manifest.json", "dataset")
+        with tempfile.TemporaryDirectory(prefix="gcpi-dataset-") as tmp:
+            location = Path(tmp) / "location.json"
+            location.write_text(json.dumps({"path": str(root.resolve()), "run_id": ctx.run_id,
+                                            "n_transitions": writer.n_transitions}, indent=1))
+            ctx.log_artifact(location, "dataset")
+
+    next_plot = {"step": (clock["step"] // cfg.plot_every + 1) * cfg.plot_every if cfg.plot_every else None}
+
+    def on_report(metrics: dict[str, float], step: int) -> None:
+        summary = coverage.summary()
+        history["step"].append(float(step))
+        history["coverage"].append(summary["coverage"])
+        history["cells"].append(summary["cells_reached"])
+        metrics = {**metrics, **{f"explore/{k}": v for k, v in summary.items() if k != "cells_total"},
+                   **{f"explore/{k}": float(v) for k, v in tally.counts.items()},
+                   **tally.drain_rewards(), "dataset/transitions": float(step)}
+        ctx.report(metrics, step)
+        ctx.progress(step, online_cfg.total_steps, metrics)
+        latest.update(metrics)
+        if next_plot["step"] is not None and step >= next_plot["step"]:
+            next_plot["step"] += cfg.plot_every
+            log_plots(step)
+            log_dataset()
+
+    def on_checkpoint(snapshot: Snapshot) -> None:
+        writer.flush()  # the dataset's sealed part now ends exactly at this step, but for running episodes
+        state = {
+            "online": snapshot_state(snapshot, with_buffer=False),
+            "aux": _aux_state_dict(snapshot.aux) if snapshot.aux is not None else {},
+            "dataset": writer.position(),
+            "running": {str(i): ep for i, ep in writer.running_episodes().items()},
+            "coverage": coverage.state_dict(),
+            "tally": tally.state_dict(),
+            "history": {k: np.asarray(v, np.float64) for k, v in history.items()},
+        }
+        ctx.save_checkpoint(state, snapshot.step)
+
+    envs = make_vector_env([env_cfg.make for _ in range(n)])
+    try:
+        aux_step = motivation.on_batch if aux is not None else None
+        result = run_online(envs, agent, online_cfg, seed=seed, aux=aux, aux_step=aux_step,
+                            observe=observe if aux is not None else None, on_transition=on_transition,
+                            on_report=on_report, on_checkpoint=on_checkpoint, resume=resume)
+        writer.close()  # episodes still running at the end are written as they are
+        log_plots(result.step)
+        log_dataset()
+        if cfg.method != "random":
+            ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
+    finally:
+        envs.close()
+    return {**result.metrics, **latest}
