@@ -8,6 +8,13 @@ method over steps, averaged over the seeds (min over seeds in brackets for cells
 (issue 4): RND reaches every free cell and >= 90% coverage within the budget in every seed, clearly
 above the random control.
 
+Why 200-step episodes: the point moves ~0.2 units per step at full thrust and keeps its momentum, so
+with the env's 1000-step episodes even uniform random actions cover 97% of the U-maze within 20k
+steps (measured: random 0.967 vs RND 0.964), which tells nothing. The shortest path from the start
+to the far end of cell (0, 8) is ~120 steps; with 200-step episodes random actions reach 0.49 of the
+free area and 5 of the 7 cells in 50k steps (measured), so covering it takes directed exploration,
+as the ant's does in AntMaze. ``--utd 0.25`` with 4 envs keeps the 10 runs within the hour here.
+
     python benchmarks/exploration_coverage.py                    # all methods, seeds 0 1, 50k steps
     python benchmarks/exploration_coverage.py --methods rnd random --steps 20000
 """
@@ -67,7 +74,7 @@ def main() -> None:
     parser.add_argument("--utd", type=float, default=0.25, help="gradient updates per env step")
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--learning-starts", type=int, default=2_000)
-    parser.add_argument("--episode-steps", type=int, default=1_000)
+    parser.add_argument("--episode-steps", type=int, default=200)
     parser.add_argument("--report-every", type=int, default=2_500)
     parser.add_argument("--parallel", type=int, default=max(1, (os.cpu_count() or 1)), help="runs at once")
     args = parser.parse_args()

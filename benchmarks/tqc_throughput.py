@@ -69,7 +69,7 @@ class _SB3Like:
         self.model = cls(
             "MlpPolicy", env, batch_size=BATCH, learning_starts=args.learning_starts, buffer_size=args.buffer,
             train_freq=1, gradient_steps=max(1, round(args.utd * args.envs)), top_quantiles_to_drop_per_net=DROP,
-            policy_kwargs=dict(net_arch=list(HIDDEN), n_critics=CRITICS, n_quantiles=QUANTILES),
+            policy_kwargs={"net_arch": list(HIDDEN), "n_critics": CRITICS, "n_quantiles": QUANTILES},
             seed=args.seed, verbose=0,
         )
         self.model.learn(0)

@@ -406,3 +406,33 @@ def test_section_model_mirrors_a_dataclass():
                 {"width": 1, "sizes": [1, 2]}):
         with pytest.raises(pydantic.ValidationError):
             Model.model_validate(bad)
+
+
+SWEEPS = sorted((Path(__file__).parents[1] / "sweeps").rglob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.relative_to(p.parents[1]).as_posix())
+def test_every_shipped_sweep_loads_and_expands(path):
+    trials = expand_trials(load_sweep(path))
+    assert trials and all(t.config.phase in ("baseline", "explore") for t in trials)
+
+
+def test_the_thesis_exploration_sweep_is_four_methods_by_three_seeds_of_10m_antmaze_steps():
+    sweeps = Path(__file__).parents[1] / "sweeps" / "thesis"
+    trials = expand_trials(load_sweep(sweeps / "explore_methods.yaml"))
+    assert sorted((t.config.explore.method, t.seed) for t in trials) == sorted(
+        (m, s) for m in ("rnd", "noveld", "e3b", "noveld_e3b") for s in (0, 1, 2))
+    assert {(t.config.env.agent, t.config.env.maze, t.config.train.total_steps) for t in trials} == {
+        ("ant", "umaze", 10_000_000)}
+    (dataset,) = expand_trials(load_sweep(sweeps / "explore_dataset.yaml"))
+    assert (dataset.config.explore.method, dataset.config.train.total_steps) == ("rnd", 100_000_000)
+
+
+def test_an_unknown_exploration_method_names_its_key_and_line(tmp_path):
+    path = write(tmp_path, "run.yaml", """
+        phase: explore
+        explore:
+          method: count
+        """)
+    err = error_of(load_run, path)
+    assert (err.line, err.key) == (3, "explore.method") and "rnd" in err.message

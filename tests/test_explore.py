@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gcpi.algorithms.intrinsic import e3b, motivation, noveld, rnd
+from gcpi.algorithms.intrinsic import e3b, motivation, normalizer, rnd
 from gcpi.algorithms.intrinsic.e3b import E3BConfig
 from gcpi.algorithms.intrinsic.rnd import RNDConfig
 from gcpi.analysis.coverage import Coverage
@@ -38,21 +38,25 @@ def _batch(rng, n=16, obs_dim=4, act_dim=2):
 def test_on_batch_recomputes_lifelong_rewards_and_keeps_the_stored_e3b_bonus(method):
     rng = np.random.default_rng(0)
     m = _motivation(method)
-    warm = m.rnd is not None
-    if warm:  # give the reward scale and obs statistics something other than their initial values
+    if m.rnd is not None:  # give the obs statistics something other than their initial values
         for _ in range(3):
             m, _ = motivation.observe(m, *(jnp.asarray(rng.normal(size=(3, 4)), jnp.float32) for _ in range(2)),
                                       jnp.zeros(3, bool), warm=True)
     batch = _batch(rng)
     new, out, metrics = motivation.on_batch(m, batch)
-    if method == "rnd":
-        expected = rnd.reward(m.rnd, batch["next_obs"])
-    elif method == "noveld":
-        expected = noveld.reward(m.rnd, batch["obs"], batch["next_obs"], 0.5, 0.0)
+    if m.rnd is not None:  # the scale takes in the batch's novelties before the reward is formed
+        nov_next = np.asarray(rnd.novelty(m.rnd, batch["next_obs"]), np.float64)
+        nov_now = np.asarray(rnd.novelty(m.rnd, batch["obs"]), np.float64)
+        decay = m.rnd.config.scale_decay
+        average = (1 - decay) * nov_next.mean() / (1 - decay)  # the first update: the batch mean
+        np.testing.assert_allclose(float(normalizer.average(new.rnd.reward_scale)), average, rtol=1e-5)
+        lifelong = nov_next / average if method == "rnd" else np.maximum(nov_next - 0.5 * nov_now, 0) / average
+    if method in ("rnd", "noveld"):
+        expected = lifelong
     elif method == "e3b":
         expected = batch["reward"]  # the stored episodic bonus, untouched
     else:
-        expected = noveld.reward(m.rnd, batch["obs"], batch["next_obs"], 0.5, 0.0) * batch["reward"]
+        expected = lifelong * np.asarray(batch["reward"])
     np.testing.assert_allclose(np.asarray(out["reward"]), np.asarray(expected), rtol=1e-5, atol=1e-7)
     if m.rnd is not None:  # the predictor trained on this batch: its MSE on it went down
         assert int(new.rnd.step) == 1
@@ -92,7 +96,7 @@ def test_observe_during_warm_up_moves_only_the_observation_statistics():
     obs = jnp.full((3, 4), 2.0)
     new, out = motivation.observe(m, obs, obs + 1.0, jnp.zeros(3, bool), warm=False)
     assert float(new.rnd.obs_stats.count) > float(m.rnd.obs_stats.count)
-    np.testing.assert_array_equal(np.asarray(new.rnd.reward_scale.ret), 0.0)
+    assert float(new.rnd.reward_scale.weight) == 0.0  # the scale moves only on the agent's batches
     assert "novelty" not in out and not np.asarray(out["reward"]).any()
 
 

@@ -69,27 +69,23 @@ def test_normalize_standardises_and_clips_to_five():
     np.testing.assert_allclose(np.asarray(normalizer.normalize(normalizer.init((2,)), x[:1])), x[:1], rtol=1e-6)
 
 
-def test_reward_scale_follows_the_discounted_returns():
+def test_running_average_is_the_bias_corrected_ema_of_batch_means():
     rng = np.random.default_rng(2)
-    gamma, n_envs, steps = 0.9, 4, 30
-    rewards = rng.exponential(size=(steps, n_envs)).astype(np.float32)
-    scale = normalizer.reward_scale_init(n_envs, gamma)
-    ret, all_returns = np.zeros(n_envs), []
-    for r in rewards:
-        scale = normalizer.scale_update(scale, jnp.asarray(r))
-        ret = ret * gamma + r  # never reset: the RND paper's non-episodic intrinsic return
-        all_returns.append(ret.copy())
-    np.testing.assert_allclose(np.asarray(scale.ret), ret, rtol=1e-5)
-    _, var = np_stream_moments(np.concatenate(all_returns)[:, None])
-    np.testing.assert_allclose(float(scale.stats.var), var[0], rtol=1e-5)
-    probe = np.array([0.5, 1.0, 2.0, 4.0], np.float32)
-    np.testing.assert_allclose(
-        np.asarray(normalizer.scaled(scale, jnp.asarray(probe))), probe / np.sqrt(var[0] + 1e-8), rtol=1e-5
-    )
-    # a (T, n_envs) block of steps is the same as T single steps
-    block = normalizer.scale_update(normalizer.reward_scale_init(n_envs, gamma), jnp.asarray(rewards))
-    np.testing.assert_allclose(np.asarray(block.ret), np.asarray(scale.ret), rtol=1e-6)
-    np.testing.assert_allclose(float(block.stats.var), float(scale.stats.var), rtol=1e-5)
+    decay = 0.9
+    batches = [rng.exponential(scale, size=16).astype(np.float32) for scale in np.linspace(5.0, 0.5, 30)]
+    avg = normalizer.average_init(decay)
+    assert float(normalizer.average(avg)) == 1.0  # before any data: the identity scale
+    value = 0.0
+    for t, b in enumerate(batches, start=1):
+        avg = normalizer.average_update(avg, jnp.asarray(b))
+        value = decay * value + (1 - decay) * b.astype(np.float64).mean()
+        np.testing.assert_allclose(float(normalizer.average(avg)), value / (1 - decay**t), rtol=1e-5)
+    # it follows the stream: after the scale fell from 5 to 0.5, the average sits near the recent means
+    recent = np.mean([b.mean() for b in batches[-10:]])
+    assert abs(float(normalizer.average(avg)) - recent) < 0.5 * recent
+    probe = np.array([0.5, 1.0, 2.0], np.float32)
+    np.testing.assert_allclose(np.asarray(normalizer.scaled(avg, jnp.asarray(probe))),
+                               probe / (value / (1 - decay ** len(batches))), rtol=1e-5)
 
 
 # -- RND ----------------------------------------------------------------------------------------
@@ -98,7 +94,7 @@ def test_reward_scale_follows_the_discounted_returns():
 @pytest.fixture(scope="module")
 def rnd_state():
     rng = np.random.default_rng(3)
-    state = rnd.init(jax.random.PRNGKey(0), obs_dim=8, n_envs=4)
+    state = rnd.init(jax.random.PRNGKey(0), obs_dim=8)
     for _ in range(5):  # warm-up: obs statistics away from (0, 1), so normalisation matters
         state = rnd.observe(state, jnp.asarray(rng.normal(2.0, 3.0, (20, 8)), jnp.float32))
     return state
@@ -126,21 +122,18 @@ def test_rnd_novelty_matches_numpy_forward_pass(rnd_state):
     np.testing.assert_allclose(np.asarray(rnd.novelty(rnd_state, jnp.asarray(obs))), expected, rtol=1e-4)
 
 
-def test_rnd_reward_is_novelty_over_return_std(rnd_state):
+def test_rnd_reward_is_novelty_over_its_running_average(rnd_state):
     rng = np.random.default_rng(5)
-    state, ret = rnd_state, np.zeros(4)
-    returns = []
+    state, value, weight = rnd_state, 0.0, 0.0
+    decay = state.config.scale_decay
     for _ in range(10):
-        next_obs = jnp.asarray(rng.normal(2.0, 3.0, (4, 8)), jnp.float32)
-        raw_expected = np.asarray(rnd.novelty(state, next_obs))
-        state, raw = rnd.observe_reward(state, next_obs)
-        np.testing.assert_allclose(np.asarray(raw), raw_expected, rtol=1e-6)
-        ret = ret * state.config.gamma + raw_expected
-        returns.append(ret.copy())
-    _, var = np_stream_moments(np.concatenate(returns)[:, None])
+        batch = jnp.asarray(rng.normal(2.0, 3.0, (4, 8)), jnp.float32)
+        raw = np.asarray(rnd.novelty(state, batch), np.float64)
+        state = rnd.update_scale(state, rnd.novelty(state, batch))
+        value, weight = decay * value + (1 - decay) * raw.mean(), decay * weight + (1 - decay)
     probe = jnp.asarray(rng.normal(2.0, 3.0, (5, 8)), jnp.float32)
     np.testing.assert_allclose(
-        np.asarray(rnd.reward(state, probe)), np.asarray(rnd.novelty(state, probe)) / np.sqrt(var[0]), rtol=1e-4
+        np.asarray(rnd.reward(state, probe)), np.asarray(rnd.novelty(state, probe)) / (value / weight), rtol=1e-4
     )
 
 
@@ -150,7 +143,7 @@ def test_rnd_predictor_learns_visited_states_and_target_stays_fixed():
     held_out = rng.normal(size=(256, 8)).astype(np.float32)  # same region, never trained on
     elsewhere = rng.normal(size=(256, 8)).astype(np.float32)
     elsewhere[:, :2] += 4.0  # another part of the "maze": four std away in two coordinates
-    state = rnd.init(jax.random.PRNGKey(0), obs_dim=8, n_envs=1)
+    state = rnd.init(jax.random.PRNGKey(0), obs_dim=8)
     state = rnd.observe(state, jnp.asarray(visited))
     target_before = jax.tree.map(np.array, state.target_params)
     predictor_before = jax.tree.map(np.array, state.predictor_params)

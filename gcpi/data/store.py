@@ -33,7 +33,7 @@ import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -127,7 +127,8 @@ class _ShardFiles:
         directory.mkdir(parents=True)
         self.directory = directory
         self.fields = fields
-        self.files = {k: open(directory / f"{k}.bin", "wb", buffering=1 << 20) for k in fields}
+        # open until the shard is sealed (``seal`` closes them)
+        self.files = {k: open(directory / f"{k}.bin", "wb", buffering=1 << 20) for k in fields}  # noqa: SIM115
         self.hashes = {k: hashlib.sha256() for k in fields}
         self.count = 0
         self.episode_lengths: list[int] = []
@@ -358,7 +359,7 @@ class DatasetWriter:
             self._commit_running(i)
         self._seal()
 
-    def __enter__(self) -> DatasetWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -24,7 +24,7 @@ import dataclasses
 import importlib
 import io
 from functools import cache
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -69,7 +69,7 @@ def is_flipped(obs: np.ndarray) -> np.ndarray:
 class MazeEnv(gym.Env):
     """A maze with the ant or the point, observed as one float32 state in the D4RL frame."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(
         self,

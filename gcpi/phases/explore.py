@@ -62,14 +62,11 @@ from gcpi.phases.online import (
 if TYPE_CHECKING:
     from gcpi.platform.config import RunConfig
 
-Method = Literal["rnd", "noveld", "e3b", "noveld_e3b", "random"]
-
-
 @dataclasses.dataclass(frozen=True)
 class ExploreConfig:
     """What drives the explorer and how its dataset and maps are kept (the ``explore`` section)."""
 
-    method: Method = option("rnd", "intrinsic reward: rnd | noveld | e3b | noveld_e3b | random (the control)")
+    method: Literal["rnd", "noveld", "e3b", "noveld_e3b", "random"] = option("rnd", "intrinsic reward: rnd | noveld | e3b | noveld_e3b | random (the control)")
     resolution: float = option(0.5, "side of the coverage grid's bins, units (must divide the 4-unit cell)", gt=0.0)
     plot_every: int = option(100_000, "env steps between refreshes of the maps; 0 = only at the end", ge=0)
     shard_size: int = option(1_000_000, "transitions per dataset shard (a checkpoint also seals one)", ge=1)

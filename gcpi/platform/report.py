@@ -19,6 +19,24 @@ from gcpi.platform.workdir import Workdir
 _GOAL = re.compile(r"^eval/(goal_[^/]+)/success$")
 
 
+EXPLORE_COLUMNS = {"explore/coverage": "coverage", "explore/cells_reached": "cells", "explore/escapes": "escapes",
+                   "explore/flips": "flips", "intrinsic/reward": "intrinsic r", "dataset/transitions": "transitions"}
+
+
+def exploration_table(rows: Sequence[dict[str, Any]]) -> Table:
+    """One row per explore run: seed, variant, steps, then coverage, cells reached, escapes, flips, dataset size."""
+    table = Table(title="exploration: free area visited (0.5-unit grid), cells reached, escapes, flips")
+    for column in ("run", "seed", "variant", "status", "steps", *EXPLORE_COLUMNS.values()):
+        table.add_column(column, justify="right" if column in EXPLORE_COLUMNS.values() else "left")
+    for row in sorted(rows, key=lambda r: (r.get("variant") or "", r.get("seed") or 0)):
+        m = row["metrics"]
+        values = ["-" if k not in m else f"{m[k]:.3f}" if k in ("explore/coverage", "intrinsic/reward")
+                  else f"{m[k]:.0f}" for k in EXPLORE_COLUMNS]
+        table.add_row(row["run_id"][:8], str(row.get("seed")), row.get("variant") or "-", row["status"],
+                      str(row["step"]), *values)
+    return table
+
+
 def results_table(rows: Sequence[dict[str, Any]]) -> Table:
     """One row per run: seed, variant, steps, then the final success on each evaluation goal."""
     goals: list[str] = []
@@ -45,7 +63,11 @@ def print_results(workdir: Workdir, rows: Sequence[dict[str, Any]] | None = None
         wanted = set(run_ids or ())
         rows = [r for r in ledger.ledger_rows(workdir.tracking_uri) if r["run_id"] in wanted]
     console = Console(file=out, width=160)
-    console.print(results_table(rows))
+    explored = [r for r in rows if r.get("phase") == "explore"]
+    if explored:
+        console.print(exploration_table(explored))
+    if len(explored) < len(rows):
+        console.print(results_table([r for r in rows if r.get("phase") != "explore"]))
     console.print(ledger.format_totals(ledger.totals(rows)))
     command = sys.argv[0] if Path(sys.argv[0]).name == "gcpi" else "gcpi"
     default = Workdir.resolve().root == workdir.root

@@ -25,7 +25,8 @@ from gcpi.platform.runner import run_trial, trial_identity
 from gcpi.platform.workdir import Workdir
 
 PROGRESS_COLUMNS = {"env_step": "steps", "steps_per_s": "steps/s", "eval/success": "success",
-                    "eval/final_distance": "final dist", "eta_s": "eta s"}
+                    "eval/final_distance": "final dist", "explore/coverage": "coverage",
+                    "explore/cells_reached": "cells", "eta_s": "eta s"}
 
 
 class SweepError(RuntimeError):

@@ -56,15 +56,18 @@ class Motivation:
 
 def init(
     key: jax.Array, method: str, obs_dim: int, act_dim: int, n_envs: int,
-    rnd_config: RNDConfig = RNDConfig(), noveld_config: NovelDConfig = NovelDConfig(),
-    e3b_config: E3BConfig = E3BConfig(),
+    rnd_config: RNDConfig | None = None, noveld_config: NovelDConfig | None = None,
+    e3b_config: E3BConfig | None = None,
 ) -> Motivation:
-    """Fresh learners for ``method`` on ``obs_dim`` states, ``act_dim`` actions and ``n_envs`` envs."""
+    """Fresh learners for ``method`` on ``obs_dim`` states, ``act_dim`` actions and ``n_envs`` envs (default configs
+    where ``None``)."""
+    rnd_config, noveld_config = rnd_config or RNDConfig(), noveld_config or NovelDConfig()
+    e3b_config = e3b_config or E3BConfig()
     if method not in METHODS:
         raise ValueError(f"unknown intrinsic method {method!r}; expected one of {', '.join(METHODS)}")
     k_rnd, k_e3b = jax.random.split(key)
     return Motivation(
-        rnd=rnd.init(k_rnd, obs_dim, n_envs, rnd_config) if uses_rnd(method) else None,
+        rnd=rnd.init(k_rnd, obs_dim, rnd_config) if uses_rnd(method) else None,
         e3b=e3b.init(k_e3b, obs_dim, act_dim, e3b_config) if uses_e3b(method) else None,
         cinv=e3b.episode_init(n_envs, e3b_config.feature_dim, e3b_config.ridge) if uses_e3b(method) else None,
         method=method,
@@ -86,10 +89,9 @@ def _observe(
     n = obs.shape[0]
     stored = jnp.zeros((n,), jnp.float32)
     if m.rnd is not None:
-        state = rnd.observe(m.rnd, next_obs)
+        m = m.replace(rnd=rnd.observe(m.rnd, next_obs))
         if warm:
-            state, out["novelty"] = rnd.observe_reward(state, next_obs)
-        m = m.replace(rnd=state)
+            out["novelty"] = rnd.novelty(m.rnd, next_obs)
     if m.e3b is not None:
         bonus, cinv = e3b.episodic_bonus(m.e3b, m.cinv, next_obs)
         cinv = e3b.reset(cinv, done, m.e3b.config.ridge)  # the next step starts a fresh episode
@@ -117,7 +119,8 @@ the method has them. ``done`` resets the finished envs' ``C^-1`` after their las
 def on_batch(m: Motivation, batch: dict[str, jax.Array]) -> tuple[Motivation, dict[str, jax.Array], dict]:
     """The :data:`~gcpi.algorithms.tqc.AuxStep`: the batch's reward recomputed, then the learners trained on it."""
     metrics: dict[str, jax.Array] = {}
-    if m.rnd is not None:
+    if m.rnd is not None:  # the scale first takes in this batch's novelties, then the reward is formed
+        m = m.replace(rnd=rnd.update_scale(m.rnd, rnd.novelty(m.rnd, batch["next_obs"])))
         fresh = _lifelong(m, batch["obs"], batch["next_obs"])
         reward = fresh * batch["reward"] if m.method == "noveld_e3b" else fresh
         batch = {**batch, "reward": reward}

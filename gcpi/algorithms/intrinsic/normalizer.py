@@ -7,11 +7,14 @@
   zero. After n real samples the mean is ``sum(x) / (n + 1e-4)``: off by a relative 1e-4 / n.
   The count is float32: past ~1.6e7 samples it rounds, and the statistics then behave like a moving
   average with a weight of ~1e-7 per sample instead of the exact mean, which is harmless.
-* ``RewardScale``: the RND paper's normalisation of the intrinsic reward. Each env keeps a discounted
-  intrinsic return ``ret <- gamma * ret + r`` that is never reset at episode ends (RND treats the
-  intrinsic reward as non-episodic); the reward is divided by the running std of those returns, with
-  no mean subtracted (subtracting a mean would turn a positive novelty bonus into a penalty for
-  familiar states and change what the agent is asked to seek; dividing only sets its scale).
+* ``RunningAverage``: the scale of the intrinsic reward. Thesis 2.4: "RND divides the intrinsic
+  reward by its running average". An exponential moving average of the raw novelty, bias-corrected
+  as in Adam (``value / (1 - decay^t)``), so it follows the novelty as the predictor learns. Chosen
+  over the RND paper's std of the cumulative discounted intrinsic return, which was measured first
+  (PointMaze U, TQC): its all-time statistics keep the first, untrained predictor's novelties (about
+  100x the later ones), so the reward shrank to ~1e-4 per step, the entropy term drowned it and
+  coverage stalled (0.53 after 12k steps). PPO (the RND paper's learner) normalises advantages and
+  does not mind; a max-entropy off-policy learner does.
 
 Pure functions of arrays; every one of them can be jitted.
 """
@@ -71,37 +74,36 @@ def normalize(stats: RunningMeanStd, x: jax.Array, clip: float = 5.0) -> jax.Arr
     return jnp.clip((x - stats.mean) / std(stats), -clip, clip)
 
 
-# -- intrinsic reward scale (RND paper) ---------------------------------------------------------
+# -- intrinsic reward scale (thesis 2.4) ----------------------------------------------------------
 
 
 @struct.dataclass
-class RewardScale:
-    """Per-env discounted intrinsic return ``ret`` (never reset) and the running statistics of it."""
+class RunningAverage:
+    """Exponential moving average of a stream of batch means, with Adam's bias correction."""
 
-    ret: jax.Array
-    stats: RunningMeanStd
-    gamma: float = struct.field(pytree_node=False)
+    value: jax.Array
+    weight: jax.Array  # 1 - decay^t: the mass the average has gathered
+    decay: float = struct.field(pytree_node=False)
 
 
-def reward_scale_init(n_envs: int, gamma: float = 0.99) -> RewardScale:
-    """A scale for ``n_envs`` parallel envs: zero returns, unit variance."""
-    return RewardScale(ret=jnp.zeros((n_envs,), jnp.float32), stats=init(()), gamma=float(gamma))
+def average_init(decay: float = 0.99) -> RunningAverage:
+    """An empty average; ``decay`` per update (the average spans about ``1 / (1 - decay)`` updates)."""
+    return RunningAverage(value=jnp.zeros((), jnp.float32), weight=jnp.zeros((), jnp.float32), decay=float(decay))
 
 
 @jax.jit
-def scale_update(state: RewardScale, rewards: jax.Array) -> RewardScale:
-    """Advance the returns by one step's rewards ``(n_envs,)`` (or ``(T, n_envs)``, T steps) and fold them in."""
-    rewards = jnp.asarray(rewards, jnp.float32)
-
-    def step(s: RewardScale, r: jax.Array) -> tuple[RewardScale, None]:
-        ret = s.ret * s.gamma + r
-        return s.replace(ret=ret, stats=update(s.stats, ret)), None
-
-    if rewards.ndim == 1:
-        return step(state, rewards)[0]
-    return jax.lax.scan(step, state, rewards)[0]
+def average_update(state: RunningAverage, x: jax.Array) -> RunningAverage:
+    """Fold in the mean of the batch ``x``: ``v <- decay v + (1 - decay) mean(x)``."""
+    d = state.decay
+    return state.replace(value=d * state.value + (1 - d) * jnp.mean(jnp.asarray(x, jnp.float32)),
+                         weight=d * state.weight + (1 - d))
 
 
-def scaled(state: RewardScale, rewards: jax.Array) -> jax.Array:
-    """``rewards / sqrt(var(ret) + 1e-8)``: no mean subtraction."""
-    return rewards / std(state.stats)
+def average(state: RunningAverage) -> jax.Array:
+    """The bias-corrected average ``value / weight``; 1 before the first update."""
+    return jnp.where(state.weight > 0, state.value / jnp.maximum(state.weight, 1e-30), 1.0)
+
+
+def scaled(state: RunningAverage, rewards: jax.Array) -> jax.Array:
+    """``rewards / (average + 1e-8)``: no mean subtracted, the bonus stays positive."""
+    return rewards / (average(state) + EPS)

@@ -7,8 +7,9 @@
 * Novelty = ``||f(s_hat) - f_hat(s_hat)||^2``, the squared norm of eq. 2.9, *summed* over features.
   (The RND code averages over features instead; the reward scale below divides any constant factor
   out, so the two give the same normalised reward.)
-* Intrinsic reward ``r = novelty(s') / std(R)``, where ``R`` is the per-env discounted intrinsic return
-  (see ``normalizer.RewardScale``; updated by ``observe_reward`` on each env step's novelties).
+* Intrinsic reward ``r = novelty(s') / avg(novelty)``: divided by the running average of the novelty
+  (thesis 2.4; ``normalizer.RunningAverage``, and why not the RND paper's return std), updated by
+  ``update_scale`` with the novelties of the agent's batches.
 * The predictor is trained with Adam on the MSE (mean over batch and features) of its prediction on
   the agent's batches (``update``); the target is never trained.
 
@@ -29,7 +30,7 @@ from flax import struct
 
 from gcpi._fields import option
 from gcpi.algorithms.intrinsic import normalizer
-from gcpi.algorithms.intrinsic.normalizer import RewardScale, RunningMeanStd
+from gcpi.algorithms.intrinsic.normalizer import RunningAverage, RunningMeanStd
 from gcpi.algorithms.tqc import MLP
 
 
@@ -42,7 +43,8 @@ class RNDConfig:
     feature_dim: int = option(512, "output size of target and predictor", ge=1)
     learning_rate: float = option(1e-4, "Adam step size of the predictor", gt=0.0)
     obs_clip: float = option(5.0, "normalised observations are clipped to [-obs_clip, obs_clip]", gt=0.0)
-    gamma: float = option(0.99, "discount of the intrinsic return whose std scales the reward", ge=0.0, le=1.0)
+    scale_decay: float = option(
+        0.99, "per-update decay of the running average of the novelty that scales the reward", ge=0.0, lt=1.0)
     warmup_steps: int = option(
         100, "random env steps the phase takes first, to warm up the observation statistics", ge=0
     )
@@ -60,7 +62,7 @@ class RNDState:
     predictor_params: dict
     opt_state: optax.OptState
     obs_stats: RunningMeanStd
-    reward_scale: RewardScale
+    reward_scale: RunningAverage
     step: jax.Array
     config: RNDConfig = struct.field(pytree_node=False)
 
@@ -73,8 +75,9 @@ def _optimiser(config: RNDConfig) -> optax.GradientTransformation:
     return optax.adam(config.learning_rate)
 
 
-def init(key: jax.Array, obs_dim: int, n_envs: int, config: RNDConfig = RNDConfig()) -> RNDState:
-    """Fresh networks for ``obs_dim`` observations; a reward scale for ``n_envs`` parallel envs."""
+def init(key: jax.Array, obs_dim: int, config: RNDConfig | None = None) -> RNDState:
+    """Fresh networks for ``obs_dim`` observations (the default config where ``None``)."""
+    config = config or RNDConfig()
     target, predictor = _nets(config)
     k_target, k_predictor = jax.random.split(key)
     dummy = jnp.zeros((1, obs_dim))
@@ -84,7 +87,7 @@ def init(key: jax.Array, obs_dim: int, n_envs: int, config: RNDConfig = RNDConfi
         predictor_params=predictor_params,
         opt_state=_optimiser(config).init(predictor_params),
         obs_stats=normalizer.init((obs_dim,)),
-        reward_scale=normalizer.reward_scale_init(n_envs, config.gamma),
+        reward_scale=normalizer.average_init(config.scale_decay),
         step=jnp.zeros((), jnp.int32),
         config=config,
     )
@@ -124,13 +127,12 @@ def observe(state: RNDState, obs: jax.Array) -> RNDState:
 
 
 @jax.jit
-def observe_reward(state: RNDState, next_obs: jax.Array) -> tuple[RNDState, jax.Array]:
-    """Advance the reward scale with one env step's novelties ``(n_envs,)``; returns them (raw) too."""
-    raw = novelty(state, next_obs)
-    return state.replace(reward_scale=normalizer.scale_update(state.reward_scale, raw)), raw
+def update_scale(state: RNDState, novelties: jax.Array) -> RNDState:
+    """Fold a batch of raw novelties into the running average that scales the reward."""
+    return state.replace(reward_scale=normalizer.average_update(state.reward_scale, novelties))
 
 
 @jax.jit
 def reward(state: RNDState, next_obs: jax.Array) -> jax.Array:
-    """The intrinsic reward ``novelty(s') / std(intrinsic return)``: ``(B,)``; recompute it per sampled batch."""
+    """The intrinsic reward ``novelty(s') / avg(novelty)``: ``(B,)``; recompute it per sampled batch."""
     return normalizer.scaled(state.reward_scale, novelty(state, next_obs))

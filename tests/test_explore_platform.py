@@ -1,0 +1,83 @@
+"""The explore phase through the platform: a sweep whose driver is SIGKILLed resumes the same dataset.
+
+Drives the real ``gcpi sweep`` / ``gcpi resume`` in subprocesses on PointMaze with tiny networks, then
+reads the MLflow ledger (metrics, artifacts) and the dataset back.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+from test_sweep import GCPI, client, gcpi, history_steps, progress, trial_runs, wait_for, write
+
+from gcpi.data import Dataset
+
+TOTAL, REPORT_EVERY, CHECKPOINT_EVERY = 2000, 100, 400
+
+
+def experiment() -> dict:
+    return {
+        "phase": "explore",
+        "env": {"agent": "point", "maze": "umaze", "max_episode_steps": 150},
+        "tqc": {"hidden": [32, 32], "batch_size": 32},
+        "rnd": {"target_hidden": [32, 32], "predictor_hidden": [32, 32], "feature_dim": 16},
+        "train": {"total_steps": TOTAL, "learning_starts": 200, "utd": 0.5, "report_every": REPORT_EVERY,
+                  "checkpoint_every": CHECKPOINT_EVERY, "buffer_size": 5000},
+        "explore": {"method": "rnd", "plot_every": 1000},
+    }
+
+
+def test_a_killed_explore_sweep_resumes_its_dataset_and_leaves_manifest_maps_and_curve_in_mlflow(tmp_path):
+    path = write(tmp_path / "sweep.yaml", {"name": "xsweep", "seeds": [0], "resources": {"cpu": 1},
+                                           "experiment": experiment()})
+    workdir = tmp_path / "w"
+    proc = subprocess.Popen([*GCPI, "sweep", str(path), "--workdir", str(workdir)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        mlflow = wait_for(lambda: (workdir / "tune" / "xsweep").exists() and client(workdir), 120, "Tune", proc)
+        wait_for(lambda: progress(mlflow, "xsweep", 0) >= CHECKPOINT_EVERY + 3 * REPORT_EVERY, 300,
+                 "the trial past a checkpoint", proc)
+        assert progress(mlflow, "xsweep", 0) < TOTAL
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and the local Ray it started
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    time.sleep(2)
+    (run_id,) = [r.info.run_id for r in trial_runs(mlflow, "xsweep").values()]
+    root = workdir / "datasets" / run_id
+    assert (root / "manifest.json").exists()  # the dataset the resumed trial must continue
+
+    result = gcpi("resume", "xsweep", workdir=workdir)
+    assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
+    assert "exploration" in result.stdout and "coverage" in result.stdout
+    (run,) = trial_runs(mlflow, "xsweep").values()
+    assert run.info.run_id == run_id and run.info.status == "FINISHED"
+    assert int(run.data.tags["gcpi.restarts"]) >= 1
+
+    # the same dataset, continued: one transition per env step, none twice, episodes whole
+    ds = Dataset(root)
+    assert len(ds) == TOTAL and ds.manifest["run"]["run_id"] == run_id
+    rows = np.concatenate([ds.gather(k, np.arange(len(ds))) for k in ("obs", "next_obs")], axis=1)
+    assert len(np.unique(rows, axis=0)) == TOTAL
+    for position in range(ds.n_episodes):
+        ep = ds.episode(position)
+        np.testing.assert_array_equal(ep["obs"][1:], ep["next_obs"][:-1])
+        assert ep["truncated"][-1] and not ep["truncated"][:-1].any()
+
+    # the ledger: coverage at every report step once, the manifest, the location, the maps and the curve
+    assert history_steps(mlflow, run_id, "explore/coverage") == list(range(REPORT_EVERY, TOTAL + 1, REPORT_EVERY))
+    assert run.data.metrics["dataset/transitions"] == TOTAL
+    assert 0 < run.data.metrics["explore/coverage"] <= 1
+    listed = {a.path for folder in ("dataset", "plots") for a in mlflow.list_artifacts(run_id, folder)}
+    assert {"dataset/manifest.json", "dataset/location.json", "plots/visitation.png", "plots/density.png",
+            "plots/coverage.png"} <= listed
+    location = json.loads(open(mlflow.download_artifacts(run_id, "dataset/location.json", str(tmp_path))).read())
+    assert location["path"] == str(root.resolve()) and location["n_transitions"] == TOTAL
+    manifest = json.loads(open(mlflow.download_artifacts(run_id, "dataset/manifest.json", str(tmp_path))).read())
+    assert manifest["n_transitions"] == TOTAL
