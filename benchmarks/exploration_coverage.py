@@ -2,9 +2,9 @@
 
 Each run is the real explore phase (``gcpi.phases.explore.run``: TQC on the intrinsic reward, the
 thesis' network sizes, every transition recorded in a dataset) on PointMaze U-maze for ``--steps``
-env steps, in its own worker process pinned to one core; ``--parallel`` of them run at once. The
-table prints coverage (fraction of the free area visited on the 0.5-unit grid) and cells reached per
-method over steps, averaged over the seeds (min over seeds in brackets for cells). The target
+env steps, in its own worker process with one XLA thread; ``--parallel`` of them run at once. The
+table prints, per method over steps, coverage (fraction of the free area visited on the 0.5-unit
+grid, mean over the seeds) / cells reached (min over the seeds). The target
 (issue 4): RND reaches every free cell and >= 90% coverage within the budget in every seed, clearly
 above the random control.
 

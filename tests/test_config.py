@@ -183,7 +183,7 @@ def test_set_unknown_key(tmp_path):
         "--set: tqc.batch_sizee=3: unknown key (expected one of: hidden, n_critics,")
     assert str(error_of(load_run, path, ["trian.utd=2"])) == (
         "--set: trian.utd=2: unknown key (expected one of: name, phase, seed, env, tqc, train, evaluation,"
-        " baseline)")
+        " baseline, explore, rnd, noveld, e3b)")
 
 
 # -- sweeps ---------------------------------------------------------------------------------------

@@ -103,7 +103,7 @@ def test_observe_during_warm_up_moves_only_the_observation_statistics():
 # -- the phase ------------------------------------------------------------------------------------
 
 
-def _config(method, total_steps=1200, n_envs=2, **train):
+def _config(method, total_steps=1200, n_envs=2, explore_options=None, **train):
     return from_dict({
         "name": "explore-test", "phase": "explore",
         "env": {"agent": "point", "max_episode_steps": 250},
@@ -112,7 +112,7 @@ def _config(method, total_steps=1200, n_envs=2, **train):
         "tqc": {"batch_size": 32, "hidden": [32, 32]},
         "rnd": {"target_hidden": [32, 32], "predictor_hidden": [32, 32], "feature_dim": 16},
         "e3b": {"hidden": [32], "feature_dim": 8, "inverse_hidden": [16]},
-        "explore": {"method": method, "plot_every": 600},
+        "explore": {"method": method, "plot_every": 600, **(explore_options or {})},
     })
 
 
@@ -152,17 +152,43 @@ class Crash(Exception):
 
 
 class CrashingContext(MemoryContext):
-    """Raises at the first report at or after ``crash_at`` (once): a run that dies between checkpoints."""
+    """Raises once: at the first report at or after ``crash_at`` (a run that dies between checkpoints),
+    or, with ``in_checkpoint``, in the first checkpoint save at or after it (after the dataset was sealed
+    for it, before the checkpoint exists)."""
 
-    def __init__(self, crash_at, **kwargs):
+    def __init__(self, crash_at, in_checkpoint=False, **kwargs):
         super().__init__(**kwargs)
-        self.crash_at = crash_at
+        self.crash_at, self.in_checkpoint = crash_at, in_checkpoint
 
-    def report(self, metrics, step):
-        super().report(metrics, step)
+    def _maybe_crash(self, step):
         if self.crash_at is not None and step >= self.crash_at:
             self.crash_at = None
             raise Crash(step)
+
+    def report(self, metrics, step):
+        super().report(metrics, step)
+        if not self.in_checkpoint:
+            self._maybe_crash(step)
+
+    def save_checkpoint(self, state, step):
+        if self.in_checkpoint:
+            self._maybe_crash(step)
+        super().save_checkpoint(state, step)
+
+
+def _check_resumed(ctx, total):
+    """The dataset after a resume: ``total`` transitions, whole episodes, none twice; coverage of it reported."""
+    ds = Dataset(explore.dataset_root(ctx))
+    assert len(ds) == total
+    _check_episodes_whole(ds)
+    rows = np.concatenate([ds.gather(k, np.arange(len(ds))) for k in ("obs", "next_obs")], axis=1)
+    assert len(np.unique(rows, axis=0)) == len(ds)  # no transition twice
+    cov = Coverage("umaze")
+    cov.add(ds.gather("next_obs", np.arange(len(ds)))[:, :2], 0)
+    last = [m for s, m in ctx.reports if "explore/coverage" in m and s == total][-1]
+    assert last["explore/coverage"] == pytest.approx(cov.coverage())
+    assert last["dataset/transitions"] == total
+    return ds
 
 
 def test_a_crashed_run_resumes_the_same_dataset_with_no_gap_and_no_duplicate():
@@ -176,15 +202,33 @@ def test_a_crashed_run_resumes_the_same_dataset_with_no_gap_and_no_duplicate():
         explore.run(config, ctx)
     assert ctx.checkpoints[-1][0] == 800
     explore.run(config, ctx)  # the resume: same context, its last checkpoint
-    ds = Dataset(explore.dataset_root(ctx))
-    assert len(ds) == 1500
-    _check_episodes_whole(ds)
-    rows = np.concatenate([ds.gather(k, np.arange(len(ds))) for k in ("obs", "next_obs")], axis=1)
-    assert len(np.unique(rows, axis=0)) == len(ds)  # no transition twice
+    ds = _check_resumed(ctx, 1500)
     # up to the checkpoint the data is the uninterrupted run's, step for step
     for k in ("obs", "action", "next_obs"):
         np.testing.assert_array_equal(ds.gather(k, np.arange(800)), reference.gather(k, np.arange(800)))
     # the episode running at the checkpoint was cut there (800 = 3 x 250 + 50), then a fresh one began
     assert list(ds.episode_lengths[:5]) == [250, 250, 250, 50, 250]
-    steps = [s for s, m in ctx.reports if "explore/coverage" in m]
-    assert steps[-1] == 1500
+
+
+def test_a_crash_after_sealing_for_a_checkpoint_rolls_back_the_shards_sealed_since_the_last_one():
+    # two envs, 100-row shards: several shards are sealed between checkpoints, and the crash comes after
+    # the dataset was sealed for the checkpoint at 800, before that checkpoint was saved
+    config = _config("e3b", total_steps=1200, n_envs=2, explore_options={"shard_size": 100}, checkpoint_every=400)
+    ctx = CrashingContext(crash_at=800, in_checkpoint=True, seed=4, run_id="sealed")
+    with pytest.raises(Crash):
+        explore.run(config, ctx)
+    assert [s for s, _ in ctx.checkpoints] == [400]
+    root = explore.dataset_root(ctx)
+    assert len(Dataset(root)) > ctx.checkpoints[-1][1]["dataset"]["transitions"]  # shards beyond the checkpoint
+    explore.run(config, ctx)
+    _check_resumed(ctx, 1200)
+
+
+def test_a_crash_before_the_first_checkpoint_starts_the_dataset_again():
+    config = _config("random", total_steps=600, n_envs=1, checkpoint_every=400)
+    ctx = CrashingContext(crash_at=300, seed=5, run_id="early")
+    with pytest.raises(Crash):
+        explore.run(config, ctx)
+    assert not ctx.checkpoints and (explore.dataset_root(ctx) / "manifest.json").exists()
+    explore.run(config, ctx)
+    _check_resumed(ctx, 600)

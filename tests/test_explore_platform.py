@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 from test_sweep import GCPI, client, gcpi, history_steps, progress, trial_runs, wait_for, write
@@ -77,7 +78,7 @@ def test_a_killed_explore_sweep_resumes_its_dataset_and_leaves_manifest_maps_and
     listed = {a.path for folder in ("dataset", "plots") for a in mlflow.list_artifacts(run_id, folder)}
     assert {"dataset/manifest.json", "dataset/location.json", "plots/visitation.png", "plots/density.png",
             "plots/coverage.png"} <= listed
-    location = json.loads(open(mlflow.download_artifacts(run_id, "dataset/location.json", str(tmp_path))).read())
+    location = json.loads(Path(mlflow.download_artifacts(run_id, "dataset/location.json", str(tmp_path))).read_text())
     assert location["path"] == str(root.resolve()) and location["n_transitions"] == TOTAL
-    manifest = json.loads(open(mlflow.download_artifacts(run_id, "dataset/manifest.json", str(tmp_path))).read())
+    manifest = json.loads(Path(mlflow.download_artifacts(run_id, "dataset/manifest.json", str(tmp_path))).read_text())
     assert manifest["n_transitions"] == TOTAL

@@ -157,6 +157,47 @@ def test_shard_sealed_but_not_in_manifest_is_adopted(tmp_path):
     assert len(Dataset(tmp_path / "d")) == 12
 
 
+def test_reopening_at_a_checkpointed_position_rolls_back_later_shards(tmp_path):
+    rng = np.random.default_rng(8)
+    w = DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=10)
+    for i in range(3):
+        w.add_episode(make_episode(rng, 6, i))  # shards 0 (12 rows) and the current one (6)
+    w.flush()
+    position = w.position()
+    assert position == {"shards": 2, "transitions": 18, "episodes": 3}
+    for i in range(3, 7):  # after the "checkpoint": two more sealed shards and a torn one
+        w.add_episode(make_episode(rng, 6, i))
+    w2 = DatasetWriter.open(tmp_path / "d", keep_shards=position["shards"])
+    assert w2.position() == position
+    assert w2.recovery.rolled_back_shards == ["shard_000002", "shard_000003"]
+    assert w2.recovery.rolled_back_transitions == 24 and "24 transitions" in str(w2.recovery)
+    assert sorted(p.name for p in (tmp_path / "d").iterdir() if p.name.startswith("shard")) == [
+        "shard_000000", "shard_000001"]
+    assert w2.add_episode(make_episode(rng, 2, 9)) == 3  # episode ids continue from the position
+    w2.close()
+    ds = Dataset(tmp_path / "d")
+    ds.verify()
+    assert len(ds) == 20 and list(ds.episode_lengths) == [6, 6, 6, 2]
+    np.testing.assert_array_equal(ds.episode(3)["obs"][:, 0], 9)
+    with pytest.raises(ValueError, match="fewer than"):
+        DatasetWriter.open(tmp_path / "d", keep_shards=5)
+
+
+def test_running_episodes_are_exported_and_closed_as_truncated(tmp_path):
+    rng = np.random.default_rng(9)
+    w = DatasetWriter(tmp_path / "d", OBS, ACT)
+    ep = make_episode(rng, 4, 1)
+    ep["terminated"][:] = False
+    for t in range(3):  # one env, three steps of an episode that has not ended
+        w.add({k: v[t : t + 1] for k, v in ep.items()} | {"truncated": np.array([False])})
+    running = w.running_episodes()
+    assert list(running) == [0] and w.n_running == 3 and w.n_transitions == 0
+    np.testing.assert_array_equal(running[0]["obs"], ep["obs"][:3])
+    w.close()
+    ds = Dataset(tmp_path / "d")
+    assert len(ds) == 3 and list(ds.episode(0)["truncated"]) == [False, False, True]
+
+
 def test_existing_dataset_is_not_overwritten(tmp_path):
     DatasetWriter(tmp_path / "d", OBS, ACT).close()
     with pytest.raises(FileExistsError):

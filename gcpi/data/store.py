@@ -256,7 +256,7 @@ class DatasetWriter:
             self._roll_back(keep_shards)
         self._init_state()
         self._write_manifest()
-        if self.recovery.dropped_shard or self.recovery.adopted_shards:
+        if self.recovery.dropped_shard or self.recovery.adopted_shards or self.recovery.rolled_back_shards:
             log.warning("reopened dataset %s after a crash: %s", self.root, self.recovery)
         return self
 
@@ -369,6 +369,11 @@ class DatasetWriter:
     def n_transitions(self) -> int:
         """Transitions in sealed shards plus the shard being written (not the running episodes)."""
         return self.manifest["n_transitions"] + (self._current.count if self._current else 0)
+
+    @property
+    def n_running(self) -> int:
+        """Transitions held in unfinished episodes (written when they end, or by ``close``)."""
+        return sum(len(rows) for rows in self._running.values())
 
 
 class Dataset:

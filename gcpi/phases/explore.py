@@ -22,7 +22,9 @@ dataset's position (sealed shards). Resuming rolls the dataset back to that posi
 later are deleted: the resumed run takes those steps again), writes the unfinished episodes as
 truncated at the checkpoint (the envs restart; a physics state is not checkpointed) and rebuilds the
 replay buffer from the dataset's tail: the buffer is not checkpointed twice. So the dataset holds
-exactly one transition per env step taken, with no gap and no duplicate.
+exactly one transition per env step taken, with no gap and no duplicate. (The metrics the first
+attempt logged between its last checkpoint and the crash stay in the ledger; the platform logs each
+step once.)
 """
 
 from __future__ import annotations
@@ -72,6 +74,16 @@ class ExploreConfig:
     shard_size: int = option(1_000_000, "transitions per dataset shard (a checkpoint also seals one)", ge=1)
 
 
+REWARD_FIELD = {
+    "rnd": "RND reward at the step (novelty(s') / its running average); training recomputes it",
+    "noveld": "NovelD reward at the step; training recomputes it from the current predictor",
+    "e3b": "E3B episodic bonus of s' (what the agent is trained on)",
+    "noveld_e3b": "E3B episodic bonus of s' only: training multiplies it by the recomputed NovelD term",
+    "random": "0 (the random control has no reward)",
+}
+"""What the dataset's ``reward`` field holds, per method (also written into the manifest)."""
+
+
 # -- bookkeeping on the host ----------------------------------------------------------------------
 
 
@@ -85,7 +97,7 @@ class Tally:
         self.flipped_now = np.zeros(n_envs, bool)
         self.counts = {"escapes": 0, "flips": 0, "escaped_steps": 0, "flipped_steps": 0}
         self.sums: dict[str, float] = {}
-        self.steps_summed = 0
+        self.summed: dict[str, int] = {}  # values per key (RND's novelty starts after its warm-up)
 
     def step(self, escaped: np.ndarray, flipped: np.ndarray, done: np.ndarray) -> None:
         self.counts["escapes"] += int(np.count_nonzero(escaped & ~self.escaped_now))
@@ -102,13 +114,12 @@ class Tally:
     def add_rewards(self, values: dict[str, np.ndarray]) -> None:
         for k, v in values.items():
             self.sums[k] = self.sums.get(k, 0.0) + float(np.sum(v))
-        self.steps_summed += len(next(iter(values.values()))) if values else 0
+            self.summed[k] = self.summed.get(k, 0) + int(np.size(v))
 
     def drain_rewards(self) -> dict[str, float]:
         """Means of the intrinsic values since the last call."""
-        n = max(self.steps_summed, 1)
-        means = {f"intrinsic/{k}": v / n for k, v in self.sums.items()}
-        self.sums, self.steps_summed = {}, 0
+        means = {f"intrinsic/{k}": v / max(self.summed[k], 1) for k, v in self.sums.items()}
+        self.sums, self.summed = {}, {}
         return means
 
     def restart(self) -> None:
@@ -145,6 +156,32 @@ def _buffer_from_tail(root: Path, capacity: int, obs_dim: int, act_dim: int) -> 
     return buffer_from_rows(capacity, obs_dim, act_dim, rows)
 
 
+def _open_dataset(root: Path, saved: dict[str, Any] | None, config: RunConfig, ctx: RunContext) -> DatasetWriter:
+    """The run's dataset: new; emptied (a start that died before its first checkpoint); or rolled back to
+    the checkpoint ``saved``, with the episodes unfinished there written as truncated (the envs restart)."""
+    env_cfg = config.env_config()
+    obs_dim, act_dim = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent]
+    if saved is None:
+        if (root / "manifest.json").exists():
+            return DatasetWriter.open(root, keep_shards=0)
+        return DatasetWriter(
+            root, obs_dim, act_dim, shard_size=config.explore.shard_size,
+            env_spec={**dataclasses.asdict(env_cfg), "obs_dim": obs_dim, "act_dim": act_dim},
+            run={"run_id": ctx.run_id, "phase": "explore", "method": config.explore.method, "seed": ctx.seed,
+                 "name": config.name, "reward": REWARD_FIELD[config.explore.method]})
+    writer = DatasetWriter.open(root, keep_shards=int(saved["dataset"]["shards"]))
+    for episode in saved["running"].values():
+        episode = {k: np.array(v) for k, v in episode.items()}
+        episode["truncated"][-1] = True
+        writer.add_episode(episode)
+    writer.flush()
+    step = int(saved["online"]["step"])
+    if writer.n_transitions != step:
+        raise RuntimeError(f"dataset {root} holds {writer.n_transitions} transitions but the checkpoint is at step "
+                           f"{step}: the two do not belong together")
+    return writer
+
+
 def dataset_root(ctx: RunContext) -> Path:
     """Where a run's dataset lives: ``<workdir>/datasets/<run id>`` (stable across resumes)."""
     return Path(ctx.workdir) / "datasets" / ctx.run_id
@@ -160,7 +197,7 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
     obs_dim, act_dim, n = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent], online_cfg.n_envs
     rnd_cfg = config.rnd_config()
     if cfg.method == "random":  # the control: uniform actions throughout, no learner, no buffer to speak of
-        online_cfg = dataclasses.replace(online_cfg, learning_starts=online_cfg.total_steps, buffer_size=1)
+        online_cfg = dataclasses.replace(online_cfg, learning_starts=online_cfg.total_steps, buffer_size=n)
     elif motivation.uses_rnd(cfg.method) and online_cfg.learning_starts < rnd_cfg.warmup_steps:
         online_cfg = dataclasses.replace(online_cfg, learning_starts=rnd_cfg.warmup_steps)
 
@@ -177,24 +214,8 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
 
     resume: Snapshot | None = None
     saved = ctx.load_checkpoint()
-    if saved is None:
-        if (root / "manifest.json").exists():  # a start that died before its first checkpoint
-            writer = DatasetWriter.open(root, keep_shards=0)
-        else:
-            env_spec = {**dataclasses.asdict(env_cfg), "obs_dim": obs_dim, "act_dim": act_dim}
-            writer = DatasetWriter(root, obs_dim, act_dim, shard_size=cfg.shard_size, env_spec=env_spec,
-                                   run={"run_id": ctx.run_id, "phase": "explore", "method": cfg.method,
-                                        "seed": seed, "name": config.name})
-    else:
-        writer = DatasetWriter.open(root, keep_shards=int(saved["dataset"]["shards"]))
-        for episode in saved["running"].values():  # cut where the checkpoint was: the envs restart
-            episode = {k: np.array(v) for k, v in episode.items()}
-            episode["truncated"][-1] = True
-            writer.add_episode(episode)
-        writer.flush()
-        if writer.n_transitions != int(saved["online"]["step"]):
-            raise RuntimeError(f"dataset {root} holds {writer.n_transitions} transitions but the checkpoint is at "
-                               f"step {saved['online']['step']}: the two do not belong together")
+    writer = _open_dataset(root, saved, config, ctx)
+    if saved is not None:
         buffer = _buffer_from_tail(root, online_cfg.buffer_size, obs_dim, act_dim)
         restored_aux = _aux_restore(aux, saved["aux"]) if aux is not None else None
         resume = restore_snapshot(saved["online"], agent, buffer=buffer, aux=restored_aux)
@@ -251,7 +272,7 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
         history["cells"].append(summary["cells_reached"])
         metrics = {**metrics, **{f"explore/{k}": v for k, v in summary.items() if k != "cells_total"},
                    **{f"explore/{k}": float(v) for k, v in tally.counts.items()},
-                   **tally.drain_rewards(), "dataset/transitions": float(step)}
+                   **tally.drain_rewards(), "dataset/transitions": float(writer.n_transitions + writer.n_running)}
         ctx.report(metrics, step)
         ctx.progress(step, online_cfg.total_steps, metrics)
         latest.update(metrics)
@@ -278,7 +299,8 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
         aux_step = motivation.on_batch if aux is not None else None
         result = run_online(envs, agent, online_cfg, seed=seed, aux=aux, aux_step=aux_step,
                             observe=observe if aux is not None else None, on_transition=on_transition,
-                            on_report=on_report, on_checkpoint=on_checkpoint, resume=resume)
+                            on_report=on_report, on_checkpoint=on_checkpoint, resume=resume,
+                            checkpoint_buffer=False)
         writer.close()  # episodes still running at the end are written as they are
         log_plots(result.step)
         log_dataset()

@@ -70,7 +70,7 @@ class Snapshot:
     """Everything needed to continue a run except the env's physics (envs are reset on resume)."""
 
     agent: tqc.TQCState
-    buffer: replay.ReplayBuffer
+    buffer: replay.ReplayBuffer | None  # None in checkpoints of a loop told not to copy it (checkpoint_buffer)
     step: int
     episodes: int
     key: jax.Array
@@ -205,8 +205,13 @@ def run_online(
     on_checkpoint: Callable[[Snapshot], None] | None = None,
     should_stop: Callable[[dict[str, float]], bool] | None = None,
     resume: Snapshot | None = None,
+    checkpoint_buffer: bool = True,
 ) -> Result:
-    """Train ``agent`` online on ``envs`` for ``config.total_steps`` env steps (summed over envs)."""
+    """Train ``agent`` online on ``envs`` for ``config.total_steps`` env steps (summed over envs).
+
+    ``checkpoint_buffer=False``: the snapshots passed to ``on_checkpoint`` carry no buffer (no device
+    copy of it is made), for a phase that rebuilds the buffer itself.
+    """
     n = envs.num_envs
     if n != config.n_envs:
         raise ValueError(f"config.n_envs = {config.n_envs} but the vector env has {n} envs")
@@ -324,8 +329,8 @@ def run_online(
             if pending is not None:  # a snapshot holds every transition taken so far
                 buffer, pending = replay.add_inplace(buffer, pending), None
             # The loop donates its buffer to the next insert, so the snapshot keeps a copy of its own.
-            on_checkpoint(Snapshot(agent, jax.tree.map(jnp.copy, buffer), step, episodes, key,
-                                   rng.bit_generator.state, owed, aux))
+            kept = jax.tree.map(jnp.copy, buffer) if checkpoint_buffer else None
+            on_checkpoint(Snapshot(agent, kept, step, episodes, key, rng.bit_generator.state, owed, aux))
         if should_stop is not None and latest and should_stop(latest):
             break
 

@@ -2,13 +2,15 @@
 
 * ``rnd``: Random Network Distillation. Novelty = squared error of a trained predictor (6x256) against
   a fixed random target (4x256) on normalised, clipped observations; reward = novelty(s') divided by
-  the running std of the discounted intrinsic return (the RND paper's normalisation).
+  the running average of the novelty (thesis 2.4; see ``normalizer`` for why not the RND paper's
+  return std).
 * ``noveld``: NovelD without a visitation count, ``max[r_RND(s') - alpha r_RND(s), beta]``
   (alpha = 0.5, beta = 0).
 * ``e3b``: the elliptical episodic bonus ``phi(s)^T C^{-1} phi(s)``, ``C = sum phi phi^T + lambda I``
   over the episode so far, kept per env by Sherman-Morrison updates; ``phi`` learned by inverse dynamics.
 * NovelD + E3B: ``combined_reward(noveld, e3b) = noveld * e3b`` (thesis 5.1).
-* ``normalizer``: running mean/std (observations) and the intrinsic-return scale (rewards).
+* ``normalizer``: running mean/std (observations) and the running average that scales the reward.
+* ``motivation``: one method behind the explore phase's two hooks (per env step, per sampled batch).
 
 The off-policy rule. The replay learner (TQC) trains on old transitions, so:
 

@@ -34,7 +34,7 @@ from gcpi.algorithms.tqc import MLP
 
 @dataclasses.dataclass(frozen=True)
 class E3BConfig:
-    """Hyper-parameters; encoder size and ridge are the thesis' (5.1)."""
+    """E3B (the ``e3b`` section): encoder size and ridge are the thesis' (5.1)."""
 
     hidden: tuple[int, ...] = option((256, 256), "hidden widths of the encoder phi")
     feature_dim: int = option(256, "size d of phi(s), and of the per-env d x d inverse matrix", ge=1)

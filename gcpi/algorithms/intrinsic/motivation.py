@@ -6,7 +6,9 @@ The explore phase drives TQC with it through the online loop's two hooks:
   into the running statistics, computes the bonus that must be **stored** with the transition (E3B's
   episodic bonus, from the per-env ``C^-1`` before ``s'`` is added) and the reward the agent would
   get for the step right now (for the metrics and the dataset). ``warm = False``
-  during the first ``rnd.warmup_steps`` random steps: only the observation statistics move.
+  during the first ``rnd.warmup_steps`` random steps: no RND reward yet (the observation statistics
+  warm up; E3B's ``C^-1`` and bonus move as always). The episode's reset state is not folded into
+  ``C``: the first bonus of an episode is scored against ``lambda I`` (thesis 5.1 sums from ``s_1``).
 * ``on_batch(m, batch)`` on every batch TQC samples (:data:`gcpi.algorithms.tqc.AuxStep`, inside the
   update scan): **recomputes** the reward a lifelong bonus gives with the current predictor (RND:
   ``r(s')``; NovelD: ``max[r(s') - alpha r(s), beta]``; NovelD+E3B: that times the stored E3B bonus),
@@ -122,7 +124,7 @@ def on_batch(m: Motivation, batch: dict[str, jax.Array]) -> tuple[Motivation, di
     if m.rnd is not None:  # the scale first takes in this batch's novelties, then the reward is formed
         m = m.replace(rnd=rnd.update_scale(m.rnd, rnd.novelty(m.rnd, batch["next_obs"])))
         fresh = _lifelong(m, batch["obs"], batch["next_obs"])
-        reward = fresh * batch["reward"] if m.method == "noveld_e3b" else fresh
+        reward = noveld.combined_reward(fresh, batch["reward"]) if m.method == "noveld_e3b" else fresh
         batch = {**batch, "reward": reward}
         state, rnd_metrics = rnd.update(m.rnd, batch["next_obs"])
         m = m.replace(rnd=state)

@@ -26,7 +26,7 @@ from gcpi.algorithms.intrinsic import rnd
 
 @dataclasses.dataclass(frozen=True)
 class NovelDConfig:
-    """The NovelD paper's constants (used by the thesis)."""
+    """NovelD (the ``noveld`` section): the NovelD paper's constants, as the thesis uses them."""
 
     alpha: float = option(0.5, "weight of the current state's novelty subtracted from the next's", ge=0.0)
     beta: float = option(0.0, "lower clamp of the novelty difference")

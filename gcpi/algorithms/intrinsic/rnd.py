@@ -36,7 +36,7 @@ from gcpi.algorithms.tqc import MLP
 
 @dataclasses.dataclass(frozen=True)
 class RNDConfig:
-    """Hyper-parameters; the network sizes are the thesis' (5.1), the rest the RND paper's."""
+    """RND (the ``rnd`` section): network sizes and warm-up are the thesis' (5.1), the rest the RND paper's."""
 
     target_hidden: tuple[int, ...] = option((256,) * 4, "hidden widths of the fixed random target network")
     predictor_hidden: tuple[int, ...] = option((256,) * 6, "hidden widths of the trained predictor network")
