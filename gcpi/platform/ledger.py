@@ -22,7 +22,7 @@ from rich.table import Table
 
 FIELDS = ("run_id", "sweep", "phase", "status", "seed", "variant", "name", "wall_s", "step", "metrics")
 """The keys of one ledger row, in order (also the keys of every object in the JSON output)."""
-CSV_METRICS = ("eval/success", "eval/final_distance")
+CSV_METRICS = ("eval/success", "eval/final_distance", "explore/coverage")
 """The key metrics that get a column of their own in the CSV output."""
 CSV_COLUMNS = ("run_id", "sweep", "phase", "status", "seed", "variant", "wall_s", "step", *CSV_METRICS)
 
@@ -212,7 +212,7 @@ def _table(rows: list[dict], width: int) -> str:
     table = Table(box=None, pad_edge=False)
     for column in ("run", "sweep", "phase", "status", "seed", "variant"):
         table.add_column(column, overflow="fold")
-    for column in ("step", "success", "final dist", "wall time"):
+    for column in ("step", "success", "final dist", "coverage", "wall time"):
         table.add_column(column, justify="right", no_wrap=True)
     for row in rows:
         table.add_row(
@@ -225,6 +225,7 @@ def _table(rows: list[dict], width: int) -> str:
             str(row["step"]),
             _number(row["metrics"].get("eval/success")),
             _number(row["metrics"].get("eval/final_distance")),
+            _number(row["metrics"].get("explore/coverage")),
             _hms(row["wall_s"]),
         )
     console = Console(file=io.StringIO(), width=width, no_color=True, highlight=False, force_terminal=False)
