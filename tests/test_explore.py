@@ -142,6 +142,9 @@ def test_an_explore_run_records_every_step_in_whole_episodes_with_its_coverage(m
     names = {p.relative_to(ctx.workdir / "artifacts").as_posix() for p in ctx.artifacts}
     assert {"plots/visitation.png", "plots/density.png", "plots/coverage.png",
             "dataset/manifest.json", "dataset/location.json"} <= names
+    # the logged dataset/ artifact (manifest + location.json) opens the data, as a later phase will
+    logged = Dataset(ctx.workdir / "artifacts" / "dataset")
+    assert logged.root == explore.dataset_root(ctx).resolve() and len(logged) == 1200
     if method != "random":
         assert metrics["intrinsic/e3b_bonus"] > 0 and "train/rnd_loss" in metrics
         assert "final_agent" in ctx.models

@@ -376,11 +376,30 @@ class DatasetWriter:
         return sum(len(rows) for rows in self._running.values())
 
 
+LOCATION = "location.json"
+"""Beside a logged copy of the manifest: where the data itself lives (``{"path": ..., "run_id": ...}``)."""
+
+
+def dataset_location(path: str | os.PathLike) -> Path:
+    """The dataset directory ``path`` stands for: itself, or the one its ``location.json`` names.
+
+    A run's ``dataset/`` artifact (what ``ctx.resolve("run:<id>/dataset")`` downloads) holds the
+    manifest and ``location.json``; the shards stay where the explorer wrote them.
+    """
+    path = Path(path)
+    if (path / LOCATION).exists():
+        return Path(json.loads((path / LOCATION).read_text())["path"])
+    return path
+
+
 class Dataset:
-    """A read-only, memory-mapped view of a dataset's sealed shards, with vectorised samplers."""
+    """A read-only, memory-mapped view of a dataset's sealed shards, with vectorised samplers.
+
+    ``root`` is a dataset directory or a directory with a ``location.json`` (a run's ``dataset/`` artifact).
+    """
 
     def __init__(self, root: str | os.PathLike) -> None:
-        self.root = Path(root)
+        self.root = dataset_location(root)
         path = self.root / MANIFEST
         if not path.exists():
             raise FileNotFoundError(f"no dataset at {self.root} (missing {MANIFEST})")

@@ -45,7 +45,7 @@ from gcpi.algorithms import replay, tqc
 from gcpi.algorithms.intrinsic import motivation
 from gcpi.analysis.coverage import Coverage
 from gcpi.analysis.maps import coverage_curve, plot_density, plot_visitation
-from gcpi.data.store import Dataset, DatasetWriter
+from gcpi.data.store import LOCATION, Dataset, DatasetWriter
 from gcpi.envs import ACT_DIM, OBS_DIM
 from gcpi.envs.layouts import Layout
 from gcpi.envs.maze import is_flipped
@@ -258,7 +258,7 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
     def log_dataset() -> None:
         ctx.log_artifact(root / "manifest.json", "dataset")
         with tempfile.TemporaryDirectory(prefix="gcpi-dataset-") as tmp:
-            location = Path(tmp) / "location.json"
+            location = Path(tmp) / LOCATION
             location.write_text(json.dumps({"path": str(root.resolve()), "run_id": ctx.run_id,
                                             "n_transitions": writer.n_transitions}, indent=1))
             ctx.log_artifact(location, "dataset")
