@@ -7,14 +7,10 @@ reads the MLflow ledger (metrics, artifacts) and the dataset back.
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
-from test_sweep import GCPI, client, gcpi, history_steps, progress, trial_runs, wait_for, write
+from test_sweep import gcpi, history_steps, kill_sweep_when, progress, trial_runs, write
 
 from gcpi.data import Dataset
 
@@ -37,19 +33,10 @@ def test_a_killed_explore_sweep_resumes_its_dataset_and_leaves_manifest_maps_and
     path = write(tmp_path / "sweep.yaml", {"name": "xsweep", "seeds": [0], "resources": {"cpu": 1},
                                            "experiment": experiment()})
     workdir = tmp_path / "w"
-    proc = subprocess.Popen([*GCPI, "sweep", str(path), "--workdir", str(workdir)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        mlflow = wait_for(lambda: (workdir / "tune" / "xsweep").exists() and client(workdir), 120, "Tune", proc)
-        wait_for(lambda: progress(mlflow, "xsweep", 0) >= CHECKPOINT_EVERY + 3 * REPORT_EVERY, 300,
-                 "the trial past a checkpoint", proc)
-        assert progress(mlflow, "xsweep", 0) < TOTAL
-        os.killpg(proc.pid, signal.SIGKILL)  # the driver and the local Ray it started
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    time.sleep(2)
+    mlflow = kill_sweep_when(path, workdir, "xsweep",
+                             lambda m: progress(m, "xsweep", 0) >= CHECKPOINT_EVERY + 3 * REPORT_EVERY,
+                             "the trial past a checkpoint")
+    assert progress(mlflow, "xsweep", 0) < TOTAL  # killed mid-run
     (run_id,) = [r.info.run_id for r in trial_runs(mlflow, "xsweep").values()]
     root = workdir / "datasets" / run_id
     assert (root / "manifest.json").exists()  # the dataset the resumed trial must continue

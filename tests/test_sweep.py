@@ -85,6 +85,22 @@ def progress(mlflow: MlflowClient, sweep: str, index: int) -> float:
     return run.data.metrics.get("env_step", 0.0) if run is not None else 0.0
 
 
+def kill_sweep_when(path: Path, workdir: Path, name: str, ready, what: str) -> MlflowClient:
+    """Start ``gcpi sweep path``, wait until ``ready(mlflow)``, then SIGKILL the driver and the local Ray it started."""
+    proc = subprocess.Popen([*GCPI, "sweep", str(path), "--workdir", str(workdir)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        mlflow = wait_for(lambda: (workdir / "tune" / name).exists() and client(workdir), 120, "Tune", proc)
+        wait_for(lambda: ready(mlflow), 300, what, proc)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    time.sleep(2)
+    return mlflow
+
+
 def assert_complete_history(mlflow: MlflowClient, run_id: str, total: int) -> None:
     """Training reports at every REPORT_EVERY step, once each: no gap, no duplicate."""
     assert history_steps(mlflow, run_id, "episodes") == list(range(REPORT_EVERY, total + 1, REPORT_EVERY))
@@ -218,20 +234,12 @@ def test_after_the_driver_is_killed_resume_finishes_the_sweep_in_the_same_mlflow
     path = write(tmp_path / "sweep.yaml", {"name": "dsweep", "seeds": [0, 1], "resources": {"cpu": 1},
                                            "experiment": experiment(total)})
     workdir = tmp_path / "w"
-    proc = subprocess.Popen([*GCPI, "sweep", str(path), "--workdir", str(workdir)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        mlflow = wait_for(lambda: (workdir / "tune" / "dsweep").exists() and client(workdir), 120, "Tune", proc)
-        wait_for(lambda: min(progress(mlflow, "dsweep", i) for i in (0, 1)) >= CHECKPOINT_EVERY + REPORT_EVERY,
-                 300, "both trials past a checkpoint", proc)
-        before = {i: r.info.run_id for i, r in trial_runs(mlflow, "dsweep").items()}
-        assert max(progress(mlflow, "dsweep", i) for i in (0, 1)) < total
-        os.killpg(proc.pid, signal.SIGKILL)  # the driver and the local Ray it started
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    time.sleep(2)
+    mlflow = kill_sweep_when(
+        path, workdir, "dsweep",
+        lambda m: min(progress(m, "dsweep", i) for i in (0, 1)) >= CHECKPOINT_EVERY + REPORT_EVERY,
+        "both trials past a checkpoint")
+    before = {i: r.info.run_id for i, r in trial_runs(mlflow, "dsweep").items()}
+    assert max(progress(mlflow, "dsweep", i) for i in (0, 1)) < total
 
     result = gcpi("resume", "dsweep", workdir=workdir)
     assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
