@@ -2,10 +2,11 @@
 
 The agent sees the state only and is rewarded by RND, NovelD, E3B or NovelD+E3B
 (:mod:`gcpi.algorithms.intrinsic.motivation`); ``method: random`` is the control (uniform random
-actions, no learner). Every transition goes into the run's dataset (:mod:`gcpi.data.store`) at
-``<workdir>/datasets/<run id>``, with episode ids, x, y (in ``obs``), escape and flip flags; the
-manifest and a ``location.json`` are logged under the run's ``dataset/`` artifacts, so a later phase
-resolves ``run:<id>/dataset`` to the data.
+actions, no learner). ``train.learning_starts`` random steps come first (at least ``rnd.warmup_steps``
+for the RND methods: they warm up the observation statistics). Every transition goes into the run's
+dataset (:mod:`gcpi.data.store`) at ``<workdir>/datasets/<run id>``, with episode ids, x, y (in
+``obs``), escape and flip flags; the manifest and a ``location.json`` are logged under the run's
+``dataset/`` artifacts, so a later phase opens ``Dataset(ctx.resolve("run:<id>/dataset"))``.
 
 Reported over env steps: ``explore/coverage`` (fraction of the maze's free area visited on a
 ``resolution``-unit x, y grid), ``explore/cells_reached``, ``explore/escapes`` / ``explore/flips``
