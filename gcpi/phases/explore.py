@@ -38,7 +38,6 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import flax.serialization
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gcpi._fields import option
@@ -229,8 +228,9 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
 
     def observe(m: motivation.Motivation, batch: Batch) -> tuple[motivation.Motivation, np.ndarray]:
         done = np.logical_or(batch["terminated"], batch["truncated"])
-        m, out = motivation.observe(m, jnp.asarray(batch["obs"]), jnp.asarray(batch["next_obs"]),
-                                    jnp.asarray(done), warm=clock["step"] >= rnd_cfg.warmup_steps)
+        # host arrays straight into the jit: its C++ dispatch copies them (jnp.asarray costs a dispatch each)
+        m, out = motivation.observe(m, batch["obs"], batch["next_obs"], done,
+                                    warm=clock["step"] >= rnd_cfg.warmup_steps)
         out = jax.device_get(out)  # one transfer: the stored reward and the metrics
         clock["step"] += n
         tally.add_rewards({k: v for k, v in out.items() if k != "stored"})

@@ -2,8 +2,9 @@
 
 Speed (DESIGN.md, performance rules): the replay buffer lives on the device and each env step costs
 two dispatches: an in-place insert of the previous step's transitions, and one jitted
-``train_and_act`` that runs the step's ``utd * n_envs`` updates (batches sampled inside the jit) and
-then computes the actions for the current observations with the updated policy. The host copies
+``_train_and_act`` that splits the loop's key, runs the step's ``utd * n_envs`` updates (batches
+sampled inside the jit) and then computes the actions for the current observations with the updated
+policy (host arrays go straight into the jit: no eager ``jnp`` op per step). The host copies
 back only the actions. There is no policy lag: the update at step t has seen every transition up to
 t-1 and the env steps with its result. (Stepping the env while the update runs, with a one-step
 lag, was measured and rejected: on two cores the env thread slows the XLA threads by more than the
@@ -33,6 +34,7 @@ import json
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from functools import partial
 from typing import Any
 
 import flax.serialization
@@ -169,6 +171,23 @@ def scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
     return (low + (action + 1.0) * 0.5 * (high - low)).astype(space.dtype)
 
 
+@partial(jax.jit, static_argnames=("n_updates", "aux_step"))
+def _train_and_act(agent, aux, buffer, obs, key, n_updates, with_metrics, aux_step):
+    """One env step's device work in one dispatch: split the loop's key, update, act.
+
+    (Eagerly, ``jax.random.split`` and unpacking its result cost three dispatches per step, and
+    ``jnp.asarray(obs)`` one more: together ~15% of the loop's time on AntMaze here.)
+    """
+    key, k_act = jax.random.split(key)
+    if aux_step is None:
+        agent, action, metrics = tqc.train_and_act(agent, buffer, obs, k_act, n_updates=n_updates,
+                                                   with_metrics=with_metrics)
+    else:
+        agent, aux, action, metrics = tqc.train_aux_and_act(agent, aux, buffer, obs, k_act, n_updates,
+                                                            with_metrics, False, aux_step)
+    return agent, aux, action, metrics, key
+
+
 def _final_next_obs(next_obs: np.ndarray, done: np.ndarray, infos: Mapping[str, Any]) -> np.ndarray:
     """The true s' for every env: the final observation where an episode just ended (same-step reset)."""
     if not done.any() or "final_obs" not in infos:
@@ -257,14 +276,9 @@ def run_online(
         if step < config.learning_starts:
             action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
         else:
-            key, k_act = jax.random.split(key)
             with_metrics = step + n >= next_report or step + n >= config.total_steps
-            if aux_step is None:
-                agent, action, metrics = tqc.train_and_act(agent, buffer, jnp.asarray(obs), k_act,
-                                                           n_updates=n_updates, with_metrics=with_metrics)
-            else:
-                agent, aux, action, metrics = tqc.train_aux_and_act(agent, aux, buffer, jnp.asarray(obs), k_act,
-                                                                    n_updates, with_metrics, False, aux_step)
+            agent, aux, action, metrics, key = _train_and_act(agent, aux, buffer, obs, key, n_updates, with_metrics,
+                                                              aux_step)
             train_metrics = metrics or train_metrics
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
 
