@@ -71,7 +71,7 @@ def make_reward(kind: str, state_dim: int, config: BaselineConfig, seed: int) ->
     net = RandomRepresentation(tuple(config.repr_hidden), config.repr_dim)
     params = net.init(jax.random.PRNGKey(seed + 7919), jnp.zeros((1, state_dim)))
     distance = jax.jit(lambda s, g: -jnp.sum((net.apply(params, s) - net.apply(params, g)) ** 2, axis=-1))
-    return lambda s, g: np.asarray(distance(jnp.asarray(s), jnp.asarray(g)))
+    return lambda s, g: np.asarray(distance(s, g))  # host arrays straight into the jit
 
 
 class VisitedStates:
