@@ -138,7 +138,8 @@ def restore_snapshot(
     """
     if buffer is None:
         buf = state["buffer"]
-        buffer = buffer_from_rows(int(buf["capacity"]), int(buf["obs_dim"]), int(buf["act_dim"]), buf["data"], int(buf["ptr"]))
+        buffer = buffer_from_rows(int(buf["capacity"]), int(buf["obs_dim"]), int(buf["act_dim"]), buf["data"],
+                                  int(buf["ptr"]))
     return Snapshot(
         agent=flax.serialization.from_state_dict(agent, state["agent"]),
         buffer=buffer,
