@@ -68,8 +68,10 @@ if TYPE_CHECKING:
 class ExploreConfig:
     """What drives the explorer and how its dataset and maps are kept (the ``explore`` section)."""
 
-    method: Literal["rnd", "noveld", "e3b", "noveld_e3b", "random"] = option("rnd", "intrinsic reward: rnd | noveld | e3b | noveld_e3b | random (the control)")
-    resolution: float = option(0.5, "side of the coverage grid's bins, units (must divide the 4-unit cell)", gt=0.0)
+    method: Literal["rnd", "noveld", "e3b", "noveld_e3b", "random"] = option(
+        "rnd", "intrinsic reward: rnd | noveld | e3b | noveld_e3b | random (the control)")
+    resolution: float = option(
+        0.5, "side of the coverage grid's bins, units (must divide the 4-unit cell)", gt=0.0)
     plot_every: int = option(100_000, "env steps between refreshes of the maps; 0 = only at the end", ge=0)
     shard_size: int = option(1_000_000, "transitions per dataset shard (a checkpoint also seals one)", ge=1)
 
@@ -139,7 +141,8 @@ class Tally:
 
 
 def _aux_state_dict(m: motivation.Motivation) -> dict[str, Any]:
-    return {k: flax.serialization.to_state_dict(getattr(m, k)) for k in ("rnd", "e3b") if getattr(m, k) is not None}
+    parts = {"rnd": m.rnd, "e3b": m.e3b}
+    return {k: flax.serialization.to_state_dict(v) for k, v in parts.items() if v is not None}
 
 
 def _aux_restore(template: motivation.Motivation, state: dict[str, Any]) -> motivation.Motivation:
@@ -177,8 +180,8 @@ def _open_dataset(root: Path, saved: dict[str, Any] | None, config: RunConfig, c
     writer.flush()
     step = int(saved["online"]["step"])
     if writer.n_transitions != step:
-        raise RuntimeError(f"dataset {root} holds {writer.n_transitions} transitions but the checkpoint is at step "
-                           f"{step}: the two do not belong together")
+        raise RuntimeError(f"dataset {root} holds {writer.n_transitions} transitions but the checkpoint is at "
+                           f"step {step}: the two do not belong together")
     return writer
 
 

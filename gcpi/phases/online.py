@@ -278,8 +278,8 @@ def run_online(
             action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
         else:
             with_metrics = step + n >= next_report or step + n >= config.total_steps
-            agent, aux, action, metrics, key = _train_and_act(agent, aux, buffer, obs, key, n_updates, with_metrics,
-                                                              aux_step)
+            agent, aux, action, metrics, key = _train_and_act(
+                agent, aux, buffer, obs, key, n_updates, with_metrics, aux_step)
             train_metrics = metrics or train_metrics
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
 

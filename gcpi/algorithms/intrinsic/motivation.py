@@ -61,8 +61,9 @@ def init(
     rnd_config: RNDConfig | None = None, noveld_config: NovelDConfig | None = None,
     e3b_config: E3BConfig | None = None,
 ) -> Motivation:
-    """Fresh learners for ``method`` on ``obs_dim`` states, ``act_dim`` actions and ``n_envs`` envs (default configs
-    where ``None``)."""
+    """Fresh learners for ``method`` on ``obs_dim`` states, ``act_dim`` actions and ``n_envs`` envs.
+
+    A config left ``None`` is its default."""
     rnd_config, noveld_config = rnd_config or RNDConfig(), noveld_config or NovelDConfig()
     e3b_config = e3b_config or E3BConfig()
     if method not in METHODS:
@@ -113,9 +114,9 @@ def _observe(
 observe = jax.jit(_observe, static_argnames="warm")
 """``observe(m, obs, next_obs, done, warm) -> (m, out)``: one env step of ``n_envs`` envs.
 
-``out["stored"]`` goes into the replay buffer's reward field (see the module docstring), ``out["reward"]`` is the step's reward
-as the agent sees it now; ``out["novelty"]`` (RND's raw squared error) and ``out["e3b_bonus"]`` where
-the method has them. ``done`` resets the finished envs' ``C^-1`` after their last bonus."""
+``out["stored"]`` goes into the replay buffer's reward field (see the module docstring),
+``out["reward"]`` is the step's reward as the agent sees it now; ``out["novelty"]`` (RND's raw
+squared error) and ``out["e3b_bonus"]`` where the method has them. ``done`` resets the finished envs' ``C^-1`` after their last bonus."""
 
 
 def on_batch(m: Motivation, batch: dict[str, jax.Array]) -> tuple[Motivation, dict[str, jax.Array], dict]:
