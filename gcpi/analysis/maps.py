@@ -11,9 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.colorbar import Colorbar
 from matplotlib.colors import ListedColormap, LogNorm, Normalize
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter, MaxNLocator
@@ -59,23 +61,24 @@ def _save(fig: Figure, path: str | Path) -> Path:
     return path
 
 
+def _bins(fig: Figure, ax: Axes, coverage: Coverage, values: np.ma.MaskedArray, cmap: Any, norm: Any,
+          label: str) -> Colorbar:
+    """Draw per-bin ``values`` (masked where unvisited) over the maze and add a labelled colour bar."""
+    image = ax.imshow(values, cmap=cmap, norm=norm, origin="lower", extent=coverage.extent,
+                      interpolation="nearest", zorder=1)
+    bar = fig.colorbar(image, ax=ax, shrink=0.85)
+    bar.set_label(label)
+    return bar
+
+
 def plot_visitation(coverage: Coverage, path: str | Path, title: str = "") -> Path:
     """Each visited bin coloured by the episode of its first visit; unvisited bins blank; walls grey."""
     fig, ax = _map_axes(coverage, title)
     first = coverage.first_episode
     seen = first >= 0
     vmax = int(first.max()) if seen.any() else 0
-    image = ax.imshow(
-        np.ma.masked_where(~seen, first),
-        cmap=VISITATION_CMAP,
-        norm=Normalize(0, max(vmax, 1)),
-        origin="lower",
-        extent=coverage.extent,
-        interpolation="nearest",
-        zorder=1,
-    )
-    bar = fig.colorbar(image, ax=ax, shrink=0.85)
-    bar.set_label("episode of first visit")
+    bar = _bins(fig, ax, coverage, np.ma.masked_where(~seen, first), VISITATION_CMAP, Normalize(0, max(vmax, 1)),
+                "episode of first visit")
     bar.locator = MaxNLocator(integer=True)
     bar.update_ticks()
     return _save(fig, path)
@@ -86,17 +89,8 @@ def plot_density(coverage: Coverage, path: str | Path, title: str = "") -> Path:
     fig, ax = _map_axes(coverage, title)
     counts = coverage.counts
     vmax = int(counts.max()) if counts.size else 0
-    image = ax.imshow(
-        np.ma.masked_where(counts <= 0, counts),
-        cmap=DENSITY_CMAP,
-        norm=LogNorm(1, max(vmax, 10)),
-        origin="lower",
-        extent=coverage.extent,
-        interpolation="nearest",
-        zorder=1,
-    )
-    bar = fig.colorbar(image, ax=ax, shrink=0.85)
-    bar.set_label("visits")
+    _bins(fig, ax, coverage, np.ma.masked_where(counts <= 0, counts), DENSITY_CMAP, LogNorm(1, max(vmax, 10)),
+          "visits")
     return _save(fig, path)
 
 

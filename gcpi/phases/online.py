@@ -180,12 +180,8 @@ def _train_and_act(agent, aux, buffer, obs, key, n_updates, with_metrics, aux_st
     ``jnp.asarray(obs)`` one more: together ~15% of the loop's time on AntMaze here.)
     """
     key, k_act = jax.random.split(key)
-    if aux_step is None:
-        agent, action, metrics = tqc.train_and_act(agent, buffer, obs, k_act, n_updates=n_updates,
-                                                   with_metrics=with_metrics)
-    else:
-        agent, aux, action, metrics = tqc.train_aux_and_act(agent, aux, buffer, obs, k_act, n_updates,
-                                                            with_metrics, False, aux_step)
+    agent, aux, action, metrics = tqc.train_aux_and_act(agent, aux, buffer, obs, k_act, n_updates, with_metrics,
+                                                        False, aux_step)  # aux_step None: plain TQC
     return agent, aux, action, metrics, key
 
 

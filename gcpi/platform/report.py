@@ -26,15 +26,28 @@ EXPLORE_COLUMNS = {"explore/coverage": "coverage", "explore/cells_reached": "cel
 def exploration_table(rows: Sequence[dict[str, Any]]) -> Table:
     """One row per explore run: seed, variant, steps, then coverage, cells reached, escapes, flips, dataset size."""
     table = Table(title="exploration: free area visited (0.5-unit grid), cells reached, escapes, flips")
-    for column in ("run", "seed", "variant", "status", "steps", *EXPLORE_COLUMNS.values()):
-        table.add_column(column, justify="right" if column in EXPLORE_COLUMNS.values() else "left")
-    for row in sorted(rows, key=lambda r: (r.get("variant") or "", r.get("seed") or 0)):
+    for column in RUN_COLUMNS:
+        table.add_column(column)
+    for column in EXPLORE_COLUMNS.values():
+        table.add_column(column, justify="right")
+    for row in _sorted_runs(rows):
         m = row["metrics"]
         values = ["-" if k not in m else f"{m[k]:.3f}" if k in ("explore/coverage", "intrinsic/reward")
                   else f"{m[k]:.0f}" for k in EXPLORE_COLUMNS]
-        table.add_row(row["run_id"][:8], str(row.get("seed")), row.get("variant") or "-", row["status"],
-                      str(row["step"]), *values)
+        table.add_row(*_run_cells(row), *values)
     return table
+
+
+RUN_COLUMNS = ("run", "seed", "variant", "status", "steps")
+
+
+def _sorted_runs(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    return sorted(rows, key=lambda r: (r.get("variant") or "", r.get("seed") or 0))
+
+
+def _run_cells(row: dict[str, Any]) -> tuple[str, ...]:
+    """The cells of :data:`RUN_COLUMNS` for one ledger row."""
+    return row["run_id"][:8], str(row.get("seed")), row.get("variant") or "-", row["status"], str(row["step"])
 
 
 def results_table(rows: Sequence[dict[str, Any]]) -> Table:
@@ -43,15 +56,14 @@ def results_table(rows: Sequence[dict[str, Any]]) -> Table:
     for row in rows:
         goals += [m for m in row["metrics"] if _GOAL.match(m) and m not in goals]
     table = Table(title="final evaluation: success per goal (x,y within the success radius)")
-    for column in ("run", "seed", "variant", "status", "steps"):
+    for column in RUN_COLUMNS:
         table.add_column(column)
     for metric in goals:
         table.add_column(goal_title(metric), justify="right")
     table.add_column("mean", justify="right")
-    for row in sorted(rows, key=lambda r: (r.get("variant") or "", r.get("seed") or 0)):
+    for row in _sorted_runs(rows):
         m = row["metrics"]
-        table.add_row(row["run_id"][:8], str(row.get("seed")), row.get("variant") or "-", row["status"],
-                      str(row["step"]), *(f"{m[g]:.2f}" if g in m else "-" for g in goals),
+        table.add_row(*_run_cells(row), *(f"{m[g]:.2f}" if g in m else "-" for g in goals),
                       f"{m['eval/success']:.2f}" if "eval/success" in m else "-")
     return table
 

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from gcpi.algorithms.intrinsic import e3b, noveld, rnd
+from gcpi.algorithms.intrinsic import e3b, normalizer, noveld, rnd
 from gcpi.algorithms.intrinsic.e3b import E3BConfig, E3BState
 from gcpi.algorithms.intrinsic.noveld import NovelDConfig
 from gcpi.algorithms.intrinsic.rnd import RNDConfig, RNDState
@@ -78,11 +78,12 @@ def init(
     )
 
 
-def _lifelong(m: Motivation, obs: jax.Array, next_obs: jax.Array) -> jax.Array:
-    """The RND or NovelD reward of transitions with the current predictor and scale."""
+def _lifelong(m: Motivation, obs: jax.Array, novelty_next: jax.Array) -> jax.Array:
+    """The RND or NovelD reward of transitions, from the raw novelty of ``s'`` and the current scale."""
+    r_next = normalizer.scaled(m.rnd.reward_scale, novelty_next)
     if m.method == "rnd":
-        return rnd.reward(m.rnd, next_obs)
-    return noveld.reward(m.rnd, obs, next_obs, m.noveld.alpha, m.noveld.beta)
+        return r_next
+    return noveld.noveld_reward(r_next, rnd.reward(m.rnd, obs), m.noveld.alpha, m.noveld.beta)
 
 
 def _observe(
@@ -94,7 +95,7 @@ def _observe(
     if m.rnd is not None:
         m = m.replace(rnd=rnd.observe(m.rnd, next_obs))
         if warm:
-            out["novelty"] = rnd.novelty(m.rnd, next_obs)
+            out["novelty"] = rnd.novelty(m.rnd, next_obs)  # the raw error, as a metric and for the reward
     if m.e3b is not None:
         bonus, cinv = e3b.episodic_bonus(m.e3b, m.cinv, next_obs)
         cinv = e3b.reset(cinv, done, m.e3b.config.ridge)  # the next step starts a fresh episode
@@ -103,7 +104,7 @@ def _observe(
     if m.method == "e3b":
         reward = stored
     elif warm:
-        reward = _lifelong(m, obs, next_obs) * (stored if m.method == "noveld_e3b" else 1.0)
+        reward = _lifelong(m, obs, out["novelty"]) * (stored if m.method == "noveld_e3b" else 1.0)
     else:
         reward = jnp.zeros((n,), jnp.float32)
     if m.method in ("rnd", "noveld"):
@@ -116,15 +117,17 @@ observe = jax.jit(_observe, static_argnames="warm")
 
 ``out["stored"]`` goes into the replay buffer's reward field (see the module docstring),
 ``out["reward"]`` is the step's reward as the agent sees it now; ``out["novelty"]`` (RND's raw
-squared error) and ``out["e3b_bonus"]`` where the method has them. ``done`` resets the finished envs' ``C^-1`` after their last bonus."""
+squared error) and ``out["e3b_bonus"]`` where the method has them. ``done`` resets the finished
+envs' ``C^-1`` after their last bonus."""
 
 
 def on_batch(m: Motivation, batch: dict[str, jax.Array]) -> tuple[Motivation, dict[str, jax.Array], dict]:
     """The :data:`~gcpi.algorithms.tqc.AuxStep`: the batch's reward recomputed, then the learners trained on it."""
     metrics: dict[str, jax.Array] = {}
     if m.rnd is not None:  # the scale first takes in this batch's novelties, then the reward is formed
-        m = m.replace(rnd=rnd.update_scale(m.rnd, rnd.novelty(m.rnd, batch["next_obs"])))
-        fresh = _lifelong(m, batch["obs"], batch["next_obs"])
+        novelty_next = rnd.novelty(m.rnd, batch["next_obs"])
+        m = m.replace(rnd=rnd.update_scale(m.rnd, novelty_next))
+        fresh = _lifelong(m, batch["obs"], novelty_next)
         reward = noveld.combined_reward(fresh, batch["reward"]) if m.method == "noveld_e3b" else fresh
         batch = {**batch, "reward": reward}
         state, rnd_metrics = rnd.update(m.rnd, batch["next_obs"])
