@@ -101,10 +101,15 @@ class CriticEnsemble(nn.Module):
             Critic,
             variable_axes={"params": 0},
             split_rngs={"params": True},
-            in_axes=None,
+            in_axes=0,
             out_axes=0,
             axis_size=self.n_critics,
         )
+        # The inputs are broadcast over the critic axis rather than shared (in_axes=None): XLA then
+        # keeps the critic axis leading in every layer, where a shared input makes it run the first
+        # layer as one (B, C*H) matmul and transpose every activation and gradient back (~4% of an
+        # update on CPU).
+        obs, action = (jnp.broadcast_to(x, (self.n_critics, *x.shape)) for x in (obs, action))
         return ensemble(self.hidden, self.n_quantiles, name="critics")(obs, action)
 
 
@@ -288,8 +293,10 @@ def truncated_target(
     The mask drops the ``drop_per_critic * C`` largest pooled atoms of each transition; the kept
     atoms are ``r + gamma (1 - done) (z - alpha log pi(a'|s'))``.
     """
-    n_critics, batch, m = next_quantiles.shape
-    pooled = jnp.transpose(next_quantiles, (1, 0, 2)).reshape(batch, n_critics * m)
+    # Concatenated, not transposed: XLA fuses the target into the loss's (C, B, M, K) loop, where a
+    # transposed read costs ~3x the whole loss on CPU (same values, same order).
+    pooled = jnp.concatenate(list(next_quantiles), axis=-1)
+    n_critics = next_quantiles.shape[0]
     mask = truncation_mask(pooled, drop_per_critic * n_critics)
     soft = pooled - alpha * next_log_prob[:, None]
     return reward[:, None] + gamma * (1.0 - done[:, None]) * soft, mask
