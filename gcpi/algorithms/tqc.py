@@ -130,9 +130,13 @@ class Actor(nn.Module):
 
 def squashed_sample(mean: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
     """A tanh-squashed Gaussian sample and its log-probability (with the tanh Jacobian)."""
-    std = jnp.exp(log_std)
-    u = mean + std * jax.random.normal(key, mean.shape, mean.dtype)
-    gauss = -0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi)
+    return squash(mean, log_std, jax.random.normal(key, mean.shape, mean.dtype))
+
+
+def squash(mean: jax.Array, log_std: jax.Array, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``squashed_sample`` for given standard-normal ``noise``: tanh(mean + std * noise) and its log-prob."""
+    u = mean + jnp.exp(log_std) * noise
+    gauss = -0.5 * noise**2 - log_std - 0.5 * jnp.log(2 * jnp.pi)
     # log(1 - tanh(u)^2) written stably: 2 (log 2 - u - softplus(-2u)).
     log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
     return jnp.tanh(u), jnp.sum(gauss - log_det, axis=-1)
@@ -312,12 +316,15 @@ def _update(
     actor, critic = _nets(cfg, state.act_dim)
     opt = _optimiser(cfg)
     target_entropy = -float(state.act_dim) if cfg.target_entropy is None else cfg.target_entropy
-    key, k_next, k_pi = jax.random.split(state.key, 3)
+    # One draw for both policy samples (s' for the target, s for the actor loss): on CPU every
+    # jax.random call is a loop of its own inside the update.
+    key, k_noise = jax.random.split(state.key)
+    noise = jax.random.normal(k_noise, (2, batch["obs"].shape[0], state.act_dim))
     alpha = jnp.exp(state.log_alpha)
 
     # Target: the truncated mixture of the target critics' atoms at (s', a' ~ pi(s')).
     next_mean, next_log_std = actor.apply({"params": state.actor_params}, batch["next_obs"])
-    next_action, next_log_prob = squashed_sample(next_mean, next_log_std, k_next)
+    next_action, next_log_prob = squash(next_mean, next_log_std, noise[0])
     next_q = critic.apply({"params": state.target_critic_params}, batch["next_obs"], next_action)
     target, keep = truncated_target(
         next_q, batch["reward"], batch["done"], next_log_prob, alpha, cfg.gamma, cfg.drop_per_critic
@@ -330,7 +337,7 @@ def _update(
         quantiles = critic.apply({"params": critic_params}, batch["obs"], batch["action"])
         critic_loss = quantile_huber_loss(quantiles, target, keep, cfg.huber_kappa, with_metrics)
         mean, log_std = actor.apply({"params": actor_params}, batch["obs"])
-        action, log_prob = squashed_sample(mean, log_std, k_pi)
+        action, log_prob = squash(mean, log_std, noise[1])
         q = critic.apply({"params": jax.lax.stop_gradient(critic_params)}, batch["obs"], action)
         actor_loss = jnp.mean(alpha * log_prob - jnp.mean(q, axis=(0, 2)))
         return critic_loss + actor_loss, (critic_loss, actor_loss, log_prob, quantiles)
