@@ -7,8 +7,8 @@ sampled inside the jit) and then computes the actions for the current observatio
 policy (host arrays go straight into the jit: no eager ``jnp`` op per step). The host copies
 back only the actions. There is no policy lag: the update at step t has seen every transition up to
 t-1 and the env steps with its result. (Stepping the env while the update runs, with a one-step
-lag, was measured and rejected: on two cores the env thread slows the XLA threads by more than the
-0.8 ms step it hides.)
+policy lag, was measured twice and rejected: on two cores the env thread competes with the XLA
+threads, and the gain was at most 3% of the loop's steps/s, not worth a change to the algorithm.)
 
 Hooks let a phase shape the loop without copying it:
 
