@@ -66,3 +66,33 @@ def test_snapshot_resume_matches_an_uninterrupted_run():
     np.testing.assert_array_equal(np.asarray(first.buffer.data["obs"]), np.asarray(whole.buffer.data["obs"]))
     # the resumed half restarts its episodes (envs are reset), so only the counts are compared
     assert resumed.episodes >= snaps[0].episodes
+
+
+def test_a_step_is_one_dispatch_that_inserts_in_place_and_spares_the_callers_arrays():
+    rng = np.random.default_rng(0)
+
+    def rows(n):
+        return {"obs": rng.normal(size=(n, 8)).astype(np.float32), "action": rng.uniform(-1, 1, (n, 2)).astype(np.float32),
+                "reward": rng.normal(size=n).astype(np.float32), "next_obs": rng.normal(size=(n, 8)).astype(np.float32),
+                "done": np.zeros(n, np.float32)}
+
+    agent = tqc.init(jax.random.PRNGKey(0), 8, 2, SMALL)
+    buffer = replay.add(replay.init(500, 8, 2), rows(40))
+    fresh, obs, key = rows(1), rows(1)["obs"], jax.random.PRNGKey(1)
+    step = online._train_and_act.lower(agent, None, buffer, fresh, obs, key, 1, False, None).compile()
+    # no copy of a buffer-sized array: the insert writes into the donated buffer (a copy would cost
+    # tens of ms per step at 1M transitions)
+    copies = [line for line in step.as_text().splitlines() if " copy(" in line and "[500" in line]
+    assert copies == [], copies
+    donated_agent, donated_buffer = jax.tree.map(jax.numpy.copy, agent), jax.tree.map(jax.numpy.copy, buffer)
+    new_agent, _, new_buffer, action, _, _ = online._train_and_act(donated_agent, None, donated_buffer, fresh, obs,
+                                                                   key, 1, False, None)
+    assert int(new_buffer.size) == 41 and int(new_agent.step) == 1 and action.shape == (1, 2)
+    for k in replay.FIELDS:
+        np.testing.assert_array_equal(np.asarray(new_buffer.data[k][40]), fresh[k][0])
+    assert all(leaf.is_deleted() for leaf in jax.tree.leaves(donated_buffer))
+    # run_online works on copies: the agent a caller passes in stays usable
+    config = online.OnlineConfig(total_steps=60, learning_starts=20, buffer_size=100, report_every=1000)
+    online.run_online(point_envs(1), agent, config)
+    assert not any(leaf.is_deleted() for leaf in jax.tree.leaves(agent))
+    assert np.asarray(tqc.act(agent, obs, key)).shape == (1, 2)

@@ -153,8 +153,8 @@ def test_an_auxiliary_learner_rewrites_every_sampled_batch_and_rides_the_scan():
     np.testing.assert_allclose(float(total), expected, rtol=1e-5)
     # train_aux_and_act acts with the updated policy
     obs = jnp.asarray(rng.normal(size=(2, 4)), jnp.float32)
-    _, _, action, _ = tqc.train_aux_and_act(state, aux0, stored, obs, jax.random.PRNGKey(9), 3, True, True,
-                                              _relabel_with_next_obs_sum)
+    _, _, _, action, _ = tqc.train_aux_and_act(state, aux0, stored, obs, jax.random.PRNGKey(9), 3, True, True,
+                                                 _relabel_with_next_obs_sum)
     np.testing.assert_allclose(np.asarray(action), np.asarray(tqc.act(plain, obs, jax.random.PRNGKey(9), True)),
                                rtol=1e-5, atol=1e-6)
 
@@ -170,7 +170,17 @@ def test_metrics_on_demand_do_not_change_the_update():
     without, m0 = tqc.update(state, batch, False)
     for a, b in zip(jax.tree.leaves(with_value), jax.tree.leaves(without)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert float(m0["critic_loss"]) == 0.0 and float(m1["critic_loss"]) > 0.0
+    assert all(float(v) == 0.0 for v in m0.values()), m0  # metrics cost reductions: only on demand
+    assert float(m1["critic_loss"]) > 0.0 and float(m1["alpha"]) == 1.0 and float(m1["entropy"]) != 0.0
+    # the reported actor loss is the one the gradient came from: recomputed here from its parts
+    actor, critic = tqc._nets(cfg, 1)
+    noise = jax.random.normal(jax.random.split(state.key)[1], (2, 8, 1))[1]
+    mean, log_std = actor.apply({"params": state.actor_params}, batch["obs"])
+    action, log_prob = tqc.squash(mean, log_std, noise)
+    q = critic.apply({"params": state.critic_params}, batch["obs"], action)
+    expected = np.mean(np.asarray(log_prob) - np.asarray(q).mean(axis=(0, 2)))  # alpha = 1 at init
+    np.testing.assert_allclose(float(m1["actor_loss"]), expected, rtol=1e-5)
+    np.testing.assert_allclose(float(m1["entropy"]), -np.asarray(log_prob).mean(), rtol=1e-5)
 
 
 def test_replay_ring_wraps_and_keeps_insertion_order():

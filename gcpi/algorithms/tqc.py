@@ -335,16 +335,15 @@ def _update(
     # (as in the TQC authors' implementation), differentiated in one backward pass.
     def losses(critic_params, actor_params):
         quantiles = critic.apply({"params": critic_params}, batch["obs"], batch["action"])
-        critic_loss = quantile_huber_loss(quantiles, target, keep, cfg.huber_kappa, with_metrics)
+        critic_loss = quantile_huber_loss(quantiles, target, keep, cfg.huber_kappa, False)  # the gradient only
         mean, log_std = actor.apply({"params": actor_params}, batch["obs"])
         action, log_prob = squash(mean, log_std, noise[1])
         q = critic.apply({"params": jax.lax.stop_gradient(critic_params)}, batch["obs"], action)
         actor_loss = jnp.mean(alpha * log_prob - jnp.mean(q, axis=(0, 2)))
-        return critic_loss + actor_loss, (critic_loss, actor_loss, log_prob, quantiles)
+        return critic_loss + actor_loss, (log_prob, quantiles, q)
 
-    (_, (critic_loss, actor_loss, log_prob, quantiles)), (critic_grads, actor_grads) = jax.value_and_grad(
-        losses, argnums=(0, 1), has_aux=True
-    )(state.critic_params, state.actor_params)
+    (critic_grads, actor_grads), (log_prob, quantiles, q) = jax.grad(losses, argnums=(0, 1), has_aux=True)(
+        state.critic_params, state.actor_params)
     updates, critic_opt = opt.update(critic_grads, state.critic_opt, state.critic_params)
     critic_params = optax.apply_updates(state.critic_params, updates)
     updates, actor_opt = opt.update(actor_grads, state.actor_opt, state.actor_params)
@@ -368,19 +367,29 @@ def _update(
         key=key,
         step=state.step + 1,
     )
-    metrics = {
-        "critic_loss": critic_loss,  # 0 unless with_metrics: the value costs a pass of its own
-        "actor_loss": actor_loss,
-        "alpha_loss": alpha_loss,
-        "alpha": alpha,
-        "entropy": -jnp.mean(log_prob),
-        "q_mean": jnp.mean(quantiles),
-    }
+
+    # The metrics cost reductions of their own (the gradients need none of these values), so they
+    # are computed only when asked for: ~5% of an update on CPU.
+    def report() -> dict[str, jax.Array]:
+        return {
+            "critic_loss": _huber_value(quantiles, target, keep, cfg.huber_kappa),
+            "actor_loss": jnp.mean(alpha * log_prob - jnp.mean(q, axis=(0, 2))),
+            "alpha_loss": alpha_loss,
+            "alpha": alpha,
+            "entropy": -jnp.mean(log_prob),
+            "q_mean": jnp.mean(quantiles),
+        }
+
+    def zeros() -> dict[str, jax.Array]:
+        return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(report))
+
+    metrics = jax.lax.cond(with_metrics, report, zeros)
     return new_state, metrics
 
 
 update = jax.jit(_update)
-"""One TQC update on a batch: ``update(state, batch, with_metrics=True) -> (state, metrics)``."""
+"""One TQC update on a batch: ``update(state, batch, with_metrics=True) -> (state, metrics)``; the
+metrics (losses, alpha, entropy, mean quantile) are all 0 unless ``with_metrics`` (traced is fine)."""
 
 
 AuxStep = Callable[[Any, dict[str, jax.Array]], tuple[Any, dict[str, jax.Array], dict[str, jax.Array]]]
@@ -425,7 +434,7 @@ def _train(state: TQCState, buffer: replay.ReplayBuffer, n_updates: int, with_me
 
 train = jax.jit(_train, static_argnames="n_updates")
 """``n_updates`` updates on batches sampled from the device buffer, fused in one ``lax.scan``;
-metrics are averaged over them (``critic_loss`` is 0 unless ``with_metrics``)."""
+metrics are averaged over them (all 0 unless ``with_metrics``)."""
 
 
 train_aux = jax.jit(_train_aux, static_argnames=("n_updates", "aux_step"))
@@ -433,7 +442,7 @@ train_aux = jax.jit(_train_aux, static_argnames=("n_updates", "aux_step"))
 -> (state, aux, metrics)``; see :data:`AuxStep`."""
 
 
-# -- acting ---------------------------------------------------------------------------------------
+# -- acting, and one env step's device work ------------------------------------------------------
 
 
 def _act(state: TQCState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
@@ -448,31 +457,57 @@ act = jax.jit(_act, static_argnames="deterministic")
 """Actions in ``[-1, 1]`` for a batch of observations (sampled, or the tanh-mean if deterministic)."""
 
 
-@partial(jax.jit, static_argnames=("n_updates", "deterministic"))
+def _train_loop(
+    state: TQCState, aux: Any, buffer: replay.ReplayBuffer, n_updates: jax.Array, with_metrics, aux_step
+) -> tuple[TQCState, Any, replay.ReplayBuffer, dict]:
+    """``n_updates`` (a traced count) sampled updates in one while loop; metrics averaged (zeros for 0).
+
+    The buffer rides in the loop's carry. Read there, it cannot be fused with an insert made just
+    before the loop, which is what lets that insert write into a donated buffer in place: where the
+    sampling gather reads the freshly inserted buffer directly, XLA fuses the insert into the gather
+    and then copies the whole buffer to keep it (tens of ms at 1M transitions).
+    """
+
+    def body(_, carry):
+        state, aux, buffer, total = carry
+        (state, aux), metrics = _sampled_update(state, buffer, with_metrics, aux, aux_step)
+        return state, aux, buffer, jax.tree.map(jnp.add, total, metrics)
+
+    shapes = jax.eval_shape(lambda: _sampled_update(state, buffer, with_metrics, aux, aux_step)[1])
+    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+    n_updates = jnp.asarray(n_updates, jnp.int32)  # traced bounds: a while loop, never unrolled or removed
+    state, aux, buffer, total = jax.lax.fori_loop(0, n_updates, body, (state, aux, buffer, zeros))
+    count = jnp.maximum(n_updates, 1).astype(jnp.float32)
+    return state, aux, buffer, jax.tree.map(lambda t: t / count, total)
+
+
+def _train_aux_and_act(state, aux, buffer, obs, key, n_updates, with_metrics, deterministic, aux_step,
+                       transitions=None):
+    if transitions is not None:
+        buffer = replay.add(buffer, transitions)
+    state, aux, buffer, metrics = _train_loop(state, aux, buffer, n_updates, with_metrics, aux_step)
+    return state, aux, buffer, _act(state, obs, key, deterministic), metrics
+
+
+train_aux_and_act = jax.jit(_train_aux_and_act, static_argnames=("with_metrics", "deterministic", "aux_step"))
+"""One env step's device work in one dispatch: insert, update, act (with an auxiliary learner).
+
+``train_aux_and_act(state, aux, buffer, obs, key, n_updates, with_metrics, deterministic, aux_step,
+transitions=None) -> (state, aux, buffer, action, metrics)``: ``transitions`` (if given) are added to the
+buffer, then ``n_updates`` updates run (traced: any count, 0 included, without a recompile) with
+:data:`AuxStep` ``aux_step`` riding on each batch, then ``obs`` gets actions from the updated policy.
+Metrics are averaged over the updates, and 0 unless ``with_metrics``: a static flag, so the steps
+that need none compile without their reductions (the online loop asks for them on report steps).
+The insert is in place only where the caller's own jit donates the buffer (``gcpi.phases.online``
+does); called as it is, XLA copies the buffer to insert.
+"""
+
+
 def train_and_act(
     state: TQCState, buffer: replay.ReplayBuffer, obs: jax.Array, key: jax.Array, n_updates: int = 1,
-    with_metrics: jax.Array | bool = False, deterministic: bool = False,
-) -> tuple[TQCState, jax.Array, dict]:
-    """``n_updates`` updates, then actions for ``obs`` from the updated policy: one dispatch per env step.
-
-    ``with_metrics`` (traced: no recompile) also computes the critic loss value. Insert new
-    transitions beforehand with ``replay.add_inplace``: fusing the insert into this jit makes XLA copy
-    the whole buffer on every call (its scatter and the sampling gather cannot share the memory),
-    ~60 ms at 1M transitions.
-    """
-    state, _, action, metrics = _train_aux_and_act(state, None, buffer, obs, key, n_updates, with_metrics,
-                                                   deterministic, None)
-    return state, action, metrics
-
-
-def _train_aux_and_act(state, aux, buffer, obs, key, n_updates, with_metrics, deterministic, aux_step):
-    metrics: dict = {}
-    if n_updates:
-        state, aux, metrics = _train_aux(state, aux, buffer, n_updates, with_metrics, aux_step)
-    return state, aux, _act(state, obs, key, deterministic), metrics
-
-
-train_aux_and_act = jax.jit(_train_aux_and_act, static_argnames=("n_updates", "deterministic", "aux_step"))
-"""``train_and_act`` with an auxiliary learner (:data:`AuxStep`):
-``train_aux_and_act(state, aux, buffer, obs, key, n_updates, with_metrics, deterministic, aux_step)
--> (state, aux, action, metrics)``."""
+    with_metrics: bool = False, deterministic: bool = False, transitions: dict | None = None,
+) -> tuple[TQCState, replay.ReplayBuffer, jax.Array, dict]:
+    """:data:`train_aux_and_act` without an auxiliary learner: ``-> (state, buffer, action, metrics)``."""
+    state, _, buffer, action, metrics = train_aux_and_act(state, None, buffer, obs, key, n_updates, with_metrics,
+                                                          deterministic, None, transitions)
+    return state, buffer, action, metrics

@@ -1,11 +1,13 @@
 """The one online TQC loop every phase reuses: step N envs, record, reward, insert, update, evaluate.
 
 Speed (DESIGN.md, performance rules): the replay buffer lives on the device and each env step costs
-two dispatches: an in-place insert of the previous step's transitions, and one jitted
-``_train_and_act`` that splits the loop's key, runs the step's ``utd * n_envs`` updates (batches
-sampled inside the jit) and then computes the actions for the current observations with the updated
-policy (host arrays go straight into the jit: no eager ``jnp`` op per step). The host copies
-back only the actions. There is no policy lag: the update at step t has seen every transition up to
+one dispatch, ``_train_and_act``: it splits the loop's key, writes the previous step's transitions
+into the buffer in place, runs the step's ``utd * n_envs`` updates (batches sampled inside the jit)
+and then computes the actions for the current observations with the updated policy (host arrays go
+straight into the jit: no eager ``jnp`` op per step). Agent, auxiliary state and buffer are donated
+from step to step, so arrays handed to a hook are valid during the call only (evaluations and
+checkpoints get copies of their own). The host copies back only the actions. (A separate insert
+dispatch cost ~5% of the loop's time.) There is no policy lag: the update at step t has seen every transition up to
 t-1 and the env steps with its result. (Stepping the env while the update runs, with a one-step
 policy lag, was measured twice and rejected: on two cores the env thread competes with the XLA
 threads, and the gain was at most 3% of the loop's steps/s, not worth a change to the algorithm.)
@@ -172,17 +174,25 @@ def scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
     return (low + (action + 1.0) * 0.5 * (high - low)).astype(space.dtype)
 
 
-@partial(jax.jit, static_argnames=("n_updates", "aux_step"))
-def _train_and_act(agent, aux, buffer, obs, key, n_updates, with_metrics, aux_step):
-    """One env step's device work in one dispatch: split the loop's key, update, act.
+@partial(jax.jit, static_argnames=("with_metrics", "aux_step"), donate_argnums=(0, 1, 2))
+def _train_and_act(agent, aux, buffer, transitions, obs, key, n_updates, with_metrics, aux_step):
+    """One env step's device work in one dispatch: split the loop's key, insert, update, act.
 
-    (Eagerly, ``jax.random.split`` and unpacking its result cost three dispatches per step, and
-    ``jnp.asarray(obs)`` one more: together ~15% of the loop's time on AntMaze here.)
+    The agent, the auxiliary state and the buffer are donated: the insert writes one row in place
+    and the updated parameters reuse their old memory. ``with_metrics`` is static: the steps
+    between reports compile without the metrics' reductions (~5% of an update on CPU; a second
+    compilation for the report steps). (Eagerly, ``jax.random.split`` and unpacking its result
+    cost three dispatches per step, and ``jnp.asarray(obs)`` one more.)
     """
     key, k_act = jax.random.split(key)
-    agent, aux, action, metrics = tqc.train_aux_and_act(agent, aux, buffer, obs, k_act, n_updates, with_metrics,
-                                                        False, aux_step)  # aux_step None: plain TQC
-    return agent, aux, action, metrics, key
+    agent, aux, buffer, action, metrics = tqc.train_aux_and_act(
+        agent, aux, buffer, obs, k_act, n_updates, with_metrics, False, aux_step, transitions)
+    return agent, aux, buffer, action, metrics, key
+
+
+def _owned(tree: Any) -> Any:
+    """A copy of ``tree``'s arrays that the loop may donate (the caller's arrays stay valid)."""
+    return jax.tree.map(jnp.copy, tree)
 
 
 def _final_next_obs(next_obs: np.ndarray, done: np.ndarray, infos: Mapping[str, Any]) -> np.ndarray:
@@ -247,6 +257,10 @@ def run_online(
         rng = np.random.default_rng()
         rng.bit_generator.state = resume.rng_state
         obs, _ = envs.reset(seed=[int(rng.integers(2**31)) for _ in range(n)])
+    # Each step donates the agent, the auxiliary state and the buffer to the next: work on copies
+    # of the first two, so the caller's arrays stay valid (the buffer is the loop's own, or the
+    # resumed snapshot's, which it hands over).
+    agent, aux = _owned(agent), _owned(aux)
 
     pending: Batch | None = None  # the last step's transitions, inserted before the next update
     ep_return = np.zeros(n)
@@ -261,23 +275,25 @@ def run_online(
     latest: dict[str, float] = {}
 
     while step < config.total_steps:
-        # 1. Insert the previous step's transitions (in place), then update and act in one dispatch.
+        # 1. Insert the previous step's transitions, update and act: one dispatch once learning starts.
         #    The update schedule depends on the step count only, so resuming is exact.
-        if pending is not None:
-            buffer, pending = replay.add_inplace(buffer, pending), None
         n_updates = 0
         if step >= config.learning_starts and step > 0:
             owed += config.utd * n
             n_updates = int(owed)
             owed -= n_updates
         if step < config.learning_starts:
+            if pending is not None:
+                buffer = replay.add_inplace(buffer, pending)
             action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
         else:
             with_metrics = step + n >= next_report or step + n >= config.total_steps
-            agent, aux, action, metrics, key = _train_and_act(
-                agent, aux, buffer, obs, key, n_updates, with_metrics, aux_step)
-            train_metrics = metrics or train_metrics
+            agent, aux, buffer, action, metrics, key = _train_and_act(
+                agent, aux, buffer, pending, obs, key, n_updates, with_metrics, aux_step)
+            if n_updates:
+                train_metrics = metrics
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
+        pending = None
 
         # 2. Step the envs on the host.
         next_obs, env_reward, terminated, truncated, infos = envs.step(scale_action(action, space))
@@ -318,7 +334,7 @@ def run_online(
         if next_eval is not None and step >= next_eval:
             next_eval += config.eval_every
             if evaluate is not None:
-                evals = {f"eval/{k}": float(v) for k, v in evaluate(agent, step).items()}
+                evals = {f"eval/{k}": float(v) for k, v in evaluate(_owned(agent), step).items()}
                 latest.update(evals)
                 if on_report is not None:  # evaluations are reported once, at the step they ran
                     on_report(evals, step)
@@ -339,9 +355,10 @@ def run_online(
             next_ckpt += config.checkpoint_every
             if pending is not None:  # a snapshot holds every transition taken so far
                 buffer, pending = replay.add_inplace(buffer, pending), None
-            # The loop donates its buffer to the next insert, so the snapshot keeps a copy of its own.
-            kept = jax.tree.map(jnp.copy, buffer) if checkpoint_buffer else None
-            on_checkpoint(Snapshot(agent, kept, step, episodes, key, rng.bit_generator.state, owed, aux))
+            # The loop donates its state to the next step, so the snapshot keeps copies of its own.
+            kept = _owned(buffer) if checkpoint_buffer else None
+            on_checkpoint(Snapshot(_owned(agent), kept, step, episodes, key, rng.bit_generator.state, owed,
+                                   _owned(aux)))
         if should_stop is not None and latest and should_stop(latest):
             break
 
