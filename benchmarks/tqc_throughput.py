@@ -157,8 +157,9 @@ def main() -> None:
         conn.send(steps)
         return conn.recv()
 
-    for name in workers:  # random steps, then compile and warm up
-        run(name, args.learning_starts + args.warmup)
+    for name in workers:  # random steps, then compile and warm up; the second call resumes, as every round does
+        run(name, args.learning_starts + args.warmup // 2)
+        run(name, args.warmup - args.warmup // 2)
     rates: dict[str, list[float]] = {name: [] for name in workers}
     for r in range(args.rounds):
         for name in workers:
