@@ -7,10 +7,11 @@ and then computes the actions for the current observations with the updated poli
 straight into the jit: no eager ``jnp`` op per step). Agent, auxiliary state and buffer are donated
 from step to step, so arrays handed to a hook are valid during the call only (evaluations and
 checkpoints get copies of their own). The host copies back only the actions. (A separate insert
-dispatch cost ~5% of the loop's time.) There is no policy lag: the update at step t has seen every transition up to
-t-1 and the env steps with its result. (Stepping the env while the update runs, with a one-step
-policy lag, was measured twice and rejected: on two cores the env thread competes with the XLA
-threads, and the gain was at most 3% of the loop's steps/s, not worth a change to the algorithm.)
+dispatch cost ~5% of the loop's time.) There is no policy lag: the update at step t has seen every
+transition up to t-1 and the env steps with its result. (Stepping the env while the update runs,
+with a one-step policy lag, was measured twice and rejected: on two cores the env thread competes
+with the XLA threads, and the gain was at most 3% of the loop's steps/s, not worth a change to the
+algorithm.)
 
 Hooks let a phase shape the loop without copying it:
 
