@@ -1,6 +1,7 @@
 """The online loop: hooks see every transition, rewards come from the hook, snapshots resume exactly."""
 
 import dataclasses
+import itertools
 
 import jax
 import numpy as np
@@ -96,3 +97,18 @@ def test_a_step_is_one_dispatch_that_inserts_in_place_and_spares_the_callers_arr
     online.run_online(point_envs(1), agent, config)
     assert not any(leaf.is_deleted() for leaf in jax.tree.leaves(agent))
     assert np.asarray(tqc.act(agent, obs, key)).shape == (1, 2)
+
+
+def test_reports_carry_the_last_updates_metrics_when_updates_are_sparser_than_steps():
+    # one env, 0.25 updates per step: an update every 4th step, reports every 10 steps (not aligned)
+    reports = []
+    config = online.OnlineConfig(total_steps=90, learning_starts=20, utd=0.25, buffer_size=200, report_every=10)
+    online.run_online(point_envs(1), tqc.init(jax.random.PRNGKey(4), 8, 2, SMALL), config,
+                      on_report=lambda m, s: reports.append((s, m)))
+    trained = [(s, m) for s, m in reports if s > 30]
+    assert [s for s, _ in trained] == [40, 50, 60, 70, 80, 90]
+    for s, m in trained:  # the metrics of a real update, not the zeros of a step that skipped them
+        assert m["train/critic_loss"] > 0 and m["train/alpha"] > 0 and m["train/entropy"] != 0, (s, m)
+    # and of the last update before each report: no report repeats the previous one's metrics
+    losses = [m["train/critic_loss"] for _, m in trained]
+    assert all(a != b for a, b in itertools.pairwise(losses)), losses

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -274,6 +275,11 @@ def run_online(
     next_eval = _next_multiple(step, config.eval_every) if config.eval_every else None
     next_ckpt = _next_multiple(step, config.checkpoint_every) if config.checkpoint_every else None
     latest: dict[str, float] = {}
+    # Metrics are computed (a compiled variant of their own) on the updates of the last env steps
+    # before a report: as many steps as the gap between two updates when there are fewer updates
+    # than iterations (utd * n_envs < 1), so the report carries the last update's metrics.
+    gap = 1 if config.utd * n >= 1 or config.utd == 0 else math.ceil(1 / (config.utd * n))
+    metrics_window = gap * n
 
     while step < config.total_steps:
         # 1. Insert the previous step's transitions, update and act: one dispatch once learning starts.
@@ -288,10 +294,11 @@ def run_online(
                 buffer = replay.add_inplace(buffer, pending)
             action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
         else:
-            with_metrics = step + n >= next_report or step + n >= config.total_steps
+            with_metrics = n_updates > 0 and (step + metrics_window >= next_report
+                                              or step + metrics_window >= config.total_steps)
             agent, aux, buffer, action, metrics, key = _train_and_act(
                 agent, aux, buffer, pending, obs, key, n_updates, with_metrics, aux_step)
-            if n_updates:
+            if with_metrics:
                 train_metrics = metrics
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
         pending = None
