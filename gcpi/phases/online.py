@@ -276,9 +276,10 @@ def run_online(
     next_ckpt = _next_multiple(step, config.checkpoint_every) if config.checkpoint_every else None
     latest: dict[str, float] = {}
     # Metrics are computed (a compiled variant of their own) on the updates of the last env steps
-    # before a report: as many steps as the gap between two updates when there are fewer updates
-    # than iterations (utd * n_envs < 1), so the report carries the last update's metrics.
-    gap = 1 if config.utd * n >= 1 or config.utd == 0 else math.ceil(1 / (config.utd * n))
+    # before a report: as many steps as the gap between two updates (one more, for the rounding of
+    # ``owed``) when there are fewer updates than iterations (utd * n_envs < 1), so the report
+    # carries the last update's metrics.
+    gap = 1 if config.utd * n >= 1 or config.utd == 0 else math.ceil(1 / (config.utd * n)) + 1
     metrics_window = gap * n
 
     while step < config.total_steps:
