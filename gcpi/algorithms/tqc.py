@@ -340,9 +340,9 @@ def _update(
         action, log_prob = squash(mean, log_std, noise[1])
         q = critic.apply({"params": jax.lax.stop_gradient(critic_params)}, batch["obs"], action)
         actor_loss = jnp.mean(alpha * log_prob - jnp.mean(q, axis=(0, 2)))
-        return critic_loss + actor_loss, (log_prob, quantiles, q)
+        return critic_loss + actor_loss, (log_prob, quantiles, actor_loss)
 
-    (critic_grads, actor_grads), (log_prob, quantiles, q) = jax.grad(losses, argnums=(0, 1), has_aux=True)(
+    (critic_grads, actor_grads), (log_prob, quantiles, actor_loss) = jax.grad(losses, argnums=(0, 1), has_aux=True)(
         state.critic_params, state.actor_params)
     updates, critic_opt = opt.update(critic_grads, state.critic_opt, state.critic_params)
     critic_params = optax.apply_updates(state.critic_params, updates)
@@ -373,7 +373,7 @@ def _update(
     def report() -> dict[str, jax.Array]:
         return {
             "critic_loss": _huber_value(quantiles, target, keep, cfg.huber_kappa),
-            "actor_loss": jnp.mean(alpha * log_prob - jnp.mean(q, axis=(0, 2))),
+            "actor_loss": actor_loss,  # its reduction drops out of the steps without metrics
             "alpha_loss": alpha_loss,
             "alpha": alpha,
             "entropy": -jnp.mean(log_prob),
