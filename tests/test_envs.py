@@ -1,4 +1,7 @@
-"""The maze contract: frame, observation layout, evaluation goals, flags, env checker, goal wrapper."""
+"""The maze contract: frame, observation layout, evaluation goals, flags, env checker, goal wrapper.
+
+Ant tests run for both ant models (gymnasium's and D4RL's). The file takes about 6 s on one core.
+"""
 
 import gymnasium as gym
 import mujoco
@@ -10,12 +13,15 @@ from gcpi import envs
 from gcpi.envs.layouts import CELL, Layout
 
 U_GOALS = [(0, 0), (4, 0), (8, 0), (8, 4), (8, 8), (4, 8), (0, 8)]
+# every agent, the ant once per model (the point has no model: its env ignores ant_model)
+AGENT_MODELS = [("ant", "gymnasium"), ("ant", "d4rl"), ("point", envs.DEFAULT_ANT_MODEL)]
+AGENT_MODEL_IDS = ["ant-gymnasium", "ant-d4rl", "point"]
 
 
-@pytest.mark.parametrize("agent", envs.AGENTS)
+@pytest.mark.parametrize(("agent", "ant_model"), AGENT_MODELS, ids=AGENT_MODEL_IDS)
 @pytest.mark.parametrize("maze", envs.MAZES)
-def test_check_env_and_start(agent, maze):
-    env = envs.make(agent, maze)
+def test_check_env_and_start(agent, ant_model, maze):
+    env = envs.make(agent, maze, ant_model=ant_model)
     check_env(env.unwrapped, skip_render_check=True)
     state, info = env.reset(seed=3)
     assert state.dtype == np.float32 and state.shape == (envs.OBS_DIM[agent],)
@@ -33,10 +39,12 @@ def test_time_limit_is_1000_steps_without_termination():
         assert truncated == (t == 1000)
 
 
-def test_ant_frame_skip_and_observation_order():
-    env = envs.make("ant", "umaze")
+@pytest.mark.parametrize("ant_model", envs.ANT_MODELS)
+def test_ant_frame_skip_and_observation_order(ant_model):
+    env = envs.make("ant", "umaze", ant_model=ant_model)
     inner = env.unwrapped._inner.ant_env
     assert inner.frame_skip == 5
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (8,), np.float32)
     state, _ = env.reset(seed=1)
     qpos, qvel = inner.data.qpos, inner.data.qvel
     offset = env.unwrapped._offset
@@ -47,11 +55,11 @@ def test_ant_frame_skip_and_observation_order():
     np.testing.assert_allclose(state[:2], inner.data.qpos[:2] + offset, atol=1e-5)
 
 
-@pytest.mark.parametrize("agent", envs.AGENTS)
+@pytest.mark.parametrize(("agent", "ant_model"), AGENT_MODELS, ids=AGENT_MODEL_IDS)
 @pytest.mark.parametrize("maze", envs.MAZES)
-def test_walls_in_the_simulator_are_walls_of_the_layout(agent, maze):
+def test_walls_in_the_simulator_are_walls_of_the_layout(agent, ant_model, maze):
     """Every MuJoCo wall block, moved into our frame, sits on a wall cell of the D4RL layout, and back."""
-    env = envs.make(agent, maze).unwrapped
+    env = envs.make(agent, maze, ant_model=ant_model).unwrapped
     model = env._inner.ant_env.model if agent == "ant" else env._inner.point_env.model
     layout = Layout.get(maze)
     scale = env._scale
@@ -89,11 +97,143 @@ def test_bigger_mazes_list_every_free_cell_by_corridor_distance(maze):
 
 def test_goal_state_layout():
     goal = envs.goal_state("ant", 8.0, 4.0)
-    expected = np.zeros(29, dtype=np.float32)
-    expected[:4] = (8.0, 4.0, 0.75, 1.0)  # x, y, standing height, identity quaternion; joints 0
-    np.testing.assert_array_equal(goal, expected)
+    assert goal.dtype == np.float32 and goal.shape == (29,)
+    np.testing.assert_array_equal(goal[:2], [8.0, 4.0])
+    np.testing.assert_array_equal(goal[2:15], envs.settled_pose(envs.DEFAULT_ANT_MODEL).pose)
+    np.testing.assert_array_equal(goal[15:], np.zeros(14))  # at rest
+    assert 0.37 < goal[2] < 0.39  # resting on its legs, well below the spawn height 0.75
+    np.testing.assert_allclose(goal[3:7], [1.0, 0.0, 0.0, 0.0], atol=1e-6)  # level, facing +x
+    np.testing.assert_allclose(goal[[7, 9, 11, 13]], 0.0, atol=1e-6)  # hips straight (symmetry)
     np.testing.assert_array_equal(envs.goal_state("point", 1.0, 2.0), [1.0, 2.0, 0.0, 0.0])
     np.testing.assert_array_equal(envs.xy(np.stack([goal, goal])), [[8.0, 4.0], [8.0, 4.0]])
+
+
+def _hinge_ranges(env) -> np.ndarray:
+    """(8, 2) ranges of the ant's joints in observation order (qpos 7..14), read from the MuJoCo model."""
+    model = env.unwrapped._inner.ant_env.model
+    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    hinges.sort(key=lambda j: model.jnt_qposadr[j])
+    assert [model.jnt_qposadr[j] for j in hinges] == list(range(7, 15))
+    assert all(model.jnt_limited[j] for j in hinges)
+    return model.jnt_range[hinges]
+
+
+@pytest.mark.parametrize("ant_model", envs.ANT_MODELS)
+def test_goal_joint_angles_lie_inside_the_models_joint_ranges(ant_model):
+    env = envs.make("ant", "umaze", ant_model=ant_model)
+    ranges = _hinge_ranges(env)
+    for goal in envs.evaluation_goals("ant", "umaze", ant_model=ant_model):
+        joints = goal[7:15].astype(np.float64)
+        assert np.all(joints >= ranges[:, 0]) and np.all(joints <= ranges[:, 1]), (joints, ranges)
+    # the spawn pose the goals used to copy is outside them (ankles at 0, ranges +-[0.52, 1.22])
+    spawn = env.unwrapped._inner.ant_env.init_qpos[7:15]
+    assert not np.all((spawn >= ranges[:, 0]) & (spawn <= ranges[:, 1]))
+    # the settled pose is the ant's rest: clipping into the ranges moved no angle by more than 2e-4 rad
+    settled = envs.settled_pose(ant_model)
+    assert np.abs(settled.pose - settled.raw).max() < 2e-4 and settled.steps < 1000
+
+
+@pytest.mark.parametrize("ant_model", envs.ANT_MODELS)
+def test_ant_set_to_a_goal_pose_holds_it_under_zero_action(ant_model):
+    """The distance measured: the largest, over 100 zero-action steps, squared distance between the
+    state and the goal over the 27 non-x,y dimensions (pose and velocities), and the x, y drift.
+    Measured: 1.3e-7 (gymnasium) and 1.4e-6 (d4rl), drift below 1e-9; from the old goal pose (qpos0)
+    the same measure is 1.23. The bounds leave a margin of 70x on the worse model."""
+    env = envs.make("ant", "umaze", ant_model=ant_model)
+    env.reset(seed=0)
+    unwrapped = env.unwrapped
+    inner = unwrapped._inner.ant_env
+
+    def hold(goal: np.ndarray) -> tuple[float, float]:
+        qpos = goal[:15].astype(np.float64)
+        qpos[:2] -= unwrapped._offset
+        inner.set_state(qpos, np.zeros(14))
+        worst_sq = worst_xy = 0.0
+        for _ in range(100):
+            state, _, terminated, _, info = env.step(np.zeros(8))
+            assert not terminated and not info["flipped"]
+            worst_sq = max(worst_sq, float(np.sum((state[2:] - goal[2:]) ** 2)))
+            worst_xy = max(worst_xy, float(np.linalg.norm(state[:2] - goal[:2])))
+        return worst_sq, worst_xy
+
+    for x, y in [(0.0, 0.0), (8.0, 4.0)]:
+        worst_sq, worst_xy = hold(envs.goal_state("ant", x, y, ant_model=ant_model))
+        assert worst_sq < 1e-4 and worst_xy < 1e-3, (x, y, worst_sq, worst_xy)
+    spawn = envs.goal_state("ant", 0.0, 0.0, ant_model=ant_model)
+    spawn[2:15] = inner.init_qpos[2:15]  # z 0.75, joints 0: what goal_state used to return
+    assert hold(spawn)[0] > 1.0
+
+
+def test_settled_pose_is_deterministic_and_differs_between_models():
+    for ant_model in envs.ANT_MODELS:
+        again = envs.settled_pose.__wrapped__(ant_model)  # computed afresh, not from the cache
+        cached = envs.settled_pose(ant_model)
+        np.testing.assert_array_equal(again.pose, cached.pose)
+        assert again.steps == cached.steps
+    gym_z, d4rl_z = (envs.settled_pose(m).pose[0] for m in ("gymnasium", "d4rl"))
+    assert abs(gym_z - d4rl_z) > 1e-3  # D4RL's softer contacts let it sink further
+
+
+def test_the_d4rl_ant_has_d4rls_physics_and_gymnasiums_layout():
+    def model_of(ant_model):
+        return envs.make("ant", "umaze", ant_model=ant_model).unwrapped._inner.ant_env.model
+
+    gym_model, d4rl_model = model_of("gymnasium"), model_of("d4rl")
+    assert gym_model.opt.timestep == pytest.approx(0.01) and d4rl_model.opt.timestep == pytest.approx(0.02)
+    assert d4rl_model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    np.testing.assert_allclose(gym_model.actuator_gear[:, 0], 150.0)
+    np.testing.assert_allclose(d4rl_model.actuator_gear[:, 0], 30.0)  # +-1 x 30 = D4RL's +-30 x gear 1
+    np.testing.assert_allclose(d4rl_model.actuator_ctrlrange, np.tile([-1.0, 1.0], (8, 1)))
+    np.testing.assert_array_equal(d4rl_model.actuator_trnid, gym_model.actuator_trnid)  # same action order
+    np.testing.assert_allclose(d4rl_model.dof_armature[6:], 1.0)
+    np.testing.assert_allclose(d4rl_model.dof_damping[6:], 1.0)
+    torso = mujoco.mj_name2id(d4rl_model, mujoco.mjtObj.mjOBJ_GEOM, "torso_geom")
+    np.testing.assert_allclose(d4rl_model.geom_solref[torso], [0.02, 1.0])
+    np.testing.assert_allclose(d4rl_model.geom_solimp[torso][:3], [0.8, 0.8, 0.01])
+    np.testing.assert_allclose(d4rl_model.geom_friction[torso], [1.0, 0.5, 0.5])
+    # same bodies, joints, masses and geometry as gymnasium's ant
+    np.testing.assert_allclose(d4rl_model.body_mass, gym_model.body_mass, rtol=1e-6)
+    np.testing.assert_allclose(d4rl_model.jnt_range, gym_model.jnt_range)
+    np.testing.assert_allclose(d4rl_model.geom_size, gym_model.geom_size)
+    np.testing.assert_allclose(d4rl_model.qpos0, gym_model.qpos0)
+
+
+def test_terminate_on_flip_ends_the_episode_at_the_first_flipped_step():
+    def flip_and_step(env):
+        env.reset(seed=0)
+        inner = env.unwrapped._inner.ant_env
+        upright = env.step(np.zeros(8))
+        qpos = inner.data.qpos.copy()
+        qpos[3:7] = (0.0, 1.0, 0.0, 0.0)  # 180 degrees about x
+        inner.set_state(qpos, inner.data.qvel * 0)
+        return upright, env.step(np.zeros(8))
+
+    (_, _, terminated, _, info), (_, _, flipped_terminated, _, flipped_info) = flip_and_step(
+        envs.make("ant", "umaze", terminate_on_flip=True))
+    assert not terminated and not info["flipped"]
+    assert flipped_terminated and flipped_info["flipped"]
+    _, (_, _, terminated, _, info) = flip_and_step(envs.make("ant", "umaze"))
+    assert info["flipped"] and not terminated  # off by default
+
+    point = envs.make("point", "umaze", terminate_on_flip=True)
+    point.reset(seed=0)
+    assert not any(point.step(point.action_space.sample())[2] for _ in range(20))
+
+
+def test_env_config_carries_the_ant_model_to_envs_and_goals():
+    cfg = envs.EnvConfig(ant_model="gymnasium", terminate_on_flip=True)
+    env = cfg.make()
+    assert env.unwrapped.ant_model == "gymnasium" and env.unwrapped.terminate_on_flip
+    assert env.unwrapped._inner.ant_env.model.opt.timestep == pytest.approx(0.01)
+    np.testing.assert_array_equal(cfg.goal_state(4.0, 0.0), envs.goal_state("ant", 4.0, 0.0, "gymnasium"))
+    np.testing.assert_array_equal(cfg.evaluation_goals(), envs.evaluation_goals("ant", "umaze", "gymnasium"))
+    assert not np.array_equal(cfg.goal_state(4.0, 0.0), envs.EnvConfig().goal_state(4.0, 0.0))
+    assert envs.EnvConfig().ant_model == envs.DEFAULT_ANT_MODEL == "d4rl"
+    np.testing.assert_array_equal(envs.EnvConfig(agent="point").goal_state(1.0, 2.0), [1.0, 2.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="ant_model"):
+        envs.EnvConfig(ant_model="mujoco")
+    with pytest.raises(TypeError, match="ant_model"):
+        envs.make("ant", "umaze", xml_file="ant.xml")
 
 
 def test_escape_and_flip_flags():

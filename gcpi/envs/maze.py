@@ -11,10 +11,14 @@ Built on gymnasium-robotics (AntMaze v5, PointMaze v3). What this module changes
   observation by 4 in this wrapper (positions and velocities), so cells, goals and radii are those of
   the ant's maze. The point's actions are unchanged.
 * Reset noise: uniform +-``reset_noise`` units around (0, 0) (default 0.1, not gymnasium-robotics' +-1).
-* No task reward and no termination: tasks (goals, intrinsic rewards) are layered on top. The base
-  reward is 0. A 1000-step time limit is added by :func:`make`.
+* No task reward and no termination (unless ``terminate_on_flip``, below): tasks (goals, intrinsic
+  rewards) are layered on top. The base reward is 0. A 1000-step time limit is added by :func:`make`.
 * ``info``: ``xy``, ``escaped`` (x, y outside every free cell: gymnasium-robotics' ant can pass
-  through walls), ``flipped`` (torso upside down).
+  through walls), ``flipped`` (torso upside down). With ``terminate_on_flip`` an episode ends
+  (``terminated``) at the first flipped step; off by default (thesis: early ends are a design choice).
+* Ant model (``ant_model``): ``"gymnasium"`` is gymnasium's ant (motor gear 150, timestep 0.01 s);
+  ``"d4rl"`` is D4RL's (30 N m motors, timestep 0.02 s, softer contacts), written out in
+  ``assets/ant_d4rl.xml``. Both keep the 29-d observation, the [-1, 1] actions and frame_skip 5.
 """
 
 from __future__ import annotations
@@ -22,11 +26,15 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import importlib
+import importlib.resources
 import io
+import sys
 from functools import cache
+from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from gcpi._fields import option
@@ -37,11 +45,39 @@ OBS_DIM = {"ant": 29, "point": 4}
 ACT_DIM = {"ant": 8, "point": 2}
 EPISODE_STEPS = 1000
 POINT_SCALE = CELL  # gymnasium-robotics' PointMaze cell is 1 unit; ours are 4.
+ANT_MODELS = ("gymnasium", "d4rl")
+AntModel = Literal["gymnasium", "d4rl"]
+# The default ant is D4RL's: under uniform random actions gymnasium's 150-gear ant turned over in
+# every one of 20 1000-step episodes (median first flip at step 82) and spent 87% of its steps on its
+# back, D4RL's 30 N m ant in none of them, while reaching as far from the start (median 1.5 vs 1.7
+# units) (benchmarks/ant_flips.py, 5 seeds x 4 episodes). D4RL's ant is also the thesis' frame of
+# reference (its AntMaze).
+DEFAULT_ANT_MODEL: AntModel = "d4rl"
+FRAME_SKIP = 5  # physics steps per agent step, for both ant models (gymnasium's AntEnv default)
 
 
 def _check_agent(agent: str) -> None:
     if agent not in AGENTS:
         raise ValueError(f"unknown agent {agent!r}; expected one of {', '.join(AGENTS)}")
+
+
+def _check_ant_model(ant_model: str) -> None:
+    if ant_model not in ANT_MODELS:
+        raise ValueError(f"unknown ant_model {ant_model!r}; expected one of {', '.join(ANT_MODELS)}")
+
+
+@cache
+def ant_xml(ant_model: str = DEFAULT_ANT_MODEL) -> Path:
+    """The MJCF file of an ant model: gymnasium's own ``ant.xml`` or our ``assets/ant_d4rl.xml``."""
+    _check_ant_model(ant_model)
+    if ant_model == "gymnasium":
+        from gymnasium.envs.mujoco.ant_v5 import AntEnv
+
+        return Path(sys.modules[AntEnv.__module__].__file__).parent / "assets" / "ant.xml"
+    path = Path(str(importlib.resources.files("gcpi.envs") / "assets" / "ant_d4rl.xml"))
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: reinstall gcpi (it is package data)")
+    return path
 
 
 def _gym_offset(layout: Layout) -> np.ndarray:
@@ -67,7 +103,11 @@ def is_flipped(obs: np.ndarray) -> np.ndarray:
 
 
 class MazeEnv(gym.Env):
-    """A maze with the ant or the point, observed as one float32 state in the D4RL frame."""
+    """A maze with the ant or the point, observed as one float32 state in the D4RL frame.
+
+    ``ant_model`` picks the ant's MJCF (ignored for the point); ``terminate_on_flip`` ends an episode
+    (``terminated=True``) at the first step the ant is flipped (never for the point, which cannot flip).
+    """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
 
@@ -77,19 +117,30 @@ class MazeEnv(gym.Env):
         maze: str = "umaze",
         reset_noise: float = 0.1,
         render_mode: str | None = None,
+        ant_model: str = DEFAULT_ANT_MODEL,
+        terminate_on_flip: bool = False,
         **robotics_kwargs: Any,
     ) -> None:
         _check_agent(agent)
+        _check_ant_model(ant_model)
         if reset_noise < 0 or reset_noise >= CELL / 2:
             raise ValueError(f"reset_noise must lie in [0, {CELL / 2}), got {reset_noise}")
         self.agent, self.maze, self.reset_noise = agent, maze, float(reset_noise)
+        self.ant_model = ant_model if agent == "ant" else None
+        self.terminate_on_flip = bool(terminate_on_flip)
         self.layout = Layout.get(maze)
         self.render_mode = render_mode
         if agent == "ant":
+            if "xml_file" in robotics_kwargs:
+                raise TypeError("choose the ant with ant_model, not xml_file (goal poses are computed per model)")
             AntMazeEnv = _robotics("gymnasium_robotics.envs.maze.ant_maze_v5", "AntMazeEnv")
             robotics_kwargs.setdefault("include_cfrc_ext_in_observation", False)
-            self._inner = AntMazeEnv(maze_map=self.layout.gym_map(), render_mode=render_mode, **robotics_kwargs)
+            robotics_kwargs.setdefault("frame_skip", FRAME_SKIP)
+            self._inner = AntMazeEnv(maze_map=self.layout.gym_map(), render_mode=render_mode,
+                                     xml_file=str(ant_xml(ant_model)), **robotics_kwargs)
             self._scale = 1.0
+            # 20 agent steps a second for gymnasium's ant, 10 for D4RL's (its timestep is twice as long)
+            self.metadata = {**type(self).metadata, "render_fps": round(1.0 / self._inner.ant_env.dt)}
         else:
             PointMazeEnv = _robotics("gymnasium_robotics.envs.maze.point_maze", "PointMazeEnv")
             self._inner = PointMazeEnv(maze_map=self.layout.gym_map(), render_mode=render_mode, **robotics_kwargs)
@@ -126,7 +177,8 @@ class MazeEnv(gym.Env):
     def step(self, action):
         obs, _, _, _, _ = self._inner.step(np.asarray(action, dtype=np.float64))
         state = self._state(obs)
-        return state, 0.0, False, False, self._info(state)
+        info = self._info(state)
+        return state, 0.0, self.terminate_on_flip and info["flipped"], False, info
 
     def render(self):
         return self._inner.render()
@@ -141,63 +193,144 @@ def make(
     *,
     max_episode_steps: int = EPISODE_STEPS,
     reset_noise: float = 0.1,
+    ant_model: str = DEFAULT_ANT_MODEL,
+    terminate_on_flip: bool = False,
     **options: Any,
 ) -> gym.Env:
     """Build a maze env in the D4RL frame with 1000-step episodes (``options`` go to gymnasium-robotics)."""
-    env = MazeEnv(agent=agent, maze=maze, reset_noise=reset_noise, **options)
+    env = MazeEnv(agent=agent, maze=maze, reset_noise=reset_noise, ant_model=ant_model,
+                  terminate_on_flip=terminate_on_flip, **options)
     return gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """Which maze to build and how; ``make()`` builds it (the platform's ``env`` section)."""
+    """Which maze to build and how; ``make()`` builds it (the platform's ``env`` section).
+
+    ``ant_model`` defaults to D4RL's ant: gymnasium's (gear 150) turns over within tens to hundreds
+    of random steps and then spends most of its episode on its back (87% of 20,000 random steps),
+    D4RL's never did in the same 20,000 (benchmarks/ant_flips.py), and D4RL's AntMaze is the thesis'
+    frame of reference. Goals follow the model: use :meth:`goal_state` and :meth:`evaluation_goals`.
+    """
 
     agent: Literal["ant", "point"] = option("ant", "the agent: ant (29-d state) or point (4-d)")
     maze: Literal["umaze", "medium", "large"] = option("umaze", "the D4RL layout")
     max_episode_steps: int = option(EPISODE_STEPS, "time limit of an episode, agent steps", ge=1)
     reset_noise: float = option(0.1, "uniform start noise around (0, 0), units", ge=0.0, lt=CELL / 2)
+    ant_model: Literal["gymnasium", "d4rl"] = option(
+        DEFAULT_ANT_MODEL, "the ant's physics: d4rl (30 N m motors, 0.02 s; rarely flips) | gymnasium "
+        "(gear 150, 0.01 s; flips within tens of random steps)")
+    terminate_on_flip: bool = option(False, "end an episode (terminated) once the ant is upside down")
 
     def __post_init__(self) -> None:
         _check_agent(self.agent)
+        _check_ant_model(self.ant_model)
         Layout.get(self.maze)
 
     def make(self, **options: Any) -> gym.Env:
         """The env this config describes."""
         return make(self.agent, self.maze, max_episode_steps=self.max_episode_steps,
-                    reset_noise=self.reset_noise, **options)
+                    reset_noise=self.reset_noise, ant_model=self.ant_model,
+                    terminate_on_flip=self.terminate_on_flip, **options)
+
+    def goal_state(self, x: float, y: float) -> np.ndarray:
+        """A full-state goal at (x, y) for this config's agent and ant model (see :func:`goal_state`)."""
+        return goal_state(self.agent, x, y, ant_model=self.ant_model)
+
+    def evaluation_goals(self) -> np.ndarray:
+        """This config's maze's evaluation goals for its agent and ant model (see :func:`evaluation_goals`)."""
+        return evaluation_goals(self.agent, self.maze, ant_model=self.ant_model)
+
+
+SETTLE_TOLERANCE = 1e-8  # max |qvel| (m/s, rad/s) below which the ant counts as at rest
+SETTLE_MAX_STEPS = 5000  # agent steps (5 physics steps each) allowed to get there
+LIMIT_MARGIN = 1e-6  # rad: goal joint angles are clipped this far inside their ranges
+
+
+@dataclasses.dataclass(frozen=True)
+class SettledPose:
+    """Where an ant comes to rest from its initial pose under zero action (see :func:`settled_pose`)."""
+
+    pose: np.ndarray  # (13,) z, quaternion (w, x, y, z), 8 joint angles, as the goal carries them
+    raw: np.ndarray  # (13,) the same before the joint angles were clipped into their ranges
+    steps: int  # agent steps (frame_skip 5) until every |qvel| < SETTLE_TOLERANCE
+    seconds: float  # simulated time of those steps
 
 
 @cache
-def _standing_pose(agent: str) -> np.ndarray:
-    """The ant's initial pose (model qpos0): z, quaternion and joint angles, as a read-only array."""
-    if agent == "point":
-        return np.zeros(0, dtype=np.float32)
-    env = MazeEnv("ant", "umaze")
-    qpos0 = np.asarray(env._inner.ant_env.init_qpos, dtype=np.float32)
-    env.close()
-    pose = qpos0[2:].copy()
-    pose.setflags(write=False)
-    return pose
+def settled_pose(ant_model: str = DEFAULT_ANT_MODEL) -> SettledPose:
+    """The ant's rest pose: released from its initial pose and settled under zero action.
+
+    How: the ant's MJCF alone (torso, legs and the floor; no maze) is loaded, the state set to the
+    model's initial pose ``qpos0`` (torso at z 0.75, identity orientation, every joint at 0, which is
+    outside the ankles' ranges) with zero velocity and zero control, and stepped 5 physics steps at a
+    time (one agent step) until every velocity is below ``SETTLE_TOLERANCE`` (1e-8). The joints have
+    damping but no stiffness, so the legs fold under the torso's weight until the ankles rest on their
+    limits (30 degrees); the hips stay at 0 and the torso level, by symmetry:
+
+    ==========  ==========================  ======  ============================================
+    ant_model   settles in (agent steps)    z       joint angles (hip, ankle) x 4, rad
+    ==========  ==========================  ======  ============================================
+    gymnasium   292 (14.6 s simulated)      0.3825  hips 0; ankles +-0.52356 (4e-5 past the limit)
+    d4rl        95 (9.5 s simulated)        0.3799  hips 0; ankles +-0.52344 (1.6e-4 past it)
+    ==========  ==========================  ======  ============================================
+
+    with the quaternion (1, 0, 0, 0) to 1e-16. (``steps`` and ``seconds`` hold the figures.) Soft joint
+    limits let the ankles rest slightly past their limits; the pose clips the joint angles to
+    ``LIMIT_MARGIN`` (1e-6 rad) inside the model's ranges (``raw`` keeps the unclipped values), so every
+    goal joint angle lies inside its range, at most 1.6e-4 rad from where the ant rests. Held under
+    zero action, an ant set to this pose stays within 1.5e-6 of it in squared distance over the
+    non-x,y dimensions for 100 steps (tests/test_envs.py), where ``qpos0`` was 1.23 away. MuJoCo is
+    deterministic on one machine, so the pose is computed once per model and cached.
+    """
+    _check_ant_model(ant_model)
+    model = mujoco.MjModel.from_xml_path(str(ant_xml(ant_model)))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetData(model, data)  # qpos = qpos0, qvel = 0, ctrl = 0
+    for step in range(1, SETTLE_MAX_STEPS + 1):
+        mujoco.mj_step(model, data, nstep=FRAME_SKIP)
+        if np.abs(data.qvel).max() < SETTLE_TOLERANCE:
+            break
+    else:
+        raise RuntimeError(f"the {ant_model} ant did not come to rest within {SETTLE_MAX_STEPS} steps")
+    raw = np.array(data.qpos[2:15], dtype=np.float64)
+    pose = raw.copy()
+    pose[1:5] /= np.linalg.norm(pose[1:5])
+    hinge_ranges = model.jnt_range[1:9]  # joint 0 is the torso's free joint
+    # LIMIT_MARGIN inside the limits, so that rounding to float32 cannot put an angle back outside
+    pose[5:] = np.clip(pose[5:], hinge_ranges[:, 0] + LIMIT_MARGIN, hinge_ranges[:, 1] - LIMIT_MARGIN)
+    pose32, raw32 = pose.astype(np.float32), raw.astype(np.float32)
+    pose32.setflags(write=False)
+    raw32.setflags(write=False)
+    return SettledPose(pose32, raw32, step, step * FRAME_SKIP * float(model.opt.timestep))
 
 
-def goal_state(agent: str, x: float, y: float) -> np.ndarray:
-    """A full-state goal at (x, y): the agent's upright initial pose with zero velocities (thesis 3.2)."""
+def goal_state(agent: str, x: float, y: float, ant_model: str = DEFAULT_ANT_MODEL) -> np.ndarray:
+    """A full-state goal at (x, y) with zero velocities (thesis 3.2: "an upright standing position
+    of the ant with minimal velocity").
+
+    The ant's goal pose is the rest pose of :func:`settled_pose` for ``ant_model`` (z, quaternion and
+    joint angles): a pose it can hold under zero action, every joint inside its range. The point's
+    goal is (x, y) at rest.
+    """
     _check_agent(agent)
+    _check_ant_model(ant_model)
     goal = np.zeros(OBS_DIM[agent], dtype=np.float32)
     goal[:2] = (x, y)
-    pose = _standing_pose(agent)
-    goal[2 : 2 + pose.size] = pose
+    if agent == "ant":
+        goal[2:15] = settled_pose(ant_model).pose
     return goal
 
 
-def evaluation_goals(agent: str, maze: str) -> np.ndarray:
+def evaluation_goals(agent: str, maze: str, ant_model: str = DEFAULT_ANT_MODEL) -> np.ndarray:
     """(G, obs_dim) evaluation goals: every free-cell centre in corridor order from the start.
 
     For the U-maze these are the thesis' seven goals (0,0) (4,0) (8,0) (8,4) (8,8) (4,8) (0,8).
+    Each is :func:`goal_state` at the centre (the ant's settled pose of ``ant_model``).
     """
     from gcpi.envs.layouts import free_cell_centres
 
-    return np.stack([goal_state(agent, float(x), float(y)) for x, y in free_cell_centres(maze)])
+    return np.stack([goal_state(agent, float(x), float(y), ant_model) for x, y in free_cell_centres(maze)])
 
 
 def xy(obs: np.ndarray) -> np.ndarray:
