@@ -1,4 +1,4 @@
-"""Config dataclass fields that carry their documentation and bounds.
+"""Config dataclass fields that carry their documentation and bounds, and the error of a located check.
 
 Every config section is a frozen dataclass next to the code it configures (``TQCConfig`` beside TQC,
 ``OnlineConfig`` beside the loop, ...): defaults, bounds and documentation live there, once. The
@@ -20,3 +20,22 @@ def option(default: Any, doc: str, **bounds: float) -> Any:
     if isinstance(default, (list, dict, set)):
         raise TypeError("mutable defaults are not allowed in frozen configs; use a tuple")
     return dataclasses.field(default=default, metadata={"doc": doc, **bounds})
+
+
+def section(config: type, doc: str | None = None) -> Any:
+    """A field of a phase's config dataclass: one YAML section, the frozen dataclass ``config`` with its
+    defaults; its doc is the dataclass' first docstring line unless given."""
+    lines = (config.__doc__ or "").strip().splitlines()
+    return dataclasses.field(default_factory=config, metadata={"doc": doc or (lines[0] if lines else "")})
+
+
+class ConfigKeyError(ValueError):
+    """A config error about one key, e.g. a check across sections in a phase's ``__post_init__``.
+
+    ``key`` is the path below the config that was checked (``("baseline", "goal")``): the platform
+    turns it into ``file:line: baseline.goal: message``.
+    """
+
+    def __init__(self, key: tuple[str | int, ...], message: str) -> None:
+        super().__init__(message)
+        self.key = tuple(key)

@@ -1,6 +1,7 @@
-"""The baseline phase: rewards against numpy, the visited-state reservoir, the goal evaluator's bookkeeping
-reproduced by hand, and the whole phase (reports, evaluations, checkpoints, resume) through MemoryContext."""
+"""The baseline phase: rewards against numpy, the visited-state reservoir, and the whole phase (reports,
+evaluations, checkpoints, resume) through MemoryContext. The evaluator has tests of its own."""
 
+import dataclasses
 import itertools
 
 import jax
@@ -12,14 +13,13 @@ from gcpi import envs
 from gcpi.algorithms import tqc
 from gcpi.phases import baseline
 from gcpi.phases.context import MemoryContext
-from gcpi.phases.evaluation import EvaluationConfig, GoalEvaluator, goal_label
-from gcpi.platform import checkpoint
-from gcpi.platform.config import from_dict
+from gcpi.phases.evaluation import EvaluationConfig
+from gcpi.phases.online import OnlineConfig
 
 SMALL = tqc.TQCConfig(hidden=(32, 32), batch_size=32)
 UMAZE_LABELS = ["goal_0_0", "goal_4_0", "goal_8_0", "goal_8_4", "goal_8_8", "goal_4_8", "goal_0_8"]
-PER_GOAL = ("final_distance", "min_distance", "success")
-AGGREGATE = ("final_distance", "success", "escapes", "flips")
+PER_GOAL = ("final_distance", "min_distance", "success", "final_success")
+AGGREGATE = ("final_distance", "success", "final_success", "success_all_goals", "escapes", "flips")
 EVAL_KEYS = {f"eval/{g}/{m}" for g in UMAZE_LABELS for m in PER_GOAL} | {f"eval/{m}" for m in AGGREGATE}
 TRAIN_KEYS = {f"train/{k}" for k in ("critic_loss", "actor_loss", "alpha_loss", "alpha", "entropy", "q_mean")}
 
@@ -119,92 +119,23 @@ def test_visited_states_are_a_uniform_reservoir_sample():
     assert abs(freq[:capacity].mean() - p) < 0.02 and abs(freq[-capacity:].mean() - p) < 0.02
 
 
-@pytest.mark.parametrize("added", [5, 30])  # partly filled, and past capacity
-def test_visited_states_state_dict_round_trip_through_a_checkpoint_restores_states_count_and_rng(tmp_path, added):
-    data = np.random.default_rng(3).normal(size=(added + 20, 2)).astype(np.float32)
-    original = baseline.VisitedStates(8, 2, np.random.default_rng(4))
-    original.add(data[:added])
-    saved = checkpoint.load(checkpoint.save(tmp_path / "v", {"visited": original.state_dict()}))["visited"]
-    copy = baseline.VisitedStates(8, 2, np.random.default_rng(999))
-    copy.load(saved)
-    kept = min(added, 8)
-    assert copy.seen == original.seen == added
-    np.testing.assert_array_equal(copy.states[:kept], original.states[:kept])
-    assert copy.rng.bit_generator.state == original.rng.bit_generator.state
-    # the same next additions make the same replacements, and the same draw picks the same goal
-    original.add(data[added:])
-    copy.add(data[added:])
-    np.testing.assert_array_equal(copy.states, original.states)
-    np.testing.assert_array_equal(copy.sample(np.random.default_rng(5)), original.sample(np.random.default_rng(5)))
-
-
-# -- the goal evaluator ----------------------------------------------------------------------------
-
-
-def moving_agent():
-    """An untrained agent whose actor weights are scaled up so that its deterministic actions move the point."""
-    agent = tqc.init(jax.random.PRNGKey(5), 8, 2, SMALL)
-    return agent.replace(actor_params=jax.tree.map(lambda x: 5.0 * x, agent.actor_params))
-
-
-def test_goal_evaluator_metrics_match_episodes_replayed_by_hand():
-    env_cfg = envs.EnvConfig(agent="point", maze="umaze")
-    goals = envs.evaluation_goals("point", "umaze")
-    config = EvaluationConfig(episodes=2, max_episode_steps=20)
-    evaluator = GoalEvaluator(env_cfg, goals, config, seed=3)
-    agent = moving_agent()
-    try:
-        metrics = evaluator(agent)
-        assert evaluator(agent) == metrics  # the same episodes every time (fixed reset seeds)
-    finally:
-        evaluator.close()
-
-    assert [goal_label(g) for g in goals] == UMAZE_LABELS
-    assert set(metrics) == {k.removeprefix("eval/") for k in EVAL_KEYS}
-    for g in (0, 2):  # goals (0, 0) and (8, 0), replayed one episode at a time
-        goal = goals[g]
-        finals, mins = [], []
-        for e in range(2):
-            env = env_cfg.make().unwrapped
-            state, _ = env.reset(seed=3 * 100_003 + g * 2 + e)  # the evaluator's env index is goal * episodes + e
-            low, high = env.action_space.low, env.action_space.high
-            dist = [np.linalg.norm(state[:2] - goal[:2])]
-            for _ in range(20):
-                obs = jnp.asarray(np.concatenate([state, goal])[None])
-                action = np.asarray(tqc.act(agent, obs, jax.random.PRNGKey(0), deterministic=True))[0]
-                state, *_ = env.step(low + (action + 1.0) * 0.5 * (high - low))
-                dist.append(np.linalg.norm(state[:2] - goal[:2]))
-            env.close()
-            finals.append(dist[-1])
-            mins.append(min(dist))
-            assert dist[-1] != dist[0]  # the point did move
-        label = UMAZE_LABELS[g]
-        # batch 14 in the evaluator vs batch 1 here: float32 dots may round differently, hence rtol
-        assert metrics[f"{label}/final_distance"] == pytest.approx(np.mean(finals), rel=1e-5)
-        assert metrics[f"{label}/min_distance"] == pytest.approx(np.mean(mins), rel=1e-5)
-        assert metrics[f"{label}/success"] == np.mean(np.array(mins) <= 0.5)
-    assert metrics["goal_0_0/success"] == 1.0 and metrics["goal_8_0/success"] == 0.0  # start at (0, 0) +- 0.1
-    assert metrics["success"] == pytest.approx(np.mean([metrics[f"{g}/success"] for g in UMAZE_LABELS]))
-    assert metrics["final_distance"] == pytest.approx(np.mean([metrics[f"{g}/final_distance"] for g in UMAZE_LABELS]))
-    assert metrics["escapes"] == 0.0 and metrics["flips"] == 0.0
-
-
 # -- the phase through the recording fake -----------------------------------------------------------
 
 
+PHASE_CONFIG = baseline.BaselineSections(
+    env=envs.EnvConfig(agent="point", maze="umaze", max_episode_steps=100),
+    tqc=SMALL,
+    train=OnlineConfig(total_steps=300, learning_starts=100, report_every=100, checkpoint_every=100,
+                       buffer_size=256),
+    evaluation=EvaluationConfig(every=150, episodes=1, max_episode_steps=20),
+    baseline=baseline.BaselineConfig(goals="eval_goals"),
+)
+
+
 def phase_config(**changes):
-    data = {
-        "name": "baseline-test", "phase": "baseline",
-        "env": {"agent": "point", "maze": "umaze", "max_episode_steps": 100},
-        "tqc": {"hidden": [32, 32], "batch_size": 32},
-        "train": {"total_steps": 300, "learning_starts": 100, "report_every": 100, "checkpoint_every": 100,
-                  "buffer_size": 256},
-        "evaluation": {"every": 150, "episodes": 1, "max_episode_steps": 20},
-        "baseline": {"goals": "eval_goals"},
-    }
-    for section, values in changes.items():
-        data[section] = {**data[section], **values}
-    return from_dict(data)
+    """``PHASE_CONFIG`` with some fields of some sections changed: ``phase_config(train={"utd": 2.0})``."""
+    sections = {name: dataclasses.replace(getattr(PHASE_CONFIG, name), **values) for name, values in changes.items()}
+    return dataclasses.replace(PHASE_CONFIG, **sections)
 
 
 def split_reports(ctx):
@@ -232,7 +163,8 @@ def test_phase_reports_evaluates_checkpoints_and_logs_the_final_agent(first_run)
     assert [s for s, _ in evals] == [0, 150, 300]  # the initial policy, then every 150 steps
     for _, m in evals:
         assert set(m) == EVAL_KEYS and m["eval/escapes"] == 0.0 and m["eval/flips"] == 0.0
-        assert m["eval/success"] == pytest.approx(np.mean([m[f"eval/{g}/success"] for g in UMAZE_LABELS]))
+        assert m["eval/success"] == pytest.approx(np.mean([m[f"eval/{g}/success"] for g in UMAZE_LABELS[1:]]))
+        assert m["eval/success_all_goals"] == pytest.approx(np.mean([m[f"eval/{g}/success"] for g in UMAZE_LABELS]))
 
     assert [s for s, _ in ctx.checkpoints] == [100, 200, 300]
     at200 = ctx.checkpoints[1][1]["online"]
@@ -294,7 +226,7 @@ def test_phase_runs_with_every_reward_and_goal_mode(reward, goals):
         env={"max_episode_steps": 40},
         train={"total_steps": 120, "learning_starts": 40, "report_every": 40, "checkpoint_every": 120},
         evaluation={"every": 0},
-        baseline={"reward": reward, "goals": goals, "repr_hidden": [32, 32], "repr_dim": 16, "goal_buffer_size": 1000},
+        baseline={"reward": reward, "goals": goals, "repr_hidden": (32, 32), "repr_dim": 16, "goal_buffer_size": 1000},
     )
     ctx = MemoryContext(seed=1)
     metrics = baseline.run(config, ctx)
@@ -311,7 +243,7 @@ def test_phase_runs_with_every_reward_and_goal_mode(reward, goals):
     if reward == "state":
         np.testing.assert_allclose(data["reward"], -np.sum((g - nxt) ** 2, axis=1), rtol=1e-6)
     else:
-        expected = baseline.make_reward("random", 4, config.baseline_config(), seed=1)(g, nxt)
+        expected = baseline.make_reward("random", 4, config.baseline, seed=1)(g, nxt)
         np.testing.assert_allclose(data["reward"], expected, rtol=1e-5)
         assert not np.allclose(data["reward"], -np.sum((g - nxt) ** 2, axis=1), rtol=1e-2)
 

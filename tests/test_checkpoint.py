@@ -10,7 +10,7 @@ import pytest
 
 from gcpi import envs
 from gcpi.algorithms import tqc
-from gcpi.phases import online
+from gcpi.phases import baseline, online
 from gcpi.platform import checkpoint
 
 SMALL = tqc.TQCConfig(hidden=(32, 32), batch_size=32)
@@ -136,7 +136,7 @@ CONFIG = online.OnlineConfig(total_steps=300, learning_starts=99, utd=0.5, buffe
 def snapshots():
     agent = tqc.init(jax.random.PRNGKey(0), 8, 2, SMALL)
     snaps = []
-    online.run_online(point_envs(), agent, CONFIG, seed=4, on_checkpoint=snaps.append)
+    online.run_online(point_envs(), agent, CONFIG, online.Hooks(on_checkpoint=snaps.append), seed=4)
     assert [s.step for s in snaps] == [100, 200, 300]
     return {s.step: s for s in snaps}
 
@@ -176,7 +176,7 @@ def test_snapshot_through_checkpoint_files_restores_everything_and_continues_ide
     np.testing.assert_array_equal(np.asarray(restored.key), np.asarray(snap.key))
     assert restored.key.dtype == jnp.uint32
     assert restored.rng_state == snap.rng_state
-    assert (restored.step, restored.episodes, restored.owed_updates) == (snap.step, snap.episodes, 0.5)
+    assert (restored.step, restored.episodes, restored.update_credit) == (snap.step, snap.episodes, 0.5)
     assert snap.episodes == step // 60
 
     # continuing from the files or from memory is the same run, bit for bit
@@ -191,3 +191,22 @@ def test_snapshot_through_checkpoint_files_restores_everything_and_continues_ide
     # ... and it did move on from the snapshot
     assert not np.array_equal(np.asarray(from_files.agent.actor_params["MLP_0"]["Dense_0"]["kernel"]),
                               np.asarray(restored.agent.actor_params["MLP_0"]["Dense_0"]["kernel"]))
+
+
+@pytest.mark.parametrize("added", [5, 30])  # partly filled, and past capacity
+def test_visited_states_state_dict_round_trip_through_a_checkpoint_restores_states_count_and_rng(tmp_path, added):
+    data = np.random.default_rng(3).normal(size=(added + 20, 2)).astype(np.float32)
+    original = baseline.VisitedStates(8, 2, np.random.default_rng(4))
+    original.add(data[:added])
+    saved = checkpoint.load(checkpoint.save(tmp_path / "v", {"visited": original.state_dict()}))["visited"]
+    copy = baseline.VisitedStates(8, 2, np.random.default_rng(999))
+    copy.load(saved)
+    kept = min(added, 8)
+    assert copy.seen == original.seen == added
+    np.testing.assert_array_equal(copy.states[:kept], original.states[:kept])
+    assert copy.rng.bit_generator.state == original.rng.bit_generator.state
+    # the same next additions make the same replacements, and the same draw picks the same goal
+    original.add(data[added:])
+    copy.add(data[added:])
+    np.testing.assert_array_equal(copy.states, original.states)
+    np.testing.assert_array_equal(copy.sample(np.random.default_rng(5)), original.sample(np.random.default_rng(5)))

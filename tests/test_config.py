@@ -13,12 +13,16 @@ import yaml
 from gcpi._fields import option
 from gcpi.algorithms.tqc import TQCConfig
 from gcpi.envs import EnvConfig
-from gcpi.phases.baseline import BaselineConfig
+from gcpi.phases import DEFAULT_PHASE, PHASES
+from gcpi.phases.baseline import BaselineConfig, BaselineSections
+from gcpi.phases.explore import ExploreSections
+from gcpi.phases.online import OnlineConfig
 from gcpi.platform.config import (
     ConfigError,
     RunConfig,
     defaults_yaml,
     expand_trials,
+    experiment_model,
     flatten,
     from_dict,
     load_run,
@@ -65,14 +69,15 @@ def test_valid_file_converts_to_dataclasses(tmp_path):
     """)
     cfg = load_run(path)
     assert (cfg.name, cfg.phase, cfg.seed) == ("point-medium", "baseline", 3)
-    assert cfg.env_config() == EnvConfig(agent="point", maze="medium")
-    tqc = cfg.tqc_config()
+    phase = cfg.phase_config()
+    assert isinstance(phase, BaselineSections)
+    assert phase.env == EnvConfig(agent="point", maze="medium")
+    tqc = phase.tqc
     assert isinstance(tqc, TQCConfig) and tqc.hidden == (64, 64) and isinstance(tqc.hidden, tuple)
     assert (tqc.batch_size, tqc.learning_rate, tqc.gamma) == (256, 1e-3, TQCConfig().gamma)
-    online = cfg.online_config()
-    assert (online.total_steps, online.eval_every) == (5000, 1000)
-    assert cfg.evaluation_config().every == 1000
-    assert cfg.baseline_config() == cfg.phase_config() == BaselineConfig(reward="state", goal=(8.0, 8.0))
+    assert phase.train == OnlineConfig(total_steps=5000)
+    assert phase.evaluation.every == 1000
+    assert phase.baseline == BaselineConfig(reward="state", goal=(8.0, 8.0))
 
 
 def test_unknown_key_names_file_line_and_key(tmp_path):
@@ -126,7 +131,9 @@ def test_yaml_syntax_missing_file_and_non_mapping(tmp_path):
 
 
 def test_empty_file_is_the_default_config(tmp_path):
-    assert load_run(write(tmp_path, "empty.yaml", "")) == RunConfig()
+    empty = load_run(write(tmp_path, "empty.yaml", ""))
+    assert empty == experiment_model(DEFAULT_PHASE)() and isinstance(empty, RunConfig)
+    assert empty.phase_config() == PHASES[DEFAULT_PHASE].config()
 
 
 def test_goal_must_be_a_free_cell_of_the_maze(tmp_path):
@@ -158,7 +165,7 @@ def test_set_overrides_are_typed(tmp_path):
     cfg = load_run(path, ["tqc.batch_size=256", "tqc.hidden=[32, 16]", "baseline.reward=state",
                           "train.utd=0.5", "name=x1", "env.agent=ant"])
     assert cfg.tqc.batch_size == 256 and type(cfg.tqc.batch_size) is int
-    assert cfg.tqc_config().hidden == (32, 16)
+    assert cfg.phase_config().tqc.hidden == (32, 16)
     assert (cfg.baseline.reward, cfg.train.utd, cfg.name, cfg.env.agent) == ("state", 0.5, "x1", "ant")
 
 
@@ -183,7 +190,41 @@ def test_set_unknown_key(tmp_path):
         "--set: tqc.batch_sizee=3: unknown key (expected one of: hidden, n_critics,")
     assert str(error_of(load_run, path, ["trian.utd=2"])) == (
         "--set: trian.utd=2: unknown key (expected one of: name, phase, seed, env, tqc, train, evaluation,"
-        " baseline, explore, rnd, noveld, e3b)")
+        " baseline)")
+
+
+def test_a_run_has_only_its_phase_sections(tmp_path):
+    """Another phase's section is an unknown key, in the file and in --set, with its line."""
+    path = write(tmp_path, "run.yaml", "seed: 0\nrnd:\n  learning_rate: 1.0e-3\n")
+    err = error_of(load_run, path)
+    assert (err.line, err.key) == (2, "rnd")
+    assert err.message == "unknown key (expected one of: name, phase, seed, env, tqc, train, evaluation, baseline)"
+    explore = write(tmp_path, "explore.yaml", "phase: explore\nevaluation:\n  every: 10\n")
+    assert error_of(load_run, explore).key == "evaluation"
+    assert str(error_of(load_run, write(tmp_path, "b.yaml", "seed: 0\n"), ["explore.method=e3b"])).startswith(
+        "--set: explore.method=e3b: unknown key (expected one of: name, phase, seed, env, tqc, train,")
+    cfg = load_run(write(tmp_path, "ok.yaml", "phase: explore\n"), ["rnd.learning_rate=1.0e-3"])
+    assert cfg.sections() == ["env", "tqc", "train", "explore", "rnd", "noveld", "e3b"]
+    assert cfg.phase_config().rnd.learning_rate == 1e-3
+
+
+def test_phase_is_validated_first(tmp_path):
+    path = write(tmp_path, "run.yaml", "seed: 0\nphase: represent\n")
+    err = error_of(load_run, path)
+    assert (err.line, err.key) == (2, "phase")
+    assert err.message == f"unknown phase 'represent' (expected one of: {', '.join(PHASES)})"
+    err = error_of(load_run, write(tmp_path, "list.yaml", "phase: [explore]\n"))
+    assert (err.line, err.key) == (1, "phase")
+
+
+def test_params_are_only_the_phase_sections(tmp_path):
+    explore = load_run(write(tmp_path, "e.yaml", "phase: explore\n"))
+    assert {key.split(".")[0] for key in flatten(explore)} == {
+        "name", "phase", "seed", "env", "tqc", "train", "explore", "rnd", "noveld", "e3b"}
+    assert isinstance(explore.phase_config(), ExploreSections)
+    baseline = load_run(write(tmp_path, "b.yaml", "phase: baseline\n"))
+    assert {key.split(".")[0] for key in flatten(baseline)} == {
+        "name", "phase", "seed", "env", "tqc", "train", "evaluation", "baseline"}
 
 
 # -- sweeps ---------------------------------------------------------------------------------------
@@ -361,14 +402,18 @@ def test_inline_experiment_errors_are_located_in_the_sweep(tmp_path):
 
 
 def test_defaults_yaml_documents_and_round_trips(tmp_path):
-    text = defaults_yaml()
-    assert from_dict(yaml.safe_load(text)) == RunConfig()
-    assert load_run(write(tmp_path, "defaults.yaml", text)) == RunConfig()
-    lines = text.splitlines()
-    assert f"  batch_size: {TQCConfig().batch_size}  # replay batch per update (>= 1)" in lines
-    assert "  hidden: [256, 256]  # hidden layer widths of the actor and of each critic" in lines
-    assert all("  # " in line for line in lines[1:])
-    assert "eval_every" not in text  # train's evaluation cadence comes from evaluation.every
+    for phase in PHASES:
+        text = defaults_yaml(phase)
+        assert from_dict(yaml.safe_load(text)) == experiment_model(phase)()
+        assert load_run(write(tmp_path, "defaults.yaml", text)) == experiment_model(phase)()
+        lines = text.splitlines()
+        assert f"  batch_size: {TQCConfig().batch_size}  # replay batch per update (>= 1)" in lines
+        assert "  hidden: [256, 256]  # hidden layer widths of the actor and of each critic" in lines
+        assert all("  # " in line for line in lines[1:])
+        assert f"phase: {phase}  # the phase to run: {' | '.join(PHASES)}" in lines
+        assert "eval_every" not in text  # the evaluation cadence is evaluation.every
+    documents = list(yaml.safe_load_all(defaults_yaml()))
+    assert [d["phase"] for d in documents] == [DEFAULT_PHASE, *(p for p in PHASES if p != DEFAULT_PHASE)]
 
 
 def test_flatten_and_round_trips(tmp_path):
@@ -376,7 +421,7 @@ def test_flatten_and_round_trips(tmp_path):
     flat = flatten(cfg)
     assert flat["env.agent"] == "point" and flat["tqc.hidden"] == "[64]" and flat["seed"] == "0"
     assert flat["baseline.goal"] == "[8.0, 0.0]" and flat["tqc.target_entropy"] == "None"
-    assert len(flat) == len(flatten(RunConfig()))
+    assert len(flat) == len(flatten(experiment_model(DEFAULT_PHASE)()))
     assert from_dict(cfg.model_dump(mode="json")) == cfg
     assert load_run(write(tmp_path, "again.yaml", to_yaml(cfg))) == cfg
     assert "  hidden: [64]\n" in to_yaml(cfg)
@@ -414,7 +459,7 @@ SWEEPS = sorted((Path(__file__).parents[1] / "sweeps").rglob("*.yaml"))
 @pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.relative_to(p.parents[1]).as_posix())
 def test_every_shipped_sweep_loads_and_expands(path):
     trials = expand_trials(load_sweep(path))
-    assert trials and all(t.config.phase in ("baseline", "explore") for t in trials)
+    assert trials and all(t.config.phase in PHASES for t in trials)
 
 
 def test_the_thesis_exploration_sweep_is_four_methods_by_three_seeds_of_10m_antmaze_steps():

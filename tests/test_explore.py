@@ -5,14 +5,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from gcpi.algorithms import tqc
 from gcpi.algorithms.intrinsic import e3b, motivation, normalizer, rnd
 from gcpi.algorithms.intrinsic.e3b import E3BConfig
 from gcpi.algorithms.intrinsic.rnd import RNDConfig
 from gcpi.analysis.coverage import Coverage
 from gcpi.data import Dataset
+from gcpi.envs import EnvConfig
 from gcpi.phases import explore
 from gcpi.phases.context import MemoryContext
-from gcpi.platform.config import from_dict
+from gcpi.phases.online import OnlineConfig
 
 SMALL_RND = RNDConfig(target_hidden=(32, 32), predictor_hidden=(32, 32), feature_dim=16)
 SMALL_E3B = E3BConfig(hidden=(32,), feature_dim=8, inverse_hidden=(16,))
@@ -104,16 +106,15 @@ def test_observe_during_warm_up_moves_only_the_observation_statistics():
 
 
 def _config(method, total_steps=1200, n_envs=2, explore_options=None, **train):
-    return from_dict({
-        "name": "explore-test", "phase": "explore",
-        "env": {"agent": "point", "max_episode_steps": 250},
-        "train": {"total_steps": total_steps, "n_envs": n_envs, "learning_starts": 300, "utd": 0.5,
-                  "buffer_size": 5000, "report_every": 200, **train},
-        "tqc": {"batch_size": 32, "hidden": [32, 32]},
-        "rnd": {"target_hidden": [32, 32], "predictor_hidden": [32, 32], "feature_dim": 16},
-        "e3b": {"hidden": [32], "feature_dim": 8, "inverse_hidden": [16]},
-        "explore": {"method": method, "plot_every": 600, **(explore_options or {})},
-    })
+    return explore.ExploreSections(
+        env=EnvConfig(agent="point", max_episode_steps=250),
+        train=OnlineConfig(total_steps=total_steps, n_envs=n_envs, learning_starts=300, utd=0.5, buffer_size=5000,
+                           report_every=200, **train),
+        tqc=tqc.TQCConfig(batch_size=32, hidden=(32, 32)),
+        rnd=SMALL_RND,
+        e3b=SMALL_E3B,
+        explore=explore.ExploreConfig(method=method, plot_every=600, **(explore_options or {})),
+    )
 
 
 def _check_episodes_whole(ds: Dataset) -> None:

@@ -135,8 +135,9 @@ def test_formats(store):
 
     lines = list(csv.reader(io.StringIO(ledger.format_rows(rows, "csv"))))
     assert lines[0] == list(ledger.CSV_COLUMNS) and len(lines) == 5
-    assert lines[0][-3:] == ["eval/success", "eval/final_distance", "explore/coverage"]
-    assert lines[4][4] == "0" and lines[4][-3:] == ["1.0", "3.0", ""] and lines[1][-3:] == ["", "", ""]
+    # every phase's headline metrics, each once, in registry order
+    assert lines[0][-4:] == ["eval/success", "eval/final_distance", "explore/coverage", "explore/cells_reached"]
+    assert lines[4][4] == "0" and lines[4][-4:] == ["1.0", "3.0", "", ""] and lines[1][-4:] == ["", "", "", ""]
 
     table = ledger.format_rows(rows, "table")
     assert all(r["run_id"][:8] in table for r in rows)

@@ -31,8 +31,8 @@ def test_hooks_see_every_transition_and_rewards_come_from_the_hook():
         return -np.linalg.norm(batch["next_obs"][:, :2] - batch["next_obs"][:, 4:6], axis=1)
 
     agent = tqc.init(jax.random.PRNGKey(0), 8, 2, SMALL)
-    result = online.run_online(vec, agent, config, reward_fn=reward_fn, on_transition=seen.append,
-                               on_report=lambda m, s: reports.append((s, m)))
+    hooks = online.Hooks(reward=reward_fn, on_transition=seen.append, on_report=lambda m, s: reports.append((s, m)))
+    result = online.run_online(vec, agent, config, hooks)
     assert result.step == 240 and len(seen) == 120
     batch = seen[-1]
     np.testing.assert_allclose(batch["reward"], reward_fn(batch))
@@ -58,8 +58,8 @@ def test_snapshot_resume_matches_an_uninterrupted_run():
     whole = online.run_online(point_envs(1), agent, config, seed=3)
 
     snaps = []
-    first = online.run_online(point_envs(1), agent, dataclasses.replace(config, checkpoint_every=150), seed=3,
-                              on_checkpoint=snaps.append, should_stop=lambda m: False)
+    first = online.run_online(point_envs(1), agent, dataclasses.replace(config, checkpoint_every=150),
+                              online.Hooks(on_checkpoint=snaps.append, should_stop=lambda m: False), seed=3)
     assert [s.step for s in snaps] == [150, 300]
     resumed = online.run_online(point_envs(1), snaps[0].agent, config, resume=snaps[0])
     assert resumed.step == 300 and int(resumed.buffer.size) == 300
@@ -80,14 +80,14 @@ def test_a_step_is_one_dispatch_that_inserts_in_place_and_spares_the_callers_arr
     agent = tqc.init(jax.random.PRNGKey(0), 8, 2, SMALL)
     buffer = replay.add(replay.init(500, 8, 2), rows(40))
     fresh, obs, key = rows(1), rows(1)["obs"], jax.random.PRNGKey(1)
-    step = online._train_and_act.lower(agent, None, buffer, fresh, obs, key, 1, False, None).compile()
+    step = online.train_and_act.lower(agent, None, buffer, transitions=fresh, obs=obs, key=key, n_updates=1).compile()
     # no copy of a buffer-sized array: the insert writes into the donated buffer (a copy would cost
     # tens of ms per step at 1M transitions)
     copies = [line for line in step.as_text().splitlines() if " copy(" in line and "[500" in line]
     assert copies == [], copies
     donated_agent, donated_buffer = jax.tree.map(jax.numpy.copy, agent), jax.tree.map(jax.numpy.copy, buffer)
-    new_agent, _, new_buffer, action, _, _ = online._train_and_act(donated_agent, None, donated_buffer, fresh, obs,
-                                                                   key, 1, False, None)
+    new_agent, _, new_buffer, action, _, _ = online.train_and_act(donated_agent, None, donated_buffer,
+                                                                  transitions=fresh, obs=obs, key=key, n_updates=1)
     assert int(new_buffer.size) == 41 and int(new_agent.step) == 1 and action.shape == (1, 2)
     for k in replay.FIELDS:
         np.testing.assert_array_equal(np.asarray(new_buffer.data[k][40]), fresh[k][0])
@@ -104,7 +104,7 @@ def test_reports_carry_the_last_updates_metrics_when_updates_are_sparser_than_st
     reports = []
     config = online.OnlineConfig(total_steps=90, learning_starts=20, utd=0.25, buffer_size=200, report_every=10)
     online.run_online(point_envs(1), tqc.init(jax.random.PRNGKey(4), 8, 2, SMALL), config,
-                      on_report=lambda m, s: reports.append((s, m)))
+                      online.Hooks(on_report=lambda m, s: reports.append((s, m))))
     trained = [(s, m) for s, m in reports if s > 30]
     assert [s for s, _ in trained] == [40, 50, 60, 70, 80, 90]
     for s, m in trained:  # the metrics of a real update, not the zeros of a step that skipped them

@@ -13,6 +13,10 @@ Reads top to bottom: config, networks, losses, one update, the fused many-update
 * Critic and actor losses use the critics as they are before the step (the TQC authors' code does
   the same), so both gradients come from one backward pass.
 * Adam everywhere; Polyak averaging of the target critics after every update.
+* Every matrix product of ``update`` and ``act`` runs at ``matmul_precision`` (default full float32),
+  pinned when they are traced (``pinned_precision``): on recent NVIDIA GPUs JAX's default lets float32
+  dots run as TF32 (a 10-bit mantissa), so a GPU worker would otherwise not compute what the CPU tests
+  check. The intrinsic learners (RND, E3B) pin theirs the same way.
 
 The state is one pytree (``TQCState``); the config rides along as static data, so
 ``update(state, batch)`` and ``train(state, buffer, n_updates)`` are plain jitted functions.
@@ -22,8 +26,8 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
-from functools import partial
-from typing import Any
+from functools import partial, wraps
+from typing import Any, Literal, TypeVar, get_args
 
 import flax.linen as nn
 import jax
@@ -33,6 +37,18 @@ from flax import struct
 
 from gcpi._fields import option
 from gcpi.algorithms import replay
+
+MatmulPrecision = Literal["float32", "tensorfloat32", "bfloat16"]
+"""Precision of float32 matrix products, in ``jax.default_matmul_precision``'s names: ``float32`` is full
+float32 (XLA's ``HIGHEST``: several bf16 passes on a TPU, no TF32 on a GPU); ``tensorfloat32`` lets a GPU
+use TF32 tensor cores (``HIGH``); ``bfloat16`` is the fastest the hardware offers (``DEFAULT``: TF32 on
+Ampere+ GPUs, one bf16 pass on a TPU). A CPU computes float32 products in full float32 at all three."""
+
+
+def check_matmul_precision(name: str) -> None:
+    """Raise ``ValueError`` unless ``name`` is a :data:`MatmulPrecision` (configs check at construction)."""
+    if name not in get_args(MatmulPrecision):
+        raise ValueError(f"matmul_precision must be one of {get_args(MatmulPrecision)}, got {name!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,13 +68,34 @@ class TQCConfig:
     log_std_min: float = option(-20.0, "policy log-std lower clip")
     log_std_max: float = option(2.0, "policy log-std upper clip")
     huber_kappa: float = option(1.0, "quantile Huber threshold", gt=0.0)
+    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+        "float32", "precision of the networks' and the loss's matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
         if not 0 <= self.drop_per_critic < self.n_quantiles:
             raise ValueError("drop_per_critic must lie in [0, n_quantiles)")
         if self.n_critics < 1 or self.batch_size < 1 or not 0 < self.polyak <= 1:
             raise ValueError("need n_critics >= 1, batch_size >= 1 and polyak in (0, 1]")
+        check_matmul_precision(self.matmul_precision)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def pinned_precision(fn: _F) -> _F:
+    """``fn(state, ...)`` traced under ``jax.default_matmul_precision(state.config.matmul_precision)``.
+
+    Every dot traced inside, backward passes included, then carries that precision explicitly, whatever
+    JAX's global default or the caller's context; the config is static, so it is fixed per compilation.
+    """
+
+    @wraps(fn)
+    def pinned(state: Any, *args: Any, **kwargs: Any) -> Any:
+        with jax.default_matmul_precision(state.config.matmul_precision):
+            return fn(state, *args, **kwargs)
+
+    return pinned  # type: ignore[return-value]
 
 
 # -- networks -------------------------------------------------------------------------------------
@@ -270,6 +307,28 @@ def _qh_bwd(kappa, residuals, g):
 quantile_huber_loss.defvjp(_qh_fwd, _qh_bwd)
 
 
+def quantile_huber_loss_reference(
+    quantiles: jax.Array, target: jax.Array, mask: jax.Array, kappa: float = 1.0
+) -> jax.Array:
+    """``quantile_huber_loss`` as the papers write it, in plain jnp for ``jax.grad`` (the tests' reference).
+
+    TQC eq. 11 with QR-DQN's quantile Huber loss: for critic ``c``, quantile ``theta_m`` (``tau_m`` its
+    fraction) and kept target atom ``y_k``, ``u = y_k - theta_m``,
+    ``rho(u) = |tau_m - 1{u < 0}| * L_kappa(u) / kappa`` with the Huber ``L_kappa(u) = u^2 / 2`` for
+    ``|u| <= kappa``, else ``kappa (|u| - kappa / 2)``. Each critic's loss is the mean of ``rho`` over the
+    (batch, quantile, kept atom) triples; the critics' losses are summed. Slow (autodiff walks every
+    ``(C, B, M, K)`` tensor again): the learner uses ``quantile_huber_loss``.
+    """
+    n_quantiles = quantiles.shape[-1]
+    tau = quantile_fractions(n_quantiles)[None, None, :, None]  # (1, 1, M, 1)
+    u = target[None, :, None, :] - quantiles[:, :, :, None]  # (C, B, M, K): y_k - theta_m
+    huber = jnp.where(jnp.abs(u) <= kappa, 0.5 * u**2, kappa * (jnp.abs(u) - 0.5 * kappa))  # (C, B, M, K)
+    rho = jnp.abs(tau - (u < 0)) * huber / kappa  # (C, B, M, K)
+    kept = mask[None, :, None, :]  # (1, B, 1, K)
+    per_critic = jnp.sum(jnp.where(kept, rho, 0.0), axis=(1, 2, 3)) / (n_quantiles * jnp.sum(mask))  # (C,)
+    return jnp.sum(per_critic)  # ()
+
+
 def truncation_mask(pooled: jax.Array, n_drop: int) -> jax.Array:
     """False at the ``n_drop`` largest atoms of each row of ``pooled`` (B, K), True elsewhere.
 
@@ -309,6 +368,7 @@ def truncated_target(
 # -- update ---------------------------------------------------------------------------------------
 
 
+@pinned_precision
 def _update(
     state: TQCState, batch: dict[str, jax.Array], with_metrics: jax.Array | bool = True
 ) -> tuple[TQCState, dict[str, jax.Array]]:
@@ -401,6 +461,16 @@ predictor on the agent's batches). ``aux`` is any pytree; the function must be j
 (a module-level function or a ``functools.partial`` of one)."""
 
 
+def sampled_update(
+    state: TQCState, buffer: replay.ReplayBuffer, with_metrics: jax.Array | bool = False, aux: Any = None,
+    aux_step: AuxStep | None = None,
+) -> tuple[TQCState, Any, dict[str, jax.Array]]:
+    """One update on a batch sampled from the device ``buffer`` (traceable, not jitted: a building block
+    of the loops that fuse many); ``aux_step`` sees the batch first. ``-> (state, aux, metrics)``."""
+    (state, aux), metrics = _sampled_update(state, buffer, with_metrics, aux, aux_step)
+    return state, aux, metrics
+
+
 def _sampled_update(
     state: TQCState, buffer: replay.ReplayBuffer, with_metrics, aux: Any = None, aux_step: AuxStep | None = None
 ) -> tuple[tuple[TQCState, Any], dict]:
@@ -445,6 +515,7 @@ train_aux = jax.jit(_train_aux, static_argnames=("n_updates", "aux_step"))
 # -- acting, and one env step's device work ------------------------------------------------------
 
 
+@pinned_precision
 def _act(state: TQCState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
     actor, _ = _nets(state.config, state.act_dim)
     mean, log_std = actor.apply({"params": state.actor_params}, obs)

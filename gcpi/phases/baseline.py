@@ -4,7 +4,8 @@ The agent sees [state, goal] and is rewarded ``-||f(s') - f(g)||^2`` with f the 
 full state, or a randomly initialised 3x256 net (eq. 2.10/2.11). Training goals are the one
 evaluation goal (figure 4.1: (8, 0)), all evaluation goals (figure 4.2), or states the agent has
 visited. Every ``evaluation.every`` env steps (and at the end) the deterministic policy runs
-``evaluation.episodes`` episodes per evaluation goal; checkpoints every ``train.checkpoint_every``
+``evaluation.episodes`` episodes per evaluation goal (success from the first action on; the headline
+leaves the start cell out, :mod:`gcpi.phases.evaluation`); checkpoints every ``train.checkpoint_every``
 steps hold the agent, its replay buffer, RNGs and counters, so a killed run continues exactly.
 """
 
@@ -13,31 +14,39 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcpi._fields import option
+from gcpi._fields import ConfigKeyError, option, section
 from gcpi.algorithms import tqc
+from gcpi.algorithms.tqc import TQCConfig
+from gcpi.analysis.curves import goal_title
 from gcpi.envs import (
     ACT_DIM,
     OBS_DIM,
+    EnvConfig,
     GoalConditioned,
-    evaluation_goals,
-    goal_state,
+    free_cell_centres,
     state_distance_reward,
     uniform_goals,
     xy_distance_reward,
 )
 from gcpi.phases.context import RunContext
-from gcpi.phases.evaluation import GoalEvaluator
-from gcpi.phases.online import Snapshot, make_vector_env, restore_snapshot, run_online, snapshot_state
-
-if TYPE_CHECKING:
-    from gcpi.platform.config import RunConfig
+from gcpi.phases.evaluation import EvaluationConfig, GoalEvaluator, tqc_policy
+from gcpi.phases.online import (
+    Hooks,
+    OnlineConfig,
+    Snapshot,
+    make_vector_env,
+    restore_snapshot,
+    run_online,
+    snapshot_state,
+)
+from gcpi.phases.phase import Column, Phase
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +61,25 @@ class BaselineConfig:
     repr_hidden: tuple[int, ...] = option((256, 256), "hidden widths of the random representation net")
     repr_dim: int = option(256, "output size of the random representation net (its third 256 layer)", ge=1)
     goal_buffer_size: int = option(100_000, "visited states kept as goals when goals = states", ge=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineSections:
+    """The baseline phase's experiment: the maze, the learner, the loop, the evaluation, the task."""
+
+    env: EnvConfig = section(EnvConfig)
+    tqc: TQCConfig = section(TQCConfig)
+    train: OnlineConfig = section(OnlineConfig)
+    evaluation: EvaluationConfig = section(EvaluationConfig)
+    baseline: BaselineConfig = section(BaselineConfig)
+
+    def __post_init__(self) -> None:
+        if self.baseline.goals == "eval_goal":
+            centres = free_cell_centres(self.env.maze)
+            if not np.isclose(centres, self.baseline.goal).all(axis=1).any():
+                listed = " ".join(f"({x:g},{y:g})" for x, y in centres)
+                raise ConfigKeyError(("baseline", "goal"),
+                                     f"not an evaluation goal of {self.env.maze}; expected one of {listed}")
 
 
 # -- rewards and goals ----------------------------------------------------------------------------
@@ -105,17 +133,17 @@ class VisitedStates:
 # -- the phase --------------------------------------------------------------------------------------
 
 
-def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
+def run(config: BaselineSections, ctx: RunContext) -> dict[str, float]:
     """Train a goal-conditioned TQC with a simple reward and evaluate it on the maze's evaluation goals."""
-    env_cfg, base, eval_cfg = config.env_config(), config.baseline_config(), config.evaluation_config()
-    online_cfg, seed = config.online_config(), ctx.seed
+    env_cfg, base, eval_cfg = config.env, config.baseline, config.evaluation
+    online_cfg, seed = config.train, ctx.seed
     state_dim = OBS_DIM[env_cfg.agent]
-    eval_goals = evaluation_goals(env_cfg.agent, env_cfg.maze)
+    eval_goals = env_cfg.evaluation_goals()
     reward = make_reward(base.reward, state_dim, base, seed)
 
     visited: VisitedStates | None = None
     if base.goals == "eval_goal":
-        sampler = uniform_goals(goal_state(env_cfg.agent, *base.goal)[None])
+        sampler = uniform_goals(env_cfg.goal_state(*base.goal)[None])
     elif base.goals == "eval_goals":
         sampler = uniform_goals(eval_goals)
     else:
@@ -123,12 +151,12 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
 
         def sampler(rng: np.random.Generator) -> np.ndarray:
             # Before anything was visited the only known state is the start: the first goal is "stay".
-            return visited.sample(rng) if visited.seen else goal_state(env_cfg.agent, 0.0, 0.0)
+            return visited.sample(rng) if visited.seen else env_cfg.goal_state(0.0, 0.0)
 
     envs = make_vector_env([
         lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)
     ])
-    agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent], config.tqc_config())
+    agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent], config.tqc)
     evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
 
     resume = None
@@ -147,8 +175,8 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
             visited.add(batch["next_obs"][:, :state_dim])
 
     def on_report(metrics: dict[str, float], step: int) -> None:
+        ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
         ctx.report(metrics, step)
-        ctx.progress(step, online_cfg.total_steps, metrics)
 
     def on_checkpoint(snapshot: Snapshot) -> None:
         state = {"online": snapshot_state(snapshot)}
@@ -160,16 +188,17 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
 
     def evaluate(agent: tqc.TQCState, step: int) -> dict[str, float]:
         last_eval["step"] = step
-        return evaluator(agent)
+        return evaluator(tqc_policy(agent))
 
     try:
         if resume is None and eval_cfg.every:  # the curves start from the initial (random) policy
             ctx.report({f"eval/{k}": v for k, v in evaluate(agent, 0).items()}, 0)
-        result = run_online(envs, agent, online_cfg, seed=seed, reward_fn=reward_fn, on_transition=on_transition,
-                            evaluate=evaluate, on_report=on_report, on_checkpoint=on_checkpoint, resume=resume)
+        hooks = Hooks(reward=reward_fn, on_transition=on_transition, evaluate=evaluate, on_report=on_report,
+                      on_checkpoint=on_checkpoint)
+        result = run_online(envs, agent, online_cfg, hooks, eval_every=eval_cfg.every, seed=seed, resume=resume)
         metrics = dict(result.metrics)
         if last_eval["step"] != result.step:  # the final policy is always evaluated
-            final = {f"eval/{k}": v for k, v in evaluator(result.agent).items()}
+            final = {f"eval/{k}": v for k, v in evaluator(tqc_policy(result.agent)).items()}
             ctx.report(final, result.step)
             metrics.update(final)
         ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
@@ -177,3 +206,13 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
         envs.close()
         evaluator.close()
     return metrics
+
+
+PHASE = Phase(
+    config=BaselineSections,
+    run=run,
+    title="final evaluation: success per goal (x,y within the success radius)",
+    columns=(Column("eval/goal_*/success", goal_title), Column("eval/success", "mean, start cell out")),
+    headline=(Column("eval/success", "success"), Column("eval/final_distance", "final dist")),
+    description="goal-conditioned TQC with a simple reward (thesis 4.1)",
+)

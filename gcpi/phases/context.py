@@ -23,6 +23,7 @@ class RunContext(Protocol):
     seed: int
     workdir: Path
     run_id: str  # stable across restarts of the same run (names its dataset, for one)
+    name: str  # the run's name (the experiment's ``name``): titles, manifests
 
     def report(self, metrics: Mapping[str, float], step: int) -> None:
         """Record metrics at env step ``step`` (the MLflow step)."""
@@ -49,8 +50,9 @@ class RunContext(Protocol):
 class MemoryContext:
     """A RunContext that keeps everything in memory: reports, checkpoints (deep copies) and artifacts."""
 
-    def __init__(self, seed: int = 0, workdir: str | Path | None = None, run_id: str = "memory") -> None:
-        self.seed, self.run_id = seed, run_id
+    def __init__(self, seed: int = 0, workdir: str | Path | None = None, run_id: str = "memory",
+                 name: str = "memory") -> None:
+        self.seed, self.run_id, self.name = seed, run_id, name
         self.workdir = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="gcpi-"))
         self.reports: list[tuple[int, dict[str, float]]] = []
         self.checkpoints: list[tuple[int, dict[str, Any]]] = []

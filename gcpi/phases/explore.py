@@ -34,24 +34,29 @@ import dataclasses
 import json
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import flax.serialization
 import jax
 import numpy as np
 
-from gcpi._fields import option
+from gcpi._fields import option, section
 from gcpi.algorithms import replay, tqc
 from gcpi.algorithms.intrinsic import motivation
+from gcpi.algorithms.intrinsic.e3b import E3BConfig
+from gcpi.algorithms.intrinsic.noveld import NovelDConfig
+from gcpi.algorithms.intrinsic.rnd import RNDConfig
+from gcpi.algorithms.tqc import TQCConfig
 from gcpi.analysis.coverage import Coverage
 from gcpi.analysis.maps import coverage_curve, plot_density, plot_visitation
 from gcpi.data.store import LOCATION, Dataset, DatasetWriter
-from gcpi.envs import ACT_DIM, OBS_DIM
+from gcpi.envs import ACT_DIM, OBS_DIM, EnvConfig
 from gcpi.envs.layouts import Layout
 from gcpi.envs.maze import is_flipped
 from gcpi.phases.context import RunContext
 from gcpi.phases.online import (
     Batch,
+    Hooks,
     OnlineConfig,
     Snapshot,
     buffer_from_rows,
@@ -60,9 +65,9 @@ from gcpi.phases.online import (
     run_online,
     snapshot_state,
 )
+from gcpi.phases.phase import Column, Phase
+from gcpi.phases.schedule import Schedule
 
-if TYPE_CHECKING:
-    from gcpi.platform.config import RunConfig
 
 @dataclasses.dataclass(frozen=True)
 class ExploreConfig:
@@ -74,6 +79,19 @@ class ExploreConfig:
         0.5, "side of the coverage grid's bins, units (must divide the 4-unit cell)", gt=0.0)
     plot_every: int = option(100_000, "env steps between refreshes of the maps; 0 = only at the end", ge=0)
     shard_size: int = option(1_000_000, "transitions per dataset shard (a checkpoint also seals one)", ge=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExploreSections:
+    """The explore phase's experiment: the maze, the agent, the loop, the method and its learners."""
+
+    env: EnvConfig = section(EnvConfig)
+    tqc: TQCConfig = section(TQCConfig)
+    train: OnlineConfig = section(OnlineConfig)
+    explore: ExploreConfig = section(ExploreConfig)
+    rnd: RNDConfig = section(RNDConfig)
+    noveld: NovelDConfig = section(NovelDConfig)
+    e3b: E3BConfig = section(E3BConfig)
 
 
 REWARD_FIELD = {
@@ -89,8 +107,8 @@ REWARD_FIELD = {
 # -- bookkeeping on the host ----------------------------------------------------------------------
 
 
-class Tally:
-    """Episode ids per env, escapes and flips (per episode and per step), intrinsic reward sums."""
+class EpisodeFlags:
+    """Which episode each env is in, and the escapes and flips counted over episodes and steps."""
 
     def __init__(self, n_envs: int) -> None:
         self.next_episode = n_envs
@@ -98,10 +116,9 @@ class Tally:
         self.escaped_now = np.zeros(n_envs, bool)  # this env's current episode escaped already
         self.flipped_now = np.zeros(n_envs, bool)
         self.counts = {"escapes": 0, "flips": 0, "escaped_steps": 0, "flipped_steps": 0}
-        self.sums: dict[str, float] = {}
-        self.summed: dict[str, int] = {}  # values per key (RND's novelty starts after its warm-up)
 
     def step(self, escaped: np.ndarray, flipped: np.ndarray, done: np.ndarray) -> None:
+        """Count one env step's flags; the envs where ``done`` start a new episode."""
         self.counts["escapes"] += int(np.count_nonzero(escaped & ~self.escaped_now))
         self.counts["flips"] += int(np.count_nonzero(flipped & ~self.flipped_now))
         self.counts["escaped_steps"] += int(np.count_nonzero(escaped))
@@ -112,17 +129,6 @@ class Tally:
             self.env_episode[i] = self.next_episode
             self.next_episode += 1
             self.escaped_now[i] = self.flipped_now[i] = False
-
-    def add_rewards(self, values: dict[str, np.ndarray]) -> None:
-        for k, v in values.items():
-            self.sums[k] = self.sums.get(k, 0.0) + float(np.sum(v))
-            self.summed[k] = self.summed.get(k, 0) + int(np.size(v))
-
-    def drain_rewards(self) -> dict[str, float]:
-        """Means of the intrinsic values since the last call."""
-        means = {f"intrinsic/{k}": v / max(self.summed[k], 1) for k, v in self.sums.items()}
-        self.sums, self.summed = {}, {}
-        return means
 
     def restart(self) -> None:
         """All envs start new episodes (a resume)."""
@@ -138,6 +144,25 @@ class Tally:
         self.next_episode = int(state["next_episode"])
         self.counts = {k: int(state[k]) for k in self.counts}
         self.restart()
+
+
+class MeansSinceReport:
+    """Means of named per-step values (the intrinsic reward, RND's novelty, ...) since the last report."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, float] = {}
+        self.counts: dict[str, int] = {}  # values per key (RND's novelty starts after its warm-up)
+
+    def add(self, values: dict[str, np.ndarray]) -> None:
+        for k, v in values.items():
+            self.sums[k] = self.sums.get(k, 0.0) + float(np.sum(v))
+            self.counts[k] = self.counts.get(k, 0) + int(np.size(v))
+
+    def drain(self, prefix: str) -> dict[str, float]:
+        """``{prefix + key: mean}`` since the last call."""
+        means = {f"{prefix}{k}": v / max(self.counts[k], 1) for k, v in self.sums.items()}
+        self.sums, self.counts = {}, {}
+        return means
 
 
 def _aux_state_dict(m: motivation.Motivation) -> dict[str, Any]:
@@ -159,10 +184,11 @@ def _buffer_from_tail(root: Path, capacity: int, obs_dim: int, act_dim: int) -> 
     return buffer_from_rows(capacity, obs_dim, act_dim, rows)
 
 
-def _open_dataset(root: Path, saved: dict[str, Any] | None, config: RunConfig, ctx: RunContext) -> DatasetWriter:
+def _open_dataset(root: Path, saved: dict[str, Any] | None, config: ExploreSections,
+                  ctx: RunContext) -> DatasetWriter:
     """The run's dataset: new; emptied (a start that died before its first checkpoint); or rolled back to
     the checkpoint ``saved``, with the episodes unfinished there written as truncated (the envs restart)."""
-    env_cfg = config.env_config()
+    env_cfg = config.env
     obs_dim, act_dim = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent]
     if saved is None:
         if (root / "manifest.json").exists():
@@ -171,7 +197,7 @@ def _open_dataset(root: Path, saved: dict[str, Any] | None, config: RunConfig, c
             root, obs_dim, act_dim, shard_size=config.explore.shard_size,
             env_spec={**dataclasses.asdict(env_cfg), "obs_dim": obs_dim, "act_dim": act_dim},
             run={"run_id": ctx.run_id, "phase": "explore", "method": config.explore.method, "seed": ctx.seed,
-                 "name": config.name, "reward": REWARD_FIELD[config.explore.method]})
+                 "name": ctx.name, "reward": REWARD_FIELD[config.explore.method]})
     writer = DatasetWriter.open(root, keep_shards=int(saved["dataset"]["shards"]))
     for episode in saved["running"].values():
         episode = {k: np.array(v) for k, v in episode.items()}
@@ -193,25 +219,25 @@ def dataset_root(ctx: RunContext) -> Path:
 # -- the phase --------------------------------------------------------------------------------------
 
 
-def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
+def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
     """Explore the maze with intrinsic motivation (or at random), recording every transition."""
-    env_cfg, cfg, seed = config.env_config(), config.explore_config(), ctx.seed
-    online_cfg: OnlineConfig = config.online_config()
+    env_cfg, cfg, seed = config.env, config.explore, ctx.seed
+    online_cfg: OnlineConfig = config.train
     obs_dim, act_dim, n = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent], online_cfg.n_envs
-    rnd_cfg = config.rnd_config()
+    rnd_cfg = config.rnd
     if cfg.method == "random":  # the control: uniform actions throughout, no learner, no buffer to speak of
         online_cfg = dataclasses.replace(online_cfg, learning_starts=online_cfg.total_steps, buffer_size=n)
     elif motivation.uses_rnd(cfg.method) and online_cfg.learning_starts < rnd_cfg.warmup_steps:
         online_cfg = dataclasses.replace(online_cfg, learning_starts=rnd_cfg.warmup_steps)
 
-    agent = tqc.init(jax.random.PRNGKey(seed), obs_dim, act_dim, config.tqc_config())
+    agent = tqc.init(jax.random.PRNGKey(seed), obs_dim, act_dim, config.tqc)
     aux = None
     if cfg.method != "random":
         aux = motivation.init(jax.random.PRNGKey(seed + 7919), cfg.method, obs_dim, act_dim, n,
-                              rnd_cfg, config.noveld_config(), config.e3b_config())
+                              rnd_cfg, config.noveld, config.e3b)
     layout = Layout.get(env_cfg.maze)
     coverage = Coverage(env_cfg.maze, cfg.resolution)
-    tally = Tally(n)
+    flags, intrinsic = EpisodeFlags(n), MeansSinceReport()
     history: dict[str, list[float]] = {"step": [], "coverage": [], "cells": []}
     root = dataset_root(ctx)
 
@@ -223,7 +249,7 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
         restored_aux = _aux_restore(aux, saved["aux"]) if aux is not None else None
         resume = restore_snapshot(saved["online"], agent, buffer=buffer, aux=restored_aux)
         coverage = Coverage.from_state(env_cfg.maze, saved["coverage"])
-        tally.load(saved["tally"])
+        flags.load(saved["flags"])
         history = {k: [float(x) for x in np.atleast_1d(v)] for k, v in saved["history"].items()}
 
     clock = {"step": resume.step if resume is not None else 0}  # env steps taken, for the RND warm-up
@@ -236,7 +262,7 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
                                     warm=clock["step"] >= rnd_cfg.warmup_steps)
         out = jax.device_get(out)  # one transfer: the stored reward and the metrics
         clock["step"] += n
-        tally.add_rewards({k: v for k, v in out.items() if k != "stored"})
+        intrinsic.add({k: v for k, v in out.items() if k != "stored"})
         return m, out["stored"]
 
     def on_transition(batch: Batch) -> None:
@@ -246,11 +272,11 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
         writer.add({"obs": batch["obs"], "action": batch["action"], "next_obs": next_obs,
                     "reward": batch["reward"], "terminated": batch["terminated"], "truncated": batch["truncated"],
                     "escaped": escaped, "flipped": flipped})
-        coverage.add(next_obs[:, :2], tally.env_episode)
-        tally.step(escaped, flipped, np.logical_or(batch["terminated"], batch["truncated"]))
+        coverage.add(next_obs[:, :2], flags.env_episode)
+        flags.step(escaped, flipped, np.logical_or(batch["terminated"], batch["truncated"]))
 
     def log_plots(step: int) -> None:
-        title = f"{config.name} ({cfg.method}, seed {seed}), {step:,} steps"
+        title = f"{ctx.name} ({cfg.method}, seed {seed}), {step:,} steps"
         with tempfile.TemporaryDirectory(prefix="gcpi-maps-") as tmp:
             plot_visitation(coverage, Path(tmp) / "visitation.png", title)
             plot_density(coverage, Path(tmp) / "density.png", title)
@@ -267,7 +293,7 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
                                             "n_transitions": writer.n_transitions}, indent=1))
             ctx.log_artifact(location, "dataset")
 
-    next_plot = {"step": (clock["step"] // cfg.plot_every + 1) * cfg.plot_every if cfg.plot_every else None}
+    plots = Schedule(start=clock["step"], plot=cfg.plot_every)
 
     def on_report(metrics: dict[str, float], step: int) -> None:
         summary = coverage.summary()
@@ -275,13 +301,12 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
         history["coverage"].append(summary["coverage"])
         history["cells"].append(summary["cells_reached"])
         metrics = {**metrics, **{f"explore/{k}": v for k, v in summary.items() if k != "cells_total"},
-                   **{f"explore/{k}": float(v) for k, v in tally.counts.items()},
-                   **tally.drain_rewards(), "dataset/transitions": float(writer.n_transitions + writer.n_running)}
+                   **{f"explore/{k}": float(v) for k, v in flags.counts.items()},
+                   **intrinsic.drain("intrinsic/"), "dataset/transitions": float(writer.n_transitions + writer.n_running)}
+        ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
         ctx.report(metrics, step)
-        ctx.progress(step, online_cfg.total_steps, metrics)
         latest.update(metrics)
-        if next_plot["step"] is not None and step >= next_plot["step"]:
-            next_plot["step"] += cfg.plot_every
+        if plots.due("plot", step):
             log_plots(step)
             log_dataset()
 
@@ -293,17 +318,17 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
             "dataset": writer.position(),
             "running": {str(i): ep for i, ep in writer.running_episodes().items()},
             "coverage": coverage.state_dict(),
-            "tally": tally.state_dict(),
+            "flags": flags.state_dict(),
             "history": {k: np.asarray(v, np.float64) for k, v in history.items()},
         }
         ctx.save_checkpoint(state, snapshot.step)
 
     envs = make_vector_env([env_cfg.make for _ in range(n)])
     try:
-        aux_step = motivation.on_batch if aux is not None else None
-        result = run_online(envs, agent, online_cfg, seed=seed, aux=aux, aux_step=aux_step,
-                            observe=observe if aux is not None else None, on_transition=on_transition,
-                            on_report=on_report, on_checkpoint=on_checkpoint, resume=resume,
+        hooks = Hooks(observe=observe if aux is not None else None,
+                      aux_step=motivation.on_batch if aux is not None else None,
+                      on_transition=on_transition, on_report=on_report, on_checkpoint=on_checkpoint)
+        result = run_online(envs, agent, online_cfg, hooks, seed=seed, aux=aux, resume=resume,
                             checkpoint_buffer=False)
         writer.close()  # episodes still running at the end are written as they are
         log_plots(result.step)
@@ -313,3 +338,15 @@ def run(config: RunConfig, ctx: RunContext) -> dict[str, float]:
     finally:
         envs.close()
     return {**result.metrics, **latest}
+
+
+PHASE = Phase(
+    config=ExploreSections,
+    run=run,
+    title="exploration: free area visited (0.5-unit grid), cells reached, escapes, flips",
+    columns=(Column("explore/coverage", "coverage", ".3f"), Column("explore/cells_reached", "cells", ".0f"),
+             Column("explore/escapes", "escapes", ".0f"), Column("explore/flips", "flips", ".0f"),
+             Column("intrinsic/reward", "intrinsic r", ".3f"), Column("dataset/transitions", "transitions", ".0f")),
+    headline=(Column("explore/coverage", "coverage", ".3f"), Column("explore/cells_reached", "cells", ".0f")),
+    description="intrinsically motivated TQC records the exploration dataset (thesis 5.1)",
+)

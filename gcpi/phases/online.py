@@ -1,33 +1,21 @@
 """The one online TQC loop every phase reuses: step N envs, record, reward, insert, update, evaluate.
 
-Speed (DESIGN.md, performance rules): the replay buffer lives on the device and each env step costs
-one dispatch, ``_train_and_act``: it splits the loop's key, writes the previous step's transitions
-into the buffer in place, runs the step's ``utd * n_envs`` updates (batches sampled inside the jit)
-and then computes the actions for the current observations with the updated policy (host arrays go
-straight into the jit: no eager ``jnp`` op per step). Agent, auxiliary state and buffer are donated
-from step to step, so arrays handed to a hook are valid during the call only (evaluations and
-checkpoints get copies of their own). The host copies back only the actions. (A separate insert
-dispatch cost ~5% of the loop's time.) There is no policy lag: the update at step t has seen every
-transition up to t-1 and the env steps with its result. (Stepping the env while the update runs,
-with a one-step policy lag, was measured twice and rejected: on two cores the env thread competes
-with the XLA threads, and the gain was at most 3% of the loop's steps/s, not worth a change to the
-algorithm.)
+Each iteration of :func:`run_online`:
 
-Hooks let a phase shape the loop without copying it:
+1. **device**, one dispatch (:func:`train_and_act`): write the previous step's transitions into the
+   replay buffer in place, run the step's ``utd * n_envs`` updates on batches sampled inside the jit,
+   and compute the actions for the current observations with the updated policy (no policy lag).
+   Before ``learning_starts`` the actions are uniform random and only the insert runs;
+2. **host** (:func:`step_envs`): step the envs, build the transitions (the true ``s'`` where an episode
+   ended), reward them through the phase's hooks and hand them to it;
+3. **periodic work** on the :class:`~gcpi.phases.schedule.Schedule`'s grids: evaluation, report,
+   checkpoint; then the phase may stop the run.
 
-* ``reward_fn(batch) -> (N,)`` replaces the env reward (goal distance, ...);
-* ``aux`` / ``aux_step`` / ``observe``: a learner riding beside the agent (the explorer's intrinsic
-  motivation). ``aux`` is its state (a pytree, carried in the snapshot), ``aux_step`` runs on every
-  sampled batch inside the update's jit (:data:`tqc.AuxStep`: it may rewrite the batch's reward and
-  train on it), ``observe(aux, batch) -> (aux, reward)`` runs once per env step and gives the reward
-  that is stored with the transition (it replaces ``reward_fn``);
-* ``on_transition(batch)`` sees every transition as host arrays (the explorer records through it);
-* ``evaluate(agent, step) -> metrics`` runs every ``eval_every`` env steps;
-* ``on_report(metrics, step)`` and ``on_checkpoint(snapshot)`` reach the platform (an evaluation is
-  reported once, at its step; periodic reports carry the training metrics);
-* ``should_stop(metrics) -> bool`` ends the run early (checked after every env step's periodic work).
-
-No Ray, no MLflow, no files here: those belong to the platform behind the callbacks.
+A phase shapes the loop through :class:`Hooks` and never copies it. No Ray, no MLflow, no files here:
+those belong to the platform behind the hooks. The speed rules (DESIGN.md) are kept by the device
+step: one dispatch per env step, host arrays straight into the jit, agent, auxiliary state and buffer
+donated from step to step (so arrays handed to a hook are valid during the call only; evaluations and
+checkpoints get copies of their own).
 """
 
 from __future__ import annotations
@@ -49,6 +37,7 @@ import numpy as np
 
 from gcpi._fields import option
 from gcpi.algorithms import replay, tqc
+from gcpi.phases.schedule import Schedule
 
 Batch = dict[str, np.ndarray]
 
@@ -62,7 +51,6 @@ class OnlineConfig:
     learning_starts: int = option(5_000, "env steps of uniform random actions before the first update", ge=0)
     utd: float = option(1.0, "gradient updates per env step", ge=0.0)
     buffer_size: int = option(1_000_000, "replay buffer capacity, transitions", ge=1)
-    eval_every: int = option(0, "env steps between evaluations; 0 = never", ge=0)
     report_every: int = option(1_000, "env steps between reports", ge=1)
     checkpoint_every: int = option(0, "env steps between checkpoints; 0 = never", ge=0)
 
@@ -81,7 +69,7 @@ class Snapshot:
     episodes: int
     key: jax.Array
     rng_state: dict[str, Any]
-    owed_updates: float = 0.0
+    update_credit: float = 0.0  # the fraction of an update carried to the next env step (utd * n < 1)
     aux: Any = None
 
 
@@ -129,7 +117,7 @@ def snapshot_state(snapshot: Snapshot, with_buffer: bool = True) -> dict[str, An
         "episodes": snapshot.episodes,
         "key": np.asarray(snapshot.key),
         "rng_state": json.dumps(snapshot.rng_state),
-        "owed_updates": float(snapshot.owed_updates),
+        "update_credit": float(snapshot.update_credit),
     }
 
 
@@ -151,7 +139,7 @@ def restore_snapshot(
         episodes=int(state["episodes"]),
         key=jnp.asarray(state["key"], jnp.uint32),
         rng_state=json.loads(state["rng_state"]),
-        owed_updates=float(state["owed_updates"]),
+        update_credit=float(state["update_credit"]),
         aux=aux,
     )
 
@@ -176,25 +164,96 @@ def scale_action(action: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
     return (low + (action + 1.0) * 0.5 * (high - low)).astype(space.dtype)
 
 
-@partial(jax.jit, static_argnames=("with_metrics", "aux_step"), donate_argnums=(0, 1, 2))
-def _train_and_act(agent, aux, buffer, transitions, obs, key, n_updates, with_metrics, aux_step):
-    """One env step's device work in one dispatch: split the loop's key, insert, update, act.
+def make_vector_env(env_fns: list[Callable[[], gym.Env]]) -> gym.vector.VectorEnv:
+    """A synchronous vector env that resets finished episodes in the same step (``final_obs`` in info)."""
+    return gym.vector.SyncVectorEnv(env_fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
-    The agent, the auxiliary state and the buffer are donated: the insert writes one row in place
-    and the updated parameters reuse their old memory. ``with_metrics`` is static: the steps
-    between reports compile without the metrics' reductions (~5% of an update on CPU; a second
-    compilation for the report steps). (Eagerly, ``jax.random.split`` and unpacking its result
-    cost three dispatches per step, and ``jnp.asarray(obs)`` one more.)
+
+@dataclasses.dataclass(frozen=True)
+class Hooks:
+    """How a phase shapes the loop; every hook is optional.
+
+    * ``reward(batch) -> (N,)`` replaces the env reward (goal distance, ...);
+    * ``observe(aux, batch) -> (aux, reward)``: once per env step, an auxiliary learner riding beside
+      the agent (the explorer's intrinsic motivation) folds in the step and gives the reward stored
+      with the transition (it replaces ``reward``);
+    * ``aux_step``: that learner's :data:`tqc.AuxStep`, run on every sampled batch inside the jit (it
+      may rewrite the batch's reward and train on it);
+    * ``on_transition(batch)`` sees every transition as host arrays (the explorer records through it);
+    * ``evaluate(agent, step) -> metrics`` runs every ``eval_every`` env steps;
+    * ``on_report(metrics, step)``: periodic reports (training metrics) and each evaluation, once, at
+      its step;
+    * ``on_checkpoint(snapshot)`` every ``checkpoint_every`` env steps;
+    * ``should_stop(latest) -> bool`` ends the run early (checked after each step's periodic work).
+    """
+
+    reward: Callable[[Batch], np.ndarray] | None = None
+    observe: Callable[[Any, Batch], tuple[Any, np.ndarray]] | None = None
+    aux_step: tqc.AuxStep | None = None
+    on_transition: Callable[[Batch], None] | None = None
+    evaluate: Callable[[tqc.TQCState, int], Mapping[str, float]] | None = None
+    on_report: Callable[[dict[str, float], int], None] | None = None
+    on_checkpoint: Callable[[Snapshot], None] | None = None
+    should_stop: Callable[[dict[str, float]], bool] | None = None
+
+
+# -- one env step's device work -------------------------------------------------------------------
+
+
+def _train_loop(agent, aux, buffer, n_updates, with_metrics, aux_step):
+    """``n_updates`` (traced) sampled updates in one while loop; the metrics averaged (zeros for 0).
+
+    The buffer rides in the loop's carry. Read there, it cannot be fused with the insert made just
+    before the loop, which is what lets that insert write into the donated buffer in place: where the
+    sampling gather reads the freshly inserted buffer directly, XLA fuses the insert into the gather
+    and then copies the whole buffer to keep it (tens of ms per step at 1M transitions).
+    """
+
+    def body(_, carry):
+        agent, aux, buffer, total = carry
+        agent, aux, metrics = tqc.sampled_update(agent, buffer, with_metrics, aux, aux_step)
+        return agent, aux, buffer, jax.tree.map(jnp.add, total, metrics)
+
+    shapes = jax.eval_shape(lambda: tqc.sampled_update(agent, buffer, with_metrics, aux, aux_step)[2])
+    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+    n_updates = jnp.asarray(n_updates, jnp.int32)  # traced bounds: a while loop, never unrolled or removed
+    agent, aux, buffer, total = jax.lax.fori_loop(0, n_updates, body, (agent, aux, buffer, zeros))
+    count = jnp.maximum(n_updates, 1).astype(jnp.float32)
+    return agent, aux, buffer, jax.tree.map(lambda t: t / count, total)
+
+
+@partial(jax.jit, static_argnames=("with_metrics", "aux_step", "deterministic"),
+         donate_argnames=("agent", "aux", "buffer"))
+def train_and_act(
+    agent: tqc.TQCState, aux: Any, buffer: replay.ReplayBuffer, *, transitions: Mapping[str, Any] | None,
+    obs: Any, key: jax.Array, n_updates: int | jax.Array, with_metrics: bool = False,
+    aux_step: tqc.AuxStep | None = None, deterministic: bool = False,
+) -> tuple[tqc.TQCState, Any, replay.ReplayBuffer, jax.Array, dict[str, jax.Array], jax.Array]:
+    """One env step's device work in one dispatch: insert, update, act; ``-> (agent, aux, buffer, action,
+    metrics, key)``.
+
+    ``transitions`` (if not None) are written into the buffer, then ``n_updates`` sampled updates run
+    (traced: any count, 0 included, without a recompile), with ``aux_step`` riding on each batch,
+    then ``obs`` gets actions from the updated policy with a key split from ``key`` (the new key is
+    returned). Agent, auxiliary state and buffer are donated: the insert writes in place and the
+    updated parameters reuse their memory, so the caller must not use the arrays it passed in.
+    ``with_metrics`` is static: the steps between reports compile without the metrics' reductions
+    (~5% of an update on CPU; the report steps compile a second variant). Metrics are averaged over
+    the updates and are 0 unless asked for.
     """
     key, k_act = jax.random.split(key)
-    agent, aux, buffer, action, metrics = tqc.train_aux_and_act(
-        agent, aux, buffer, obs, k_act, n_updates, with_metrics, False, aux_step, transitions)
-    return agent, aux, buffer, action, metrics, key
+    if transitions is not None:
+        buffer = replay.add(buffer, transitions)
+    agent, aux, buffer, metrics = _train_loop(agent, aux, buffer, n_updates, with_metrics, aux_step)
+    return agent, aux, buffer, tqc.act(agent, obs, k_act, deterministic=deterministic), metrics, key
 
 
 def _owned(tree: Any) -> Any:
     """A copy of ``tree``'s arrays that the loop may donate (the caller's arrays stay valid)."""
     return jax.tree.map(jnp.copy, tree)
+
+
+# -- one env step on the host ---------------------------------------------------------------------
 
 
 def _final_next_obs(next_obs: np.ndarray, done: np.ndarray, infos: Mapping[str, Any]) -> np.ndarray:
@@ -207,174 +266,171 @@ def _final_next_obs(next_obs: np.ndarray, done: np.ndarray, infos: Mapping[str, 
     return real
 
 
-def _next_multiple(step: int, every: int) -> int:
-    """The first multiple of ``every`` after ``step``."""
-    return (step // every + 1) * every
+def step_envs(envs: gym.vector.VectorEnv, obs: np.ndarray, action: np.ndarray, hooks: Hooks,
+              aux: Any) -> tuple[Batch, np.ndarray, Any]:
+    """Step the envs with policy ``action`` in [-1, 1]; ``-> (batch, next observations, aux)``.
+
+    ``batch`` holds host arrays ``obs``, ``action``, ``next_obs`` (the true s'), ``env_reward``,
+    ``reward`` (from ``hooks.observe`` or ``hooks.reward``, else the env's), ``terminated``,
+    ``truncated`` and ``infos``; ``hooks.on_transition`` has seen it.
+    """
+    next_obs, env_reward, terminated, truncated, infos = envs.step(scale_action(action, envs.single_action_space))
+    batch: Batch = {
+        "obs": np.asarray(obs, np.float32),
+        "action": action,
+        "next_obs": np.asarray(_final_next_obs(next_obs, terminated | truncated, infos), np.float32),
+        "env_reward": np.asarray(env_reward, np.float32),
+        "terminated": terminated,
+        "truncated": truncated,
+        "infos": infos,
+    }
+    if hooks.observe is not None:
+        aux, reward = hooks.observe(aux, batch)
+    else:
+        reward = hooks.reward(batch) if hooks.reward is not None else env_reward
+    batch["reward"] = np.asarray(reward, np.float32)
+    if hooks.on_transition is not None:
+        hooks.on_transition(batch)
+    return batch, next_obs, aux
 
 
-def make_vector_env(env_fns: list[Callable[[], gym.Env]]) -> gym.vector.VectorEnv:
-    """A synchronous vector env that resets finished episodes in the same step (``final_obs`` in info)."""
-    return gym.vector.SyncVectorEnv(env_fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+def _replay_rows(batch: Batch) -> dict[str, np.ndarray]:
+    """The fields of ``batch`` the replay buffer stores (``done``: terminated; a truncation bootstraps)."""
+    return {"obs": batch["obs"], "action": batch["action"], "reward": batch["reward"],
+            "next_obs": batch["next_obs"], "done": batch["terminated"].astype(np.float32)}
+
+
+class _Returns:
+    """Undiscounted episode returns: the running sums per env and the last 20 finished episodes."""
+
+    def __init__(self, n_envs: int, episodes: int) -> None:
+        self.running, self.recent, self.episodes = np.zeros(n_envs), deque(maxlen=20), episodes
+
+    def add(self, reward: np.ndarray, done: np.ndarray) -> None:
+        self.running += reward
+        for i in np.flatnonzero(done):
+            self.recent.append(float(self.running[i]))
+            self.running[i] = 0.0
+            self.episodes += 1
+
+    def metrics(self) -> dict[str, float]:
+        return {"episodes": float(self.episodes),
+                **({"episode_return": float(np.mean(self.recent))} if self.recent else {})}
+
+
+def _metrics_window(config: OnlineConfig, n_envs: int) -> int:
+    """Env steps before a report whose updates compute metrics (a compiled variant of their own).
+
+    One iteration when every iteration updates; with fewer updates than iterations (utd * n_envs < 1)
+    as many iterations as the gap between two updates, and one more for the rounding of the update
+    credit, so that a report carries the last update's metrics.
+    """
+    per_iteration = config.utd * n_envs
+    gap = 1 if per_iteration >= 1 or per_iteration == 0 else math.ceil(1 / per_iteration) + 1
+    return gap * n_envs
+
+
+# -- the loop -------------------------------------------------------------------------------------
 
 
 def run_online(
     envs: gym.vector.VectorEnv,
     agent: tqc.TQCState,
     config: OnlineConfig,
+    hooks: Hooks = Hooks(),
     *,
+    eval_every: int = 0,
     seed: int = 0,
-    reward_fn: Callable[[Batch], np.ndarray] | None = None,
     aux: Any = None,
-    aux_step: tqc.AuxStep | None = None,
-    observe: Callable[[Any, Batch], tuple[Any, np.ndarray]] | None = None,
-    on_transition: Callable[[Batch], None] | None = None,
-    evaluate: Callable[[tqc.TQCState, int], Mapping[str, float]] | None = None,
-    on_report: Callable[[dict[str, float], int], None] | None = None,
-    on_checkpoint: Callable[[Snapshot], None] | None = None,
-    should_stop: Callable[[dict[str, float]], bool] | None = None,
     resume: Snapshot | None = None,
     checkpoint_buffer: bool = True,
 ) -> Result:
     """Train ``agent`` online on ``envs`` for ``config.total_steps`` env steps (summed over envs).
 
-    ``checkpoint_buffer=False``: the snapshots passed to ``on_checkpoint`` carry no buffer (no device
+    ``aux`` is the state of the learner the hooks ``observe`` and ``aux_step`` drive; ``resume``
+    continues from a snapshot (the envs are reset: a physics state is not checkpointed).
+    ``checkpoint_buffer=False``: the snapshots given to ``on_checkpoint`` carry no buffer (no device
     copy of it is made), for a phase that rebuilds the buffer itself.
     """
     n = envs.num_envs
     if n != config.n_envs:
         raise ValueError(f"config.n_envs = {config.n_envs} but the vector env has {n} envs")
-    space = envs.single_action_space
-    obs_dim = envs.single_observation_space.shape[0]
-    act_dim = space.shape[0]
-
+    obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     if resume is None:
-        buffer = replay.init(config.buffer_size, obs_dim, act_dim)
-        step, episodes, owed = 0, 0, 0.0
-        key = jax.random.PRNGKey(seed)
-        rng = np.random.default_rng(seed)
-        obs, _ = envs.reset(seed=[seed * 1000 + i for i in range(n)])
+        resume = Snapshot(agent, replay.init(config.buffer_size, obs_dim, act_dim), 0, 0, jax.random.PRNGKey(seed),
+                          np.random.default_rng(seed).bit_generator.state, 0.0, aux)
+        reset_seeds = [seed * 1000 + i for i in range(n)]
     else:
-        agent, buffer, step, episodes, owed = resume.agent, resume.buffer, resume.step, resume.episodes, resume.owed_updates
-        key, aux = resume.key, resume.aux
-        rng = np.random.default_rng()
-        rng.bit_generator.state = resume.rng_state
-        obs, _ = envs.reset(seed=[int(rng.integers(2**31)) for _ in range(n)])
-    # Each step donates the agent, the auxiliary state and the buffer to the next: work on copies
-    # of the first two, so the caller's arrays stay valid (the buffer is the loop's own, or the
-    # resumed snapshot's, which it hands over).
-    agent, aux = _owned(agent), _owned(aux)
-
-    pending: Batch | None = None  # the last step's transitions, inserted before the next update
-    ep_return = np.zeros(n)
-    recent_returns: deque[float] = deque(maxlen=20)
+        reset_seeds = None
+    step, credit, key = resume.step, resume.update_credit, resume.key
+    rng = np.random.default_rng()
+    rng.bit_generator.state = resume.rng_state
+    if reset_seeds is None:
+        reset_seeds = [int(rng.integers(2**31)) for _ in range(n)]
+    obs, _ = envs.reset(seed=reset_seeds)
+    # The loop donates agent and aux to each step: it works on copies, so the caller's stay valid (the
+    # buffer is the loop's own, or the resumed snapshot's, which it hands over).
+    agent, aux, buffer = _owned(resume.agent), _owned(resume.aux), resume.buffer
+    schedule = Schedule(start=step, report=config.report_every, evaluation=eval_every,
+                        checkpoint=config.checkpoint_every)
+    window = _metrics_window(config, n)
+    returns = _Returns(n, resume.episodes)
+    pending: Batch | None = None  # the last step's transitions, inserted by the next dispatch
     train_metrics: dict[str, jax.Array] = {}
-    last_report = time.perf_counter()
-    steps_at_report = step
-    # Periodic work sits on a fixed grid of env steps, so a resumed run keeps the schedule of the first.
-    next_report = _next_multiple(step, config.report_every)
-    next_eval = _next_multiple(step, config.eval_every) if config.eval_every else None
-    next_ckpt = _next_multiple(step, config.checkpoint_every) if config.checkpoint_every else None
     latest: dict[str, float] = {}
-    # Metrics are computed (a compiled variant of their own) on the updates of the last env steps
-    # before a report: as many steps as the gap between two updates (one more, for the rounding of
-    # ``owed``) when there are fewer updates than iterations (utd * n_envs < 1), so the report
-    # carries the last update's metrics.
-    gap = 1 if config.utd * n >= 1 or config.utd == 0 else math.ceil(1 / (config.utd * n)) + 1
-    metrics_window = gap * n
+    clock, steps_at_clock = time.perf_counter(), step
 
     while step < config.total_steps:
-        # 1. Insert the previous step's transitions, update and act: one dispatch once learning starts.
-        #    The update schedule depends on the step count only, so resuming is exact.
-        n_updates = 0
-        if step >= config.learning_starts and step > 0:
-            owed += config.utd * n
-            n_updates = int(owed)
-            owed -= n_updates
+        # 1. Device: insert the last step's transitions, update, act (the update schedule depends on the
+        #    step count only, so resuming is exact).
         if step < config.learning_starts:
             if pending is not None:
                 buffer = replay.add_inplace(buffer, pending)
             action = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
         else:
-            with_metrics = n_updates > 0 and (step + metrics_window >= next_report
-                                              or step + metrics_window >= config.total_steps)
-            agent, aux, buffer, action, metrics, key = _train_and_act(
-                agent, aux, buffer, pending, obs, key, n_updates, with_metrics, aux_step)
-            if with_metrics:
-                train_metrics = metrics
+            if step > 0:
+                credit += config.utd * n
+            n_updates, credit = int(credit), credit - int(credit)
+            report_near = min(schedule.upcoming("report"), config.total_steps) <= step + window
+            with_metrics = n_updates > 0 and report_near
+            agent, aux, buffer, action, metrics, key = train_and_act(
+                agent, aux, buffer, transitions=pending, obs=obs, key=key, n_updates=n_updates,
+                with_metrics=with_metrics, aux_step=hooks.aux_step)
+            train_metrics = metrics if with_metrics else train_metrics
             action = np.asarray(action)  # waits for the updates: the env steps with the newest policy
-        pending = None
 
-        # 2. Step the envs on the host.
-        next_obs, env_reward, terminated, truncated, infos = envs.step(scale_action(action, space))
-        done = np.logical_or(terminated, truncated)
-        batch: Batch = {
-            "obs": np.asarray(obs, np.float32),
-            "action": action,
-            "next_obs": np.asarray(_final_next_obs(next_obs, done, infos), np.float32),
-            "env_reward": np.asarray(env_reward, np.float32),
-            "terminated": terminated,
-            "truncated": truncated,
-            "infos": infos,
-        }
-        if observe is not None:
-            aux, reward = observe(aux, batch)
-        else:
-            reward = reward_fn(batch) if reward_fn is not None else env_reward
-        reward = np.asarray(reward, np.float32)
-        batch["reward"] = reward
-        if on_transition is not None:
-            on_transition(batch)
-        pending = {
-            "obs": batch["obs"],
-            "action": action,
-            "reward": reward,
-            "next_obs": batch["next_obs"],
-            "done": terminated.astype(np.float32),
-        }
-        ep_return += reward
-        for i in np.flatnonzero(done):
-            recent_returns.append(float(ep_return[i]))
-            ep_return[i] = 0.0
-            episodes += 1
-        obs = next_obs
+        # 2. Host: step the envs, reward and record the transitions.
+        batch, obs, aux = step_envs(envs, obs, action, hooks, aux)
+        pending = _replay_rows(batch)
+        returns.add(batch["reward"], batch["terminated"] | batch["truncated"])
         step += n
 
-        # 3. Periodic work: evaluation, reports, checkpoints.
-        if next_eval is not None and step >= next_eval:
-            next_eval += config.eval_every
-            if evaluate is not None:
-                evals = {f"eval/{k}": float(v) for k, v in evaluate(_owned(agent), step).items()}
-                latest.update(evals)
-                if on_report is not None:  # evaluations are reported once, at the step they ran
-                    on_report(evals, step)
-        if step >= next_report or step >= config.total_steps:
+        # 3. Periodic work.
+        if schedule.due("evaluation", step) and hooks.evaluate is not None:
+            evals = {f"eval/{k}": float(v) for k, v in hooks.evaluate(_owned(agent), step).items()}
+            latest.update(evals)
+            if hooks.on_report is not None:  # an evaluation is reported once, at its step
+                hooks.on_report(evals, step)
+        if schedule.due("report", step) or step >= config.total_steps:
             now = time.perf_counter()
-            report = {
-                "steps_per_s": (step - steps_at_report) / max(now - last_report, 1e-9),
-                "episodes": float(episodes),
-                **({"episode_return": float(np.mean(recent_returns))} if recent_returns else {}),
-                **{f"train/{k}": float(v) for k, v in train_metrics.items()},
-            }
+            report = {"steps_per_s": (step - steps_at_clock) / max(now - clock, 1e-9), **returns.metrics(),
+                      **{f"train/{k}": float(v) for k, v in train_metrics.items()}}
+            clock, steps_at_clock = now, step
             latest.update(report)
-            last_report, steps_at_report = now, step
-            next_report += config.report_every
-            if on_report is not None:
-                on_report(report, step)
-        if next_ckpt is not None and step >= next_ckpt and on_checkpoint is not None:
-            next_ckpt += config.checkpoint_every
+            if hooks.on_report is not None:
+                hooks.on_report(report, step)
+        if schedule.due("checkpoint", step) and hooks.on_checkpoint is not None:
             if pending is not None:  # a snapshot holds every transition taken so far
                 buffer, pending = replay.add_inplace(buffer, pending), None
-            # The loop donates its state to the next step, so the snapshot keeps copies of its own.
-            kept = _owned(buffer) if checkpoint_buffer else None
-            on_checkpoint(Snapshot(_owned(agent), kept, step, episodes, key, rng.bit_generator.state, owed,
-                                   _owned(aux)))
-        if should_stop is not None and latest and should_stop(latest):
+            buffer_copy = _owned(buffer) if checkpoint_buffer else None  # the loop donates its own
+            hooks.on_checkpoint(Snapshot(_owned(agent), buffer_copy, step, returns.episodes, key,
+                                         rng.bit_generator.state, credit, _owned(aux)))
+        if hooks.should_stop is not None and latest and hooks.should_stop(latest):
             break
 
     if pending is not None:
         buffer = replay.add_inplace(buffer, pending)
-    return Result(metrics=latest,
-                  snapshot=Snapshot(agent, buffer, step, episodes, key, rng.bit_generator.state, owed, aux))
+    return Result(latest, Snapshot(agent, buffer, step, returns.episodes, key, rng.bit_generator.state, credit, aux))
 
 
 def evaluate_returns(

@@ -71,9 +71,12 @@ def _parser() -> argparse.ArgumentParser:
     ui.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
     _common(ui)
 
+    from gcpi.phases import PHASES
+
     defaults = sub.add_parser("defaults", help="print every config key with its default and doc",
-                              description="Every experiment config key with its default, as commented YAML.")
-    del defaults
+                              description="Every experiment config key with its default, as commented YAML: "
+                                          "of one phase, or of each phase (one YAML document each).")
+    defaults.add_argument("phase", nargs="?", choices=list(PHASES), help="only this phase's keys")
     return parser
 
 
@@ -101,7 +104,7 @@ def _dispatch(args: argparse.Namespace) -> int:
     from gcpi.platform import config as cfg
 
     if args.command == "defaults":
-        print(cfg.defaults_yaml(), end="")
+        print(cfg.defaults_yaml(args.phase), end="")
         return 0
     if args.command == "run":
         from mlflow.exceptions import MlflowException

@@ -25,14 +25,15 @@ from gcpi.platform.workdir import Workdir
 class MlflowContext:
     """A RunContext writing to one MLflow run; subclasses decide where checkpoints live."""
 
-    def __init__(self, workdir: Workdir, run_id: str, seed: int) -> None:
-        self.workdir, self.run_id, self.seed = workdir.root, run_id, seed
+    def __init__(self, workdir: Workdir, run_id: str, seed: int, name: str) -> None:
+        self.workdir, self.run_id, self.seed, self.name = workdir.root, run_id, seed, name
         self._workdir = workdir
         self._mlflow = tracking.client(workdir.tracking_uri)
         self._logged = tracking.last_steps(self._mlflow, run_id)
         previous = self._mlflow.get_run(run_id).data.metrics.get("wall_s", 0.0)
         self._wall_base, self._started = float(previous), time.monotonic()
         self.latest: dict[str, float] = {}
+        self.total_steps = 0  # the phase's step budget, as its last progress call said
 
     # -- metrics ----------------------------------------------------------------------------------
     def report(self, metrics: Mapping[str, float], step: int) -> None:
@@ -48,7 +49,7 @@ class MlflowContext:
         return self._wall_base + time.monotonic() - self._started
 
     def progress(self, step: int, total: int, metrics: Mapping[str, float]) -> None:
-        pass
+        self.total_steps = total
 
     # -- artifacts ---------------------------------------------------------------------------------
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
@@ -89,8 +90,8 @@ class MlflowContext:
 class LocalContext(MlflowContext):
     """In-process runs (``gcpi run``): checkpoints in ``<workdir>/runs/<run_id>/checkpoint``; a rich progress bar."""
 
-    def __init__(self, workdir: Workdir, run_id: str, seed: int, show_progress: bool = True) -> None:
-        super().__init__(workdir, run_id, seed)
+    def __init__(self, workdir: Workdir, run_id: str, seed: int, name: str, show_progress: bool = True) -> None:
+        super().__init__(workdir, run_id, seed, name)
         self._ckpt = workdir.runs / run_id / "checkpoint"
         self._bar = None
         if show_progress:
@@ -115,6 +116,7 @@ class LocalContext(MlflowContext):
         return checkpoint.load(self._ckpt)["state"] if checkpoint.exists(self._ckpt) else None
 
     def progress(self, step: int, total: int, metrics: Mapping[str, float]) -> None:
+        super().progress(step, total, metrics)
         if self._bar is None:
             return
         if self._task is None:
@@ -133,10 +135,6 @@ class LocalContext(MlflowContext):
 class TuneContext(MlflowContext):
     """Inside a Ray Tune trial: checkpoints go to Tune (``tune.report(..., checkpoint=)``), metrics also to Tune."""
 
-    def __init__(self, workdir: Workdir, run_id: str, seed: int, total_steps: int) -> None:
-        super().__init__(workdir, run_id, seed)
-        self._total = total_steps
-
     def report(self, metrics: Mapping[str, float], step: int) -> None:
         from ray import tune
 
@@ -145,7 +143,7 @@ class TuneContext(MlflowContext):
 
     def _tune_metrics(self, step: int) -> dict[str, float]:
         rate = self.latest.get("steps_per_s", 0.0)
-        eta = (self._total - step) / rate if rate > 0 else float("nan")
+        eta = (self.total_steps - step) / rate if rate > 0 and self.total_steps else float("nan")
         return {**self.latest, "env_step": float(step), "eta_s": eta}
 
     def save_checkpoint(self, state: Mapping[str, Any], step: int) -> None:

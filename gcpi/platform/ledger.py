@@ -20,9 +20,13 @@ from mlflow.entities import Run, ViewType
 from rich.console import Console
 from rich.table import Table
 
+from gcpi.phases import PHASES, Column
+
 FIELDS = ("run_id", "sweep", "phase", "status", "seed", "variant", "name", "wall_s", "step", "metrics")
 """The keys of one ledger row, in order (also the keys of every object in the JSON output)."""
-CSV_METRICS = ("eval/success", "eval/final_distance", "explore/coverage")
+HEADLINE: tuple[Column, ...] = tuple({c.metric: c for phase in PHASES.values() for c in phase.headline}.values())
+"""Every phase's headline metrics, each once: the columns of the table, and of the CSV after the run's own."""
+CSV_METRICS = tuple(c.metric for c in HEADLINE)
 """The key metrics that get a column of their own in the CSV output."""
 CSV_COLUMNS = ("run_id", "sweep", "phase", "status", "seed", "variant", "wall_s", "step", *CSV_METRICS)
 
@@ -202,17 +206,12 @@ def _hms(seconds: float) -> str:
     return f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}"
 
 
-def _number(value: float | None) -> str:
-    """A metric cell: two decimals, ``-`` where missing."""
-    return "-" if value is None else f"{value:.2f}"
-
-
 def _table(rows: list[dict], width: int) -> str:
     """The rows as a plain-text rich table followed by the totals line."""
     table = Table(box=None, pad_edge=False)
     for column in ("run", "sweep", "phase", "status", "seed", "variant"):
         table.add_column(column, overflow="fold")
-    for column in ("step", "success", "final dist", "coverage", "wall time"):
+    for column in ("step", *(c.title for c in HEADLINE), "wall time"):
         table.add_column(column, justify="right", no_wrap=True)
     for row in rows:
         table.add_row(
@@ -223,9 +222,7 @@ def _table(rows: list[dict], width: int) -> str:
             "-" if row["seed"] is None else str(row["seed"]),
             row["variant"] or "-",
             str(row["step"]),
-            _number(row["metrics"].get("eval/success")),
-            _number(row["metrics"].get("eval/final_distance")),
-            _number(row["metrics"].get("explore/coverage")),
+            *(c.cell(row["metrics"].get(c.metric)) for c in HEADLINE),
             _hms(row["wall_s"]),
         )
     console = Console(file=io.StringIO(), width=width, no_color=True, highlight=False, force_terminal=False)

@@ -1,31 +1,21 @@
-"""Running one experiment: the phase registry, and a run in-process (``gcpi run``) or as a Tune trial.
+"""Running one experiment, in-process (``gcpi run``) or as a Tune trial.
 
-Both paths build the same phase call ``run(config, ctx)``; they differ only in the RunContext
-(checkpoints local vs. in Ray's storage, a progress bar vs. the trial table).
+Both paths make the same call, the phase's ``run(config, ctx)`` with the phase's own config
+dataclass (``gcpi.phases.PHASES``); they differ only in the RunContext (checkpoints local vs. in
+Ray's storage, a progress bar vs. the trial table).
 """
 
 from __future__ import annotations
 
-import importlib
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
-from gcpi.phases.context import RunContext
+from gcpi.phases import PHASES
 from gcpi.platform import tracking
 from gcpi.platform.config import RunConfig, from_dict
 from gcpi.platform.context import LocalContext, TuneContext
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
-
-PHASES = {"baseline": "gcpi.phases.baseline:run", "explore": "gcpi.phases.explore:run"}
-"""Each phase name -> ``module:function`` of its ``run(config, ctx) -> metrics``."""
-
-
-def phase_runner(name: str) -> Callable[[RunConfig, RunContext], dict[str, float]]:
-    """The ``run`` function of phase ``name``."""
-    module, _, function = PHASES[name].partition(":")
-    return getattr(importlib.import_module(module), function)
-
 
 def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
     """The tags every gcpi run carries (DESIGN.md, MLflow layout)."""
@@ -53,7 +43,7 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
     else:
         run_id = resume_run
         _continue(mlflow, run_id, run_tags(config, "run"))
-    ctx = LocalContext(workdir, run_id, config.seed, show_progress=show_progress)
+    ctx = LocalContext(workdir, run_id, config.seed, config.name, show_progress=show_progress)
     return run_id, _run_phase(config, ctx)
 
 
@@ -74,7 +64,7 @@ def run_trial(params: Mapping[str, Any]) -> None:
         run_id = tracking.start_run(mlflow, spec["experiment_id"], config.name, tags, parent_id=spec["parent_run_id"])
     else:  # a retry after a crash, or a restored sweep: continue the trial's own run
         _continue(mlflow, run_id, tags)
-    ctx = TuneContext(workdir, run_id, config.seed, config.train.total_steps)
+    ctx = TuneContext(workdir, run_id, config.seed, config.name)
     _run_phase(config, ctx)
 
 
@@ -89,7 +79,7 @@ def _run_phase(config: RunConfig, ctx: LocalContext | TuneContext) -> dict[str, 
     """Log the config, run the phase, and close the MLflow run with the right status."""
     ctx.log_config(config)
     try:
-        metrics = phase_runner(config.phase)(config, ctx)
+        metrics = dict(PHASES[config.phase].run(config.phase_config(), ctx))
     except KeyboardInterrupt:
         ctx.finish("KILLED")
         raise

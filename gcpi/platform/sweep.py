@@ -24,9 +24,9 @@ from gcpi.platform.context import worker_environment
 from gcpi.platform.runner import run_trial, trial_identity
 from gcpi.platform.workdir import Workdir
 
-PROGRESS_COLUMNS = {"env_step": "steps", "steps_per_s": "steps/s", "eval/success": "success",
-                    "eval/final_distance": "final dist", "explore/coverage": "coverage",
-                    "explore/cells_reached": "cells", "eta_s": "eta s"}
+PROGRESS_COLUMNS = {"env_step": "steps", "steps_per_s": "steps/s", **{c.metric: c.title for c in ledger.HEADLINE},
+                    "eta_s": "eta s"}
+"""The trial table's metric columns: steps, speed, every phase's headline metrics, time left."""
 
 
 class SweepError(RuntimeError):

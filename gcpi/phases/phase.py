@@ -1,0 +1,55 @@
+"""What the platform knows of a phase: the record that ties its config to its ``run`` and its tables.
+
+A phase module declares a frozen dataclass whose fields are its YAML sections (each a frozen config
+dataclass, declared with :func:`gcpi._fields.section`), a ``run(config, ctx)`` that receives an
+instance of it, and one :class:`Phase` record; ``gcpi/phases/__init__.py`` lists the records. The
+platform builds the phase's config model from the dataclass, shows the record's columns in Tune's
+progress table, the results table and the ledger, and never names the phase itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fnmatch
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+from gcpi.phases.context import RunContext
+
+
+@dataclasses.dataclass(frozen=True)
+class Column:
+    """One metric column: ``metric`` is a name, or a ``*`` pattern giving a column per matching metric."""
+
+    metric: str
+    title: str | Callable[[str], str]  # a callable titles each metric a pattern matches
+    format: str = ".2f"
+
+    def expand(self, metrics: Iterable[str]) -> list[tuple[str, str]]:
+        """(metric, title) of every column this one stands for among ``metrics`` (in first-seen order)."""
+        if "*" not in self.metric:
+            return [(self.metric, self.title if isinstance(self.title, str) else self.title(self.metric))]
+        matched = [m for m in dict.fromkeys(metrics) if fnmatch.fnmatchcase(m, self.metric)]
+        return [(m, self.title(m) if callable(self.title) else self.title) for m in matched]
+
+    def cell(self, value: float | None) -> str:
+        return "-" if value is None else format(value, self.format)
+
+
+@dataclasses.dataclass(frozen=True)
+class Phase:
+    """A phase: its config dataclass, its ``run``, and the metrics its tables show."""
+
+    config: type  # a frozen dataclass; each field is one YAML section (a frozen dataclass with defaults)
+    run: Callable[[Any, RunContext], Mapping[str, float]]
+    title: str  # the results table's title
+    columns: tuple[Column, ...]  # the results table's metric columns, in order
+    headline: tuple[Column, ...]  # exact metric names: Tune's progress table, the ledger's table and CSV
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not dataclasses.is_dataclass(self.config):
+            raise TypeError(f"{self.config!r} is not a dataclass")
+        if any("*" in c.metric for c in self.headline):
+            raise ValueError("headline columns name exact metrics (Tune needs their names up front)")
+

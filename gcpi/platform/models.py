@@ -1,0 +1,284 @@
+"""The config models: a section per config dataclass, an experiment model per phase, the sweep file.
+
+Each section mirrors a frozen dataclass next to the code it configures (``section_model``): names,
+types, defaults, bounds and docs come from there, once. Each phase's experiment model
+(``experiment_model``) has ``name``, ``phase`` and ``seed`` and one section per field of the phase's
+config dataclass (``gcpi.phases.PHASES``), so a run carries, validates and logs only its own sections.
+``validate_experiment`` reads ``phase`` first, then validates the data against that phase's model.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import typing
+from collections.abc import Collection
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    StrictInt,
+    create_model,
+    field_validator,
+    model_validator,
+)
+
+from gcpi._fields import ConfigKeyError
+from gcpi.phases import DEFAULT_PHASE, PHASES
+from gcpi.platform.yaml_source import Source, validate
+
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+
+
+# -- sections from dataclasses --------------------------------------------------------------------
+
+
+class Section(BaseModel):
+    """A config section: the pydantic mirror of a frozen dataclass (built by ``section_model``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    dataclass: ClassVar[type]
+
+    def to_dataclass(self, **changes: Any) -> Any:
+        """The dataclass instance (its ``__post_init__`` checks run); ``changes`` set fields left out."""
+        return self.dataclass(**{name: getattr(self, name) for name in type(self).model_fields} | changes)
+
+    @model_validator(mode="after")
+    def _cross_field(self) -> Section:
+        self.to_dataclass()  # the dataclass' own checks; a ValueError lands on this section
+        return self
+
+
+def section_model(dc: type, exclude: Collection[str] = ()) -> type[Section]:
+    """A ``Section`` model with the dataclass' fields (less ``exclude``): types, defaults, docs, bounds."""
+    return _section_model(dc, frozenset(exclude))
+
+
+@functools.cache
+def _section_model(dc: type, exclude: frozenset[str]) -> type[Section]:
+    hints = typing.get_type_hints(dc)
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(dc):
+        if f.name in exclude:
+            continue
+        kwargs = {k: f.metadata[k] for k in ("ge", "gt", "le", "lt") if k in f.metadata}
+        if f.default is not dataclasses.MISSING:
+            kwargs["default"] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            kwargs["default_factory"] = f.default_factory
+        if hints[f.name] in (int, bool):
+            kwargs["strict"] = True  # no "3" -> 3, true -> 1 or 3.0 -> 3
+        fields[f.name] = (hints[f.name], Field(description=f.metadata.get("doc"), **kwargs))
+    name = dc.__name__.removesuffix("Config") + "Section"
+    model = create_model(name, __base__=Section, __module__=__name__, __doc__=first_line(dc), **fields)
+    model.dataclass = dc
+    return model
+
+
+def first_line(obj: Any) -> str:
+    """The first line of ``obj``'s docstring ("" without one)."""
+    lines = (obj.__doc__ or "").strip().splitlines()
+    return lines[0] if lines else ""
+
+
+# -- experiments ----------------------------------------------------------------------------------
+
+
+class RunConfig(BaseModel):
+    """One experiment, what ``gcpi run FILE`` runs: its name, phase and seed, and the phase's sections.
+
+    Each phase's model (``experiment_model``) adds its sections to these three keys.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field("run", pattern=NAME_PATTERN, description="run name (letters, digits, _ . -)")
+    phase: str = Field(DEFAULT_PHASE, description="the phase to run: " + " | ".join(PHASES))
+    seed: StrictInt = Field(0, ge=0, description="seed of the run (networks, envs, replay)")
+
+    @model_validator(mode="after")
+    def _sections_agree(self) -> RunConfig:
+        self.phase_config()  # checks across sections: a ConfigKeyError names its key
+        return self
+
+    @classmethod
+    def sections(cls) -> list[str]:
+        """The names of this model's sections."""
+        return [name for name in cls.model_fields if name not in RunConfig.model_fields]
+
+    def phase_config(self) -> Any:
+        """The phase's config dataclass built from the sections (what its ``run`` receives)."""
+        return PHASES[self.phase].config(**{name: getattr(self, name).to_dataclass() for name in self.sections()})
+
+
+@functools.cache
+def experiment_model(phase: str) -> type[RunConfig]:
+    """The experiment model of ``phase``: ``name``, ``phase``, ``seed`` and one section per config field."""
+    spec = PHASES[phase]
+    hints = typing.get_type_hints(spec.config)
+    fields: dict[str, Any] = {"phase": (Literal[phase], Field(phase, description=RunConfig.model_fields[
+        "phase"].description))}
+    for f in dataclasses.fields(spec.config):
+        model = section_model(hints[f.name])
+        fields[f.name] = (model, Field(default_factory=model, description=f.metadata.get("doc") or first_line(model)))
+    name = "".join(part.title() for part in phase.split("_")) + "Experiment"
+    return create_model(name, __base__=RunConfig, __module__=__name__, __doc__=spec.description or None, **fields)
+
+
+def validate_experiment(data: Any, src: Source) -> RunConfig:
+    """``data`` validated against the model of the phase it names (the default phase if none)."""
+    if not isinstance(data, dict):
+        raise src.error((), f"expected a mapping of keys, got {type(data).__name__}")
+    phase = data.get("phase", DEFAULT_PHASE)
+    if not isinstance(phase, str) or phase not in PHASES:
+        raise src.error(("phase",), f"unknown phase {phase!r} (expected one of: {', '.join(PHASES)})")
+    return validate(experiment_model(phase), data, src)
+
+
+def search_key_problem(key: str, model: type[BaseModel]) -> str | None:
+    """Why ``key`` is not a searchable dotted key of the experiment ``model`` (None when it is)."""
+    parts = key.split(".")
+    if problem := reserved_search_key(key):
+        return problem
+    at: Any = model
+    for i, part in enumerate(parts):
+        if not (isinstance(at, type) and issubclass(at, BaseModel)):
+            return f"not a config key: {'.'.join(parts[:i])} has no sub-keys"
+        if part not in at.model_fields:
+            return f"not a config key: {part!r} is not one of: {', '.join(at.model_fields)}"
+        at = at.model_fields[part].annotation
+    return None
+
+
+def reserved_search_key(key: str) -> str | None:
+    """Why ``key`` can never be searched, whatever the phase (None when it may be)."""
+    head = key.split(".")[0]
+    if head == "seed":
+        return "seeds go in `seeds`, not in `search`"
+    if head in ("name", "phase"):
+        return f"{head} cannot be searched"
+    return None
+
+
+# -- the sweep ------------------------------------------------------------------------------------
+
+_RANGES = ("uniform", "loguniform", "randint")
+
+
+class Search(BaseModel):
+    """One search dimension: exactly one of its forms."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    grid: list[Any] | None = Field(None, min_length=1, description="every value, crossed with other grids")
+    choice: list[Any] | None = Field(None, min_length=1, description="a uniform random choice")
+    uniform: tuple[float, float] | None = Field(None, description="uniform in [lo, hi)")
+    loguniform: tuple[float, float] | None = Field(None, description="log-uniform in [lo, hi), lo > 0")
+    randint: tuple[StrictInt, StrictInt] | None = Field(None, description="an integer in [lo, hi]")
+
+    @model_validator(mode="after")
+    def _one_form(self) -> Search:
+        given = [name for name in type(self).model_fields if getattr(self, name) is not None]
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of: {', '.join(type(self).model_fields)}")
+        if self.form in _RANGES:
+            lo, hi = getattr(self, self.form)
+            if not lo < hi:
+                raise ConfigKeyError((self.form,), f"need lo < hi, got [{lo}, {hi}]")
+            if self.form == "loguniform" and lo <= 0:
+                raise ConfigKeyError((self.form,), f"need lo > 0, got {lo}")
+        return self
+
+    @property
+    def form(self) -> str:
+        return next(name for name in type(self).model_fields if getattr(self, name) is not None)
+
+    def draw(self, rng: np.random.Generator) -> Any:
+        """A random value (not for grids)."""
+        if self.choice is not None:
+            return copy.deepcopy(self.choice[int(rng.integers(len(self.choice)))])
+        if self.uniform is not None:
+            return float(rng.uniform(*self.uniform))
+        if self.loguniform is not None:
+            return float(np.exp(rng.uniform(*np.log(self.loguniform))))
+        if self.randint is not None:
+            return int(rng.integers(*self.randint, endpoint=True))
+        raise ValueError("grid dimensions are enumerated, not drawn")
+
+
+class Resources(BaseModel):
+    """What each trial reserves."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    cpu: float = Field(1.0, gt=0, description="CPU cores per trial")
+    gpu: float = Field(0.0, ge=0, description="GPUs per trial; fractions share a GPU")
+
+
+class SweepConfig(BaseModel):
+    """A sweep file, what ``gcpi sweep FILE`` runs: an experiment, seeds and search dimensions."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(pattern=NAME_PATTERN, description="sweep name: the MLflow experiment and Tune dir")
+    experiment: str | dict[str, Any] = Field(
+        description="the experiment: a path relative to the sweep file, or an inline mapping")
+    seeds: list[typing.Annotated[StrictInt, Field(ge=0)]] = Field(
+        default_factory=lambda: [0], min_length=1, description="seeds of every variant")
+    search: dict[str, Search] = Field(default_factory=dict, description="dotted experiment key -> dimension")
+    num_samples: StrictInt = Field(1, ge=1, description="random draws of the non-grid dimensions")
+    search_seed: StrictInt = Field(0, ge=0, description="seeds the random draws")
+    resources: Resources = Field(default_factory=Resources, description="per trial")
+    max_concurrent: StrictInt = Field(0, ge=0, description="trials at once; 0 = as many as resources allow")
+    max_failures: StrictInt = Field(2, ge=0, description="retries of a failed trial")
+    stop: dict[str, float] = Field(default_factory=dict, description="Tune stop criteria: metric -> bound")
+
+    _experiment_config: RunConfig | None = PrivateAttr(None)
+    _experiment_file: str = PrivateAttr("")
+    _source: Source | None = PrivateAttr(None)
+
+    @field_validator("experiment", mode="before")
+    @classmethod
+    def _path_or_mapping(cls, value: Any) -> Any:
+        if not isinstance(value, (str, dict)):
+            # pydantic turns ValueError (not TypeError) into a validation error
+            raise ValueError("expected a path to an experiment file or an inline mapping")  # noqa: TRY004
+        return value
+
+    @field_validator("seeds")
+    @classmethod
+    def _unique(cls, seeds: list[int]) -> list[int]:
+        for i, seed in enumerate(seeds):
+            if seed in seeds[:i]:
+                raise ConfigKeyError((i,), f"duplicate seed {seed}")
+        return seeds
+
+    @field_validator("search")
+    @classmethod
+    def _searchable(cls, search: dict[str, Search]) -> dict[str, Search]:
+        for key in search:  # keys of the experiment are checked against its phase once it is resolved
+            if problem := reserved_search_key(key):
+                raise ConfigKeyError((key,), problem)
+        return search
+
+    @property
+    def experiment_config(self) -> RunConfig:
+        """The validated experiment (``load_sweep`` resolves it)."""
+        if self._experiment_config is None:
+            raise ValueError("the experiment is unresolved; load sweeps with load_sweep")
+        return self._experiment_config
+
+    @property
+    def experiment_file(self) -> str:
+        """The file the experiment came from (the sweep file when inline)."""
+        return self._experiment_file
+
+    @property
+    def source(self) -> str:
+        """The sweep file."""
+        return self._source.file if self._source else "<sweep>"
