@@ -14,9 +14,9 @@ def test_events_fire_on_their_grid_and_never_at_period_zero():
     steps = range(1, 601)
     fired = {name: [] for name in schedule.every}
     for step in steps:
-        for name in fired:
+        for name, steps_fired in fired.items():
             if schedule.due(name, step):
-                fired[name].append(step)
+                steps_fired.append(step)
     assert fired == {"report": [100, 200, 300, 400, 500, 600], "checkpoint": [250, 500], "plot": []}
     assert schedule.upcoming("report") == 700 and schedule.upcoming("plot") is None
 

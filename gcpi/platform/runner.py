@@ -17,6 +17,7 @@ from gcpi.platform.config import RunConfig, from_dict
 from gcpi.platform.context import LocalContext, TuneContext
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
+
 def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
     """The tags every gcpi run carries (DESIGN.md, MLflow layout)."""
     return {"gcpi.kind": kind, "gcpi.phase": config.phase, "gcpi.seed": str(config.seed),
