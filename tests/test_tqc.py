@@ -10,19 +10,30 @@ from gcpi.algorithms import replay, tqc
 from gcpi.phases import online
 
 
-def np_quantile_huber(quantiles, target, kappa=1.0):
-    """Reference: per critic c, mean over (b, m, k) of |tau_m - 1{d<0}| huber(d) / kappa; sum over c."""
+def np_quantile_huber(quantiles, target, kappa=1.0, mask=None):
+    """Reference: per critic c, mean over (b, m, kept k) of |tau_m - 1{d<0}| huber(d) / kappa; sum over c."""
     n_critics, batch, m = quantiles.shape
+    mask = np.ones(target.shape, bool) if mask is None else np.asarray(mask, bool)
     tau = (np.arange(m) + 0.5) / m
     total = 0.0
     for c in range(n_critics):
         acc = 0.0
         for b in range(batch):
-            d = target[b][None, :] - quantiles[c, b][:, None]  # (M, K)
+            d = target[b][mask[b]][None, :] - quantiles[c, b][:, None]  # (M, kept atoms of row b)
             h = np.where(np.abs(d) <= kappa, 0.5 * d**2, kappa * (np.abs(d) - 0.5 * kappa))
             acc += np.sum(np.abs(tau[:, None] - (d < 0)) * h / kappa)
-        total += acc / (batch * m * target.shape[1])
+        total += acc / (m * mask.sum())
     return total
+
+
+LOSSES = [pytest.param(tqc.quantile_huber_loss, id="fast"), pytest.param(tqc.quantile_huber_loss_reference, id="reference")]
+
+
+def random_mask(rng, batch, n_atoms):
+    """A truncation-like mask with a different number of kept atoms per row (at least one)."""
+    mask = rng.random((batch, n_atoms)) < rng.uniform(0.3, 0.9)
+    mask[np.arange(batch), rng.integers(0, n_atoms, batch)] = True
+    return mask
 
 
 def np_truncated_target(next_q, reward, done, next_logp, alpha, gamma, drop):
@@ -32,23 +43,49 @@ def np_truncated_target(next_q, reward, done, next_logp, alpha, gamma, drop):
     return reward[:, None] + gamma * (1 - done[:, None]) * (pooled - alpha * next_logp[:, None])
 
 
-@pytest.mark.parametrize("kappa", [1.0, 0.5])
-def test_quantile_huber_loss_and_gradient_match_numpy(kappa):
+@pytest.mark.parametrize("loss_fn", LOSSES)
+@pytest.mark.parametrize(("kappa", "masked"), [(1.0, False), (0.5, False), (1.0, True), (2.0, True)])
+def test_quantile_huber_loss_and_gradient_match_numpy(loss_fn, kappa, masked):
     rng = np.random.default_rng(0)
     q = rng.normal(size=(3, 6, 5)).astype(np.float32) * 2
     target = rng.normal(size=(6, 8)).astype(np.float32) * 2
-    mask = np.ones((6, 8), bool)
-    loss = tqc.quantile_huber_loss(jnp.asarray(q), jnp.asarray(target), jnp.asarray(mask), kappa)
-    assert float(loss) == pytest.approx(np_quantile_huber(q, target, kappa), rel=1e-5)
+    mask = random_mask(rng, 6, 8) if masked else np.ones((6, 8), bool)
+    assert masked == (not mask.all())
+    loss = loss_fn(jnp.asarray(q), jnp.asarray(target), jnp.asarray(mask), kappa)
+    assert float(loss) == pytest.approx(np_quantile_huber(q, target, kappa, mask), rel=1e-5)
     # gradient against central finite differences of the numpy reference
-    grad = np.asarray(jax.grad(tqc.quantile_huber_loss)(jnp.asarray(q), jnp.asarray(target), jnp.asarray(mask), kappa))
+    grad = np.asarray(jax.grad(loss_fn)(jnp.asarray(q), jnp.asarray(target), jnp.asarray(mask), kappa))
     eps = 1e-3
     for idx in [(0, 0, 0), (1, 3, 2), (2, 5, 4), (0, 2, 1)]:
         up, down = q.astype(np.float64), q.astype(np.float64)
         up[idx] += eps
         down[idx] -= eps
-        fd = (np_quantile_huber(up, target, kappa) - np_quantile_huber(down, target, kappa)) / (2 * eps)
+        fd = (np_quantile_huber(up, target, kappa, mask) - np_quantile_huber(down, target, kappa, mask)) / (2 * eps)
         assert grad[idx] == pytest.approx(fd, rel=1e-3, abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fast_quantile_huber_loss_and_its_gradient_equal_the_autodiff_reference(seed):
+    """Random shapes, kappas and truncation masks (top-k ones and ragged ones); the fast loss's hand-written
+    VJP against ``jax.grad`` of the paper-notation reference, with and without the value computed."""
+    rng = np.random.default_rng(100 + seed)
+    n_critics, batch, m = int(rng.integers(1, 5)), int(rng.integers(1, 40)), int(rng.integers(1, 30))
+    n_atoms = n_critics * m
+    kappa = float(rng.choice([0.1, 0.5, 1.0, 3.0]))
+    scale = float(rng.choice([0.2, 1.0, 5.0]))  # TD errors mostly inside, around, or outside kappa
+    q = jnp.asarray(rng.normal(size=(n_critics, batch, m)) * scale, jnp.float32)
+    target = jnp.asarray(rng.normal(size=(batch, n_atoms)) * scale, jnp.float32)
+    if seed % 2:
+        mask = jnp.asarray(random_mask(rng, batch, n_atoms))
+    else:
+        mask = tqc.truncation_mask(target, int(rng.integers(0, n_atoms)))
+    reference, reference_grad = jax.value_and_grad(tqc.quantile_huber_loss_reference)(q, target, mask, kappa)
+    value, grad = jax.value_and_grad(tqc.quantile_huber_loss)(q, target, mask, kappa)
+    grad_only = jax.grad(tqc.quantile_huber_loss)(q, target, mask, kappa, False)
+    assert float(value) == pytest.approx(float(reference), rel=1e-5)
+    atol = 1e-6 * float(jnp.max(jnp.abs(reference_grad)))
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(reference_grad), rtol=1e-5, atol=atol)
+    np.testing.assert_allclose(np.asarray(grad_only), np.asarray(reference_grad), rtol=1e-5, atol=atol)
 
 
 def test_quantile_fractions_are_per_critic_midpoints():
@@ -78,8 +115,9 @@ def test_truncated_target_matches_sorted_numpy():
     np.testing.assert_allclose(kept, np.sort(expected, axis=1), rtol=1e-5, atol=1e-6)
     # the masked loss equals the reference loss on the sorted, truncated target
     q = rng.normal(size=(n_critics, batch, m)).astype(np.float32)
-    loss = tqc.quantile_huber_loss(jnp.asarray(q), jnp.asarray(target), jnp.asarray(keep))
-    assert float(loss) == pytest.approx(np_quantile_huber(q, expected), rel=1e-5)
+    for loss_fn in (tqc.quantile_huber_loss, tqc.quantile_huber_loss_reference):
+        loss = loss_fn(jnp.asarray(q), jnp.asarray(target), jnp.asarray(keep))
+        assert float(loss) == pytest.approx(np_quantile_huber(q, expected), rel=1e-5)
 
 
 def test_squashed_gaussian_log_prob_matches_change_of_variables():
@@ -199,11 +237,11 @@ def test_tqc_learns_pendulum_within_15k_steps():
     eval_env = gym.make("Pendulum-v1")
     agent = tqc.init(jax.random.PRNGKey(0), 3, 1, tqc.TQCConfig())
     config = online.OnlineConfig(total_steps=15_000, learning_starts=1_000, buffer_size=15_000,
-                                 eval_every=2_500, report_every=2_500)
-    result = online.run_online(
-        envs, agent, config, seed=0,
+                                 report_every=2_500)
+    hooks = online.Hooks(
         evaluate=lambda a, step: online.evaluate_returns(eval_env, a, episodes=5, seed=10_000),
         should_stop=lambda m: m.get("eval/return_mean", -np.inf) >= -300,
     )
+    result = online.run_online(envs, agent, config, hooks, eval_every=2_500, seed=0)
     assert result.step <= 15_000
     assert result.metrics["eval/return_mean"] >= -300, result.metrics

@@ -12,6 +12,8 @@
   ``update_scale`` with the novelties of the agent's batches.
 * The predictor is trained with Adam on the MSE (mean over batch and features) of its prediction on
   the agent's batches (``update``); the target is never trained.
+* The networks' matrix products run at ``matmul_precision`` (default full float32, as on a CPU), pinned
+  when ``novelty`` and ``update`` are traced: see ``tqc.MatmulPrecision``.
 
 Off-policy rule: the novelty depends on the current predictor, so a replay learner must not store it.
 The phase recomputes ``reward(state, batch["next_obs"])`` each time a batch is sampled (the stored
@@ -22,6 +24,7 @@ opposite: computed when the step is taken and stored with the transition.
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +34,7 @@ from flax import struct
 from gcpi._fields import option
 from gcpi.algorithms.intrinsic import normalizer
 from gcpi.algorithms.intrinsic.normalizer import RunningAverage, RunningMeanStd
-from gcpi.algorithms.tqc import MLP
+from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,10 +51,13 @@ class RNDConfig:
     warmup_steps: int = option(
         100, "random env steps the phase takes first, to warm up the observation statistics", ge=0
     )
+    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+        "float32", "precision of the networks' matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "target_hidden", tuple(int(h) for h in self.target_hidden))
         object.__setattr__(self, "predictor_hidden", tuple(int(h) for h in self.predictor_hidden))
+        check_matmul_precision(self.matmul_precision)
 
 
 @struct.dataclass
@@ -102,12 +108,14 @@ def _errors(state: RNDState, predictor_params: dict, obs: jax.Array) -> jax.Arra
 
 
 @jax.jit
+@pinned_precision
 def novelty(state: RNDState, obs: jax.Array) -> jax.Array:
     """Raw novelty ``||f(s_hat) - f_hat(s_hat)||^2`` (summed over features) of a batch: ``(B,)``."""
     return jnp.sum(_errors(state, state.predictor_params, obs), axis=-1)
 
 
 @jax.jit
+@pinned_precision
 def update(state: RNDState, obs: jax.Array) -> tuple[RNDState, dict[str, jax.Array]]:
     """One Adam step of the predictor on the MSE over a batch of observations ``(B, obs_dim)``."""
     loss, grads = jax.value_and_grad(lambda p: jnp.mean(_errors(state, p, obs)))(state.predictor_params)
