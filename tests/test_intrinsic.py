@@ -46,7 +46,7 @@ def test_running_mean_std_matches_numpy_on_a_stream():
     mean, var = np_stream_moments(data)
     np.testing.assert_allclose(np.asarray(stats.mean), mean, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.asarray(stats.var), var, rtol=1e-5, atol=1e-5)
-    assert float(stats.count) == pytest.approx(len(data) + EPS_COUNT, rel=1e-6)
+    assert normalizer.n_samples(stats) == len(data)
     # the pseudo-sample is negligible: plain numpy moments agree to ~1e-4 / n
     np.testing.assert_allclose(np.asarray(stats.mean), data.mean(axis=0), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(np.asarray(stats.var), data.var(axis=0), rtol=1e-4)
@@ -54,6 +54,82 @@ def test_running_mean_std_matches_numpy_on_a_stream():
     whole = normalizer.update(normalizer.init((3,)), jnp.asarray(data))
     np.testing.assert_allclose(np.asarray(whole.mean), np.asarray(stats.mean), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(whole.var), np.asarray(stats.var), rtol=1e-5)
+
+
+STREAM_POOL = 2**16
+"""Rows in the pool a long stream cycles through (a multiple of every block size below)."""
+
+
+def _stream_statistics(block: int, passes: int, offsets: np.ndarray, pool: np.ndarray):
+    """``normalizer.update`` over ``passes`` passes through ``pool + offsets[g]`` in blocks of ``block``
+    rows, in one jitted scan; ``g`` is the pass's group (``len(offsets)`` equal groups of passes)."""
+    groups = len(offsets)
+    group_of_pass = (np.arange(passes) * groups) // passes
+
+    @jax.jit
+    def run(pool, offsets, group_of_pass):
+        def one_pass(stats, group):
+            def one_block(stats, start):
+                rows = jax.lax.dynamic_slice_in_dim(pool, start, block) + offsets[group]
+                return normalizer.update(stats, rows), None
+
+            return jax.lax.scan(one_block, stats, jnp.arange(0, STREAM_POOL, block))[0], None
+
+        return jax.lax.scan(one_pass, normalizer.init((pool.shape[1],)), group_of_pass)[0]
+
+    return run(jnp.asarray(pool), jnp.asarray(offsets), jnp.asarray(group_of_pass))
+
+
+def _np_stream_reference(passes: int, offsets: np.ndarray, pool: np.ndarray):
+    """Float64 mean and variance of the same stream, from the exact moments of each group's rows."""
+    groups = len(offsets)
+    per_group = np.bincount((np.arange(passes) * groups) // passes, minlength=groups) / passes
+    parts = [(pool + off).astype(np.float64) for off in offsets]  # the float32 rows the stream holds
+    means = np.array([x.mean(axis=0) for x in parts])
+    second = np.array([np.mean(x**2, axis=0) for x in parts])
+    mean = per_group @ means
+    return mean, per_group @ second - mean**2
+
+
+@pytest.mark.parametrize("block, passes", [(1, 1526), (4, 1526), (512, 16_800)])
+def test_running_mean_std_stays_exact_over_1e8_samples(block, passes):
+    """1e8 samples (1.1e9 in 512-row batches: past the count's low word) of N(3, 2^2) in 3 dims, the
+    second and third shifted by a mean that drifts by +4 and -8 over the run (in 64 steps), fed in
+    the explorer's blocks (1 or 4 envs per step) or the learner's 512-row batches: count exact, mean
+    and std within 1e-5 of numpy's float64 moments (measured: 4e-8). The float32 version failed this
+    (blocks of 1: count stuck at 2^24, std 2.09x the truth, a drifting mean 16% off; blocks of 4:
+    count stuck at 2^26, std 1.25x; 512-row batches: mean and std 1.7e-3 off), and so did an exact
+    count without the compensated sums (blocks of 1: std 1.22x, a drifting mean 26% off)."""
+    rng = np.random.default_rng(10)
+    # 3 dims, not more: XLA on a CPU runs this scan ~30x faster with rows this narrow (measured)
+    pool = (3.0 + 2.0 * rng.standard_normal((STREAM_POOL, 3))).astype(np.float32)
+    offsets = (np.linspace(0.0, 1.0, 64)[:, None] * np.array([0.0, 4.0, -8.0])).astype(np.float32)
+    stats = _stream_statistics(block, passes, offsets, pool)
+    mean, var = _np_stream_reference(passes, offsets, pool)
+    assert normalizer.n_samples(stats) == passes * STREAM_POOL
+    np.testing.assert_allclose(np.asarray(stats.mean, np.float64), mean, rtol=1e-5)
+    np.testing.assert_allclose(np.sqrt(np.asarray(stats.var, np.float64)), np.sqrt(var), rtol=1e-5)
+    assert abs(mean[0] - 3.0) < 0.02 and abs(np.sqrt(var[0]) - 2.0) < 0.02  # the stationary dimension
+    assert var[2] > var[1] > var[0]  # the drift adds its own spread
+
+
+def test_running_mean_std_count_carries_and_increments_are_not_rounded_away():
+    base = normalizer.COUNT_BASE
+    stats = normalizer.init((1,)).replace(mean=jnp.array([3.0], jnp.float32), var=jnp.array([4.0], jnp.float32),
+                                          count=jnp.asarray(base - 1, jnp.int32), count_hi=jnp.asarray(2, jnp.int32))
+    n = 3 * base - 1  # 3.2e9 samples: past int32 and far past float32's 2^24
+    new = normalizer.update(stats, jnp.array([[1003.0]], jnp.float32))
+    assert normalizer.n_samples(new) == n + 1
+    assert int(new.count) == 0 and int(new.count_hi) == 3
+    # the increment 1000 / 3.2e9 is a third of the float32 ulp at 3: the compensated pair keeps it exactly
+    total = n + 1 + EPS_COUNT
+    got_mean = float(new.mean[0]) + float(new.mean_lo[0])
+    assert got_mean == pytest.approx(3.0 + 1000.0 / total, rel=1e-13)
+    var = 4.0 * (n + EPS_COUNT) / total + 1000.0**2 * (n + EPS_COUNT) / total**2
+    assert float(new.var[0]) + float(new.var_lo[0]) == pytest.approx(var, rel=1e-12)
+    # readers see the leading float32; an empty batch changes nothing
+    unchanged = normalizer.update(new, jnp.zeros((0, 1)))
+    jax.tree.map(np.testing.assert_array_equal, unchanged, new)
 
 
 def test_normalize_standardises_and_clips_to_five():
