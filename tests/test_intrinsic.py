@@ -310,15 +310,136 @@ def test_e3b_encoder_sizes_and_episodic_bonus():
     state = e3b.init(jax.random.PRNGKey(1), obs_dim=5, act_dim=2)
     cfg = state.config
     assert cfg.hidden == (256, 256) and cfg.ridge == 0.1
-    obs = jnp.asarray(np.random.default_rng(8).normal(size=(3, 5)), jnp.float32)
-    phi = e3b.embed(state, obs)
+    next_obs = jnp.asarray(np.random.default_rng(8).normal(size=(3, 5)), jnp.float32)
+    phi = e3b.embed(state, next_obs)
     assert phi.shape == (3, cfg.feature_dim)
     cinv = e3b.episode_init(3, cfg.feature_dim, cfg.ridge)
-    bonus, new_cinv = e3b.episodic_bonus(state, cinv, obs)
+    obs = jnp.full((3, 5), jnp.nan)  # no episode starts at this step: obs is not embedded at all
+    bonus, new_cinv = e3b.episodic_bonus(state, cinv, obs, next_obs, jnp.zeros(3, bool))
     ref_bonus, ref_cinv = e3b.bonus_and_update(cinv, phi)
     np.testing.assert_allclose(np.asarray(bonus), np.asarray(ref_bonus), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(new_cinv), np.asarray(ref_cinv), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(np.asarray(bonus), np.sum(np.asarray(phi) ** 2, axis=-1) / cfg.ridge, rtol=1e-5)
+
+
+SMALL_E3B = e3b.E3BConfig(hidden=(32,), feature_dim=8, inverse_hidden=(16,))
+
+
+def test_e3b_reset_state_enters_c_without_a_bonus_as_an_explicit_inverse_says():
+    rng = np.random.default_rng(11)
+    state = e3b.init(jax.random.PRNGKey(3), obs_dim=5, act_dim=2, config=SMALL_E3B)
+    ridge, d = SMALL_E3B.ridge, SMALL_E3B.feature_dim
+    obs = rng.normal(size=(3, 5)).astype(np.float32)
+    next_obs = (obs + rng.normal(scale=0.3, size=(3, 5))).astype(np.float32)  # s_1 near s_0
+    obs[1] = np.nan  # env 1 is mid-episode: its obs is already in C and must not be folded again
+    first = np.array([True, False, True])
+    bonus, cinv = e3b.episodic_bonus(state, e3b.episode_init(3, d, ridge), jnp.asarray(obs),
+                                     jnp.asarray(next_obs), jnp.asarray(first))
+    phi_obs = np.asarray(e3b.embed(state, jnp.asarray(obs)), np.float64)
+    phi_next = np.asarray(e3b.embed(state, jnp.asarray(next_obs)), np.float64)
+    for env in range(3):
+        history = [phi_obs[env]] if first[env] else []  # the reset state s_0 enters C; it is never scored
+        expected = np_e3b_bonus(history, phi_next[env], ridge)
+        assert float(bonus[env]) == pytest.approx(expected, rel=1e-4)
+        c = ridge * np.eye(d) + sum(np.outer(h, h) for h in history + [phi_next[env]])
+        np.testing.assert_allclose(np.asarray(cinv[env], np.float64), np.linalg.inv(c), rtol=1e-3, atol=1e-4)
+    # the reset state made a difference: without it s_1 would have scored |phi|^2 / lambda
+    for env in (0, 2):
+        assert float(bonus[env]) < 0.9 * phi_next[env] @ phi_next[env] / ridge
+
+
+def _episode_stream(rng, n_envs, steps, obs_dim, ends):
+    """Observations of ``n_envs`` envs under same-step autoreset: ``(obs, next_obs, done)`` per step;
+    after ``done`` the env's next ``obs`` is a fresh reset state, else the previous ``next_obs``."""
+    obs = rng.normal(size=(n_envs, obs_dim)).astype(np.float32)
+    stream = []
+    for t in range(steps):
+        next_obs = (obs + rng.normal(scale=0.5, size=obs.shape)).astype(np.float32)
+        done = np.array([(t, env) in ends for env in range(n_envs)])
+        stream.append((obs, next_obs, done))
+        obs = np.where(done[:, None], rng.normal(size=obs.shape).astype(np.float32), next_obs)
+    return stream
+
+
+def _np_e3b_stream(phi, stream, ridge, with_reset_state=True):
+    """Raw bonuses (T, N) by explicit inverses: each episode's C holds its reset state (unless told
+    otherwise) and every s' so far."""
+    n_envs = stream[0][0].shape[0]
+    history = [[] for _ in range(n_envs)]
+    first = np.ones(n_envs, bool)
+    raw = []
+    for obs, next_obs, done in stream:
+        phi_obs, phi_next = phi(obs), phi(next_obs)
+        row = []
+        for env in range(n_envs):
+            if first[env]:
+                history[env] = [phi_obs[env]] if with_reset_state else []
+            row.append(np_e3b_bonus(history[env], phi_next[env], ridge))
+            history[env].append(phi_next[env])
+        raw.append(row)
+        first = done
+    return np.array(raw)
+
+
+@pytest.mark.parametrize("method", ["e3b", "noveld_e3b"])
+def test_e3b_reward_is_the_raw_bonus_over_its_running_std(method):
+    from gcpi.algorithms.intrinsic import motivation
+
+    rng = np.random.default_rng(12)
+    n_envs, obs_dim, steps = 2, 5, 14
+    learners = motivation.init(jax.random.PRNGKey(4), method, obs_dim, 2, n_envs, e3b_config=SMALL_E3B,
+                               rnd_config=rnd.RNDConfig(target_hidden=(32,), predictor_hidden=(32,), feature_dim=16))
+    stream = _episode_stream(rng, n_envs, steps, obs_dim, ends={(4, 0), (9, 0), (6, 1)})
+    phi = lambda x: np.asarray(e3b.embed(learners.e3b, jnp.asarray(x)), np.float64)  # the encoder stays fixed
+    raw = _np_e3b_stream(phi, stream, SMALL_E3B.ridge)
+    seen = []
+    for t, (obs, next_obs, done) in enumerate(stream):
+        learners, out = motivation.observe(learners, jnp.asarray(obs), jnp.asarray(next_obs), jnp.asarray(done),
+                                           warm=True)
+        np.testing.assert_allclose(np.asarray(out["e3b_bonus"]), raw[t], rtol=1e-3)
+        np.testing.assert_array_equal(np.asarray(out["stored"]), np.asarray(out["e3b_bonus"]))  # stored raw
+        seen.extend(np.asarray(out["e3b_bonus"], np.float64))
+        std = np.sqrt(np_stream_moments(np.array(seen)[:, None])[1][0] + 1e-8)  # numpy's running std so far
+        if method == "e3b":
+            np.testing.assert_allclose(np.asarray(out["reward"]), np.asarray(out["e3b_bonus"]) / std, rtol=1e-4)
+    assert normalizer.n_samples(learners.e3b.bonus_stats) == steps * n_envs
+    # the reset states mattered: without them each episode's first bonus would have been far higher
+    starts = (np.array([0, 5, 10]), np.array([0, 0, 0])), (np.array([0, 7]), np.array([1, 1]))
+    without = _np_e3b_stream(phi, stream, SMALL_E3B.ridge, with_reset_state=False)
+    for t, env in starts:
+        assert np.all(without[t, env] > 1.5 * raw[t, env])
+    # on a sampled batch the stored raw bonuses are divided by the std of every bonus seen
+    batch = {"obs": jnp.asarray(rng.normal(size=(8, obs_dim)), jnp.float32),
+             "action": jnp.asarray(rng.uniform(-1, 1, size=(8, 2)), jnp.float32),
+             "next_obs": jnp.asarray(rng.normal(size=(8, obs_dim)), jnp.float32),
+             "reward": jnp.asarray(raw.ravel()[:8], jnp.float32), "done": jnp.zeros(8, jnp.float32)}
+    _, out, _ = motivation.on_batch(learners, batch)
+    scaled = raw.ravel()[:8] / std
+    if method == "noveld_e3b":  # the fresh NovelD term (its scale's first update: the batch mean) times it
+        nov_next = np.asarray(rnd.novelty(learners.rnd, batch["next_obs"]), np.float64)
+        nov_now = np.asarray(rnd.novelty(learners.rnd, batch["obs"]), np.float64)
+        scaled = np.maximum(nov_next - 0.5 * nov_now, 0.0) / nov_next.mean() * scaled
+    np.testing.assert_allclose(np.asarray(out["reward"]), scaled, rtol=1e-4)
+
+
+def test_new_episodes_makes_every_next_obs_a_reset_state():
+    from gcpi.algorithms.intrinsic import motivation
+
+    rng = np.random.default_rng(13)
+    learners = motivation.init(jax.random.PRNGKey(5), "e3b", 5, 2, 2, e3b_config=SMALL_E3B)
+    for obs, next_obs, done in _episode_stream(rng, 2, 3, 5, ends=set()):
+        learners, _ = motivation.observe(learners, jnp.asarray(obs), jnp.asarray(next_obs), jnp.asarray(done),
+                                         warm=True)
+    assert not np.asarray(learners.first).any()
+    learners = motivation.new_episodes(learners)
+    assert np.asarray(learners.first).all()
+    np.testing.assert_array_equal(np.asarray(learners.cinv), np.asarray(e3b.episode_init(2, 8, SMALL_E3B.ridge)))
+    obs, next_obs = (rng.normal(size=(2, 5)).astype(np.float32) for _ in range(2))
+    _, out = motivation.observe(learners, jnp.asarray(obs), jnp.asarray(next_obs), jnp.zeros(2, bool), warm=True)
+    phi = lambda x: np.asarray(e3b.embed(learners.e3b, jnp.asarray(x)), np.float64)
+    for env in range(2):
+        expected = np_e3b_bonus([phi(obs)[env]], phi(next_obs)[env], SMALL_E3B.ridge)
+        assert float(out["e3b_bonus"][env]) == pytest.approx(expected, rel=1e-3)
 
 
 def test_e3b_inverse_dynamics_loss_decreases_on_a_linear_task():

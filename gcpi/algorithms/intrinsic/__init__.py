@@ -6,10 +6,13 @@
   return std).
 * ``noveld``: NovelD without a visitation count, ``max[r_RND(s') - alpha r_RND(s), beta]``
   (alpha = 0.5, beta = 0).
-* ``e3b``: the elliptical episodic bonus ``phi(s)^T C^{-1} phi(s)``, ``C = sum phi phi^T + lambda I``
-  over the episode so far, kept per env by Sherman-Morrison updates; ``phi`` learned by inverse dynamics.
-* NovelD + E3B: ``combined_reward(noveld, e3b) = noveld * e3b`` (thesis 5.1).
-* ``normalizer``: running mean/std (observations) and the running average that scales the reward.
+* ``e3b``: the elliptical episodic bonus ``phi(s')^T C^{-1} phi(s')``, ``C = sum phi phi^T + lambda I``
+  over the episode's earlier states (its reset state included), kept per env by Sherman-Morrison
+  updates; ``phi`` learned by inverse dynamics; the reward is the bonus over the running std of the
+  bonuses (as the E3B authors' code normalises it).
+* NovelD + E3B: ``combined_reward(noveld, e3b) = noveld * e3b`` (thesis 5.1), with the normalised E3B bonus.
+* ``normalizer``: running mean/std, exact over any run length (observations, E3B bonuses) and the
+  running average that scales the RND reward.
 * ``motivation``: one method behind the explore phase's two hooks (per env step, per sampled batch).
 
 The off-policy rule. The replay learner (TQC) trains on old transitions, so:
@@ -19,8 +22,9 @@ The off-policy rule. The replay learner (TQC) trains on old transitions, so:
   ``noveld.reward(state, batch["obs"], batch["next_obs"])``) on every sampled batch; storing it would
   keep rewarding states the predictor has since learned;
 * an episodic bonus (E3B) is **computed when the step is taken and stored** with the transition: it
-  depends on the episode's earlier states, which a sampled transition does not carry.
-* NovelD + E3B multiplies the fresh NovelD term by the stored E3B bonus at sampling time.
+  depends on the episode's earlier states, which a sampled transition does not carry; its scale (the
+  running std of the bonuses) is applied at sampling time.
+* NovelD + E3B multiplies the fresh NovelD term by the stored, scaled E3B bonus at sampling time.
 """
 
 from gcpi.algorithms.intrinsic import e3b, normalizer, noveld, rnd

@@ -1,11 +1,38 @@
 """Exploration via Elliptical Episodic Bonuses (Henaff et al., 2022), as in thesis section 5.1.
 
-* Within one episode, ``r_E3B(s_t) = phi(s_t)^T C_{t-1}^{-1} phi(s_t)`` with
-  ``C_{t-1} = sum_{i<t} phi(s_i) phi(s_i)^T + lambda I`` (lambda = 0.1): a generalised ``1 / N_e(s)``.
-  Each env keeps ``C^{-1}`` itself, ``cinv: (N, d, d)``, starting at ``I / lambda`` and updated by the
+* Which state is scored. An episode is ``s_0`` (the reset state), ``s_1``, ... The transition
+  ``(s_t, a_t, s_{t+1})`` is scored at its ``s' = s_{t+1}``: raw bonus
+  ``b = phi(s_{t+1})^T C_t^{-1} phi(s_{t+1})``, ``C_t = lambda I + sum_{i=0..t} phi(s_i) phi(s_i)^T``
+  over every earlier state of the episode, the reset state included (lambda = 0.1): thesis 5.1's
+  ``r_E3B(s_t) = phi(s_t)^T C_{t-1}^{-1} phi(s_t)`` with ``s_t`` the state the step reached, a
+  generalised ``1 / N_e(s)``. The reset state ``s_0`` is no transition's ``s'``, so it is never
+  rewarded (the authors' bonus 0 for it), but it enters ``C`` before ``s_1`` is scored
+  (``episodic_bonus(..., first)``). This follows the E3B authors' actor (facebookresearch/e3b,
+  ``e3b_minihack/src/utils.py``, ``act``): after an episode ends, ``C^-1`` is reset, the reset
+  observation's embedding goes through the rank-one update and then ``if step == 0: b = 0``.
+  Deviations, and why: thesis 5.1 sums ``C`` from the episode's first state, which so scores
+  against ``lambda I`` alone (the raw bonus was ~6000 there); the authors' code is followed
+  instead. Their actor embeds the observation *before* the env step and stores that bonus as the
+  step's reward (the reward of ``a_t`` is the bonus of ``s_t``, one step late, as in the thesis'
+  NovelD+E3B formula ``r_E3B(s_t)`` beside ``r_RND(s_{t+1})``; an episode's final state, hidden by
+  their auto-resetting env, is never scored); here the reward of ``a_t`` is the bonus of the state
+  ``a_t`` reached, final states included, as for RND's ``r(s')``.
+* Each env keeps ``C^{-1}`` itself, ``cinv: (N, d, d)``, starting at ``I / lambda`` and updated by the
   Sherman-Morrison rank-one formula ``C^{-1} <- C^{-1} - (C^{-1} phi)(C^{-1} phi)^T / (1 + phi^T C^{-1} phi)``
-  after the bonus is read (``bonus_and_update``): O(d^2) per step, no inverse ever taken.
-  ``reset`` puts finished envs back to ``I / lambda`` at each episode start.
+  after the bonus is read (``bonus_and_update``; ``fold`` for a state that gets no bonus): O(d^2)
+  per step, no inverse ever taken. ``reset`` puts finished envs back to ``I / lambda``.
+* Scale. The raw bonus spans orders of magnitude (measured in the AntMaze when it was used raw:
+  ~6000 at an episode's first step, ~69 per step on average, against ~1 for the normalised RND
+  reward; velocity dimensions dominate ``phi``), so the agent gets ``b / std(b)``: the raw bonus
+  divided by the running (population) standard deviation of every raw bonus so far, mean not
+  subtracted (the bonus stays positive). The authors' learner does the same with
+  ``--reward_norm int``, their README's setting (``e3b_minihack/src/algos/e3b.py``, ``learn``:
+  ``model.update_running_moments(intrinsic_rewards); std = model.get_running_std();
+  intrinsic_rewards /= std``; in ``e3b_minihack/src/models.py`` ``get_running_std`` is
+  ``sqrt(reward_m2 / reward_count)``). Here the statistics (``E3BState.bonus_stats``, an exact
+  ``normalizer.RunningMeanStd``) take in each raw bonus once, when its step is taken
+  (``observe_bonus``), as theirs take in each bonus once; the division (``scaled_bonus``) is
+  applied when a batch is sampled, so the whole batch shares the current scale.
 * ``phi`` is an encoder (2x256 ReLU, then linear to ``feature_dim``) trained, as in the E3B paper,
   with an inverse-dynamics objective: a head predicts ``a_t`` from ``concat(phi(s_t), phi(s_{t+1}))``.
   The paper's actions were discrete (cross-entropy); the maze actions are continuous in [-1, 1], so
@@ -14,14 +41,15 @@
   there); here that is 256. ``C^{-1}`` costs d^2 floats per env (256 KiB) and an O(d^2) update per step.
 
 Off-policy rule: the bonus is episodic (it depends on the states of the episode so far, which a
-sampled batch does not carry), so it is computed when the step is taken and stored with the
-transition; the phase feeds ``phi`` of the state the step reached. Lifelong bonuses that depend on
-the current predictor (RND, NovelD) are recomputed on each sampled batch instead.
+sampled batch does not carry), so the raw bonus is computed when the step is taken and stored with
+the transition; only its scale is applied at sampling time. Lifelong bonuses that depend on the
+current predictor (RND, NovelD) are recomputed on each sampled batch instead.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +57,9 @@ import optax
 from flax import struct
 
 from gcpi._fields import option
-from gcpi.algorithms.tqc import MLP
+from gcpi.algorithms.intrinsic import normalizer
+from gcpi.algorithms.intrinsic.normalizer import RunningMeanStd
+from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,20 +71,25 @@ class E3BConfig:
     inverse_hidden: tuple[int, ...] = option((256,), "hidden widths of the inverse-dynamics head")
     ridge: float = option(0.1, "lambda: C starts at lambda I", gt=0.0)
     learning_rate: float = option(3e-4, "Adam step size of encoder and inverse-dynamics head", gt=0.0)
+    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+        "float32", "precision of the matrix products of embed, update and episodic_bonus; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         object.__setattr__(self, "inverse_hidden", tuple(int(h) for h in self.inverse_hidden))
+        check_matmul_precision(self.matmul_precision)
 
 
 @struct.dataclass
 class E3BState:
-    """Encoder and inverse-dynamics head parameters, their Adam state and an update counter."""
+    """Encoder and inverse-dynamics head parameters, their Adam state, an update counter and the
+    running statistics of the raw bonuses (their std scales the reward)."""
 
     encoder_params: dict
     inverse_params: dict
     opt_state: optax.OptState
     step: jax.Array
+    bonus_stats: RunningMeanStd
     config: E3BConfig = struct.field(pytree_node=False)
     act_dim: int = struct.field(pytree_node=False)
 
@@ -78,12 +113,14 @@ def init(key: jax.Array, obs_dim: int, act_dim: int, config: E3BConfig = E3BConf
         inverse_params=inverse_params,
         opt_state=_optimiser(config).init((encoder_params, inverse_params)),
         step=jnp.zeros((), jnp.int32),
+        bonus_stats=normalizer.init(()),
         config=config,
         act_dim=act_dim,
     )
 
 
 @jax.jit
+@pinned_precision
 def embed(state: E3BState, obs: jax.Array) -> jax.Array:
     """``phi(obs)``: ``(B, feature_dim)``."""
     return _nets(state.config, state.act_dim)[0].apply({"params": state.encoder_params}, obs)
@@ -98,6 +135,7 @@ def _inverse_loss(params: tuple[dict, dict], state: E3BState, obs, action, next_
 
 
 @jax.jit
+@pinned_precision
 def update(
     state: E3BState, obs: jax.Array, action: jax.Array, next_obs: jax.Array
 ) -> tuple[E3BState, dict[str, jax.Array]]:
@@ -130,6 +168,12 @@ def bonus_and_update(cinv: jax.Array, phi: jax.Array) -> tuple[jax.Array, jax.Ar
 
 
 @jax.jit
+def fold(cinv: jax.Array, phi: jax.Array, mask: jax.Array) -> jax.Array:
+    """``phi`` enters ``C`` (the rank-one update) where ``mask`` ``(N,)`` is True; no bonus is read."""
+    return jnp.where(jnp.asarray(mask, bool)[:, None, None], bonus_and_update(cinv, phi)[1], cinv)
+
+
+@jax.jit
 def reset(cinv: jax.Array, done_mask: jax.Array, ridge: float = 0.1) -> jax.Array:
     """``C^{-1}`` back to ``I / lambda`` for the envs where ``done_mask`` ``(N,)`` is True; others unchanged."""
     fresh = jnp.eye(cinv.shape[-1], dtype=cinv.dtype) / ridge
@@ -137,6 +181,26 @@ def reset(cinv: jax.Array, done_mask: jax.Array, ridge: float = 0.1) -> jax.Arra
 
 
 @jax.jit
-def episodic_bonus(state: E3BState, cinv: jax.Array, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``bonus_and_update(cinv, embed(state, obs))``: one env step's bonuses ``(N,)`` and the new ``cinv``."""
-    return bonus_and_update(cinv, embed(state, obs))
+@pinned_precision
+def episodic_bonus(
+    state: E3BState, cinv: jax.Array, obs: jax.Array, next_obs: jax.Array, first: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """One env step of ``N`` envs: the raw bonuses ``(N,)`` of ``next_obs`` and the new ``cinv``.
+
+    Where ``first[i]``, ``obs[i]`` is its episode's reset state: it enters ``C`` first, with bonus 0
+    (no transition has it as ``s'``). The embedding of ``obs`` is computed only on such steps."""
+    first = jnp.asarray(first, bool)
+    cinv = jax.lax.cond(jnp.any(first), lambda c: fold(c, embed(state, obs), first), lambda c: c, cinv)
+    return bonus_and_update(cinv, embed(state, next_obs))
+
+
+@jax.jit
+def observe_bonus(state: E3BState, bonus: jax.Array) -> E3BState:
+    """Fold raw bonuses (each env step's, once) into the statistics whose std scales the reward."""
+    return state.replace(bonus_stats=normalizer.update(state.bonus_stats, bonus))
+
+
+@jax.jit
+def scaled_bonus(state: E3BState, bonus: jax.Array) -> jax.Array:
+    """The reward: raw bonus / running std of the raw bonuses (``sqrt(var + 1e-8)``, mean not subtracted)."""
+    return bonus / normalizer.std(state.bonus_stats)

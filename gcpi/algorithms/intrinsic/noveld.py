@@ -5,12 +5,14 @@
 * The paper's episodic-count factor ``1[N_e(s') = 1]`` is left out, as in the thesis: counting
   visits in a continuous state space is meaningless, so every state is eligible.
 * NovelD + E3B (thesis 5.1): the count factor replaced by the elliptical episodic bonus,
-  ``r = max[r_RND(s') - alpha * r_RND(s), beta] * r_E3B`` (``combined_reward``).
+  ``r = max[r_RND(s') - alpha * r_RND(s), beta] * r_E3B`` (``combined_reward``), with ``r_E3B`` the
+  normalised bonus ``e3b.scaled_bonus`` (raw bonus / running std of the raw bonuses): both factors
+  are then of order 1 (the raw bonus ran to thousands).
 
 Off-policy rule: the NovelD term depends on the current RND predictor, so it is recomputed on every
 sampled batch (``reward(rnd_state, batch["obs"], batch["next_obs"])``); the E3B factor is episodic,
 computed when the step was taken and read from the stored transition. The product is formed at
-sampling time from the fresh NovelD term and the stored E3B bonus.
+sampling time from the fresh NovelD term and the stored E3B bonus scaled by the current std.
 """
 
 from __future__ import annotations
@@ -50,5 +52,5 @@ def reward(
 
 @jax.jit
 def combined_reward(noveld: jax.Array, e3b: jax.Array) -> jax.Array:
-    """NovelD + E3B: the NovelD term (fresh) times the E3B bonus (stored with the transition)."""
+    """NovelD + E3B: the NovelD term (fresh) times the normalised E3B bonus (``e3b.scaled_bonus``)."""
     return noveld * e3b
