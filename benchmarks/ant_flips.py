@@ -30,7 +30,7 @@ from gcpi.envs.maze import ANT_MODELS
 
 
 @dataclass
-class Tally:
+class FlipCounts:
     """Flip counts over the episodes of one model and seed."""
 
     steps: int = 0
@@ -43,11 +43,11 @@ class Tally:
     reaches: list[float] | None = None
 
 
-def run_random(ant_model: str, seed: int, episodes: int, steps: int = envs.EPISODE_STEPS) -> Tally:
+def run_random(ant_model: str, seed: int, episodes: int, steps: int = envs.EPISODE_STEPS) -> FlipCounts:
     """``episodes`` episodes of ``steps`` uniform random actions (seeded) with the ``ant_model`` ant."""
     env = envs.make("ant", "umaze", ant_model=ant_model, max_episode_steps=steps)
     rng = np.random.default_rng(seed)
-    tally = Tally(first_flips=[], reaches=[])
+    counts = FlipCounts(first_flips=[], reaches=[])
     for episode in range(episodes):
         state, info = env.reset(seed=seed * 1000 + episode)
         was_flipped, first, start, reach = bool(info["flipped"]), None, state[:2].copy(), 0.0
@@ -55,25 +55,25 @@ def run_random(ant_model: str, seed: int, episodes: int, steps: int = envs.EPISO
             state, _, terminated, truncated, info = env.step(rng.uniform(-1.0, 1.0, size=8))
             flipped = bool(info["flipped"])
             reach = max(reach, float(np.linalg.norm(state[:2] - start)))
-            tally.steps += 1
-            tally.steps_flipped += flipped
+            counts.steps += 1
+            counts.steps_flipped += flipped
             if flipped and not was_flipped:
-                tally.flip_events += 1
+                counts.flip_events += 1
                 first = t if first is None else first
             was_flipped = flipped
             if terminated or truncated:
                 break
-        tally.episodes += 1
-        tally.episodes_flipped += first is not None
-        tally.episodes_end_flipped += was_flipped
+        counts.episodes += 1
+        counts.episodes_flipped += first is not None
+        counts.episodes_end_flipped += was_flipped
         if first is not None:
-            tally.first_flips.append(first)
-        tally.reaches.append(reach)
+            counts.first_flips.append(first)
+        counts.reaches.append(reach)
     env.close()
-    return tally
+    return counts
 
 
-def _row(name: str, seed: str, t: Tally) -> str:
+def _row(name: str, seed: str, t: FlipCounts) -> str:
     first = f"{np.median(t.first_flips):.0f}" if t.first_flips else "-"
     return (f"| {name:9} | {seed:>4} | {t.steps:6d} | {1000 * t.flip_events / t.steps:8.2f} | "
             f"{t.episodes_flipped:5d}/{t.episodes:<5d} | {t.episodes_end_flipped:7d}/{t.episodes:<7d} | "
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|-----------|------|--------|----------|-------------|-----------------|---------------|------------|-------|")
     for model in args.models:
         start = time.perf_counter()
-        total = Tally(first_flips=[], reaches=[])
+        total = FlipCounts(first_flips=[], reaches=[])
         for seed in args.seeds:
             t = run_random(model, seed, args.episodes)
             print(_row(model, str(seed), t))

@@ -50,9 +50,10 @@ def _run(config: dict) -> dict:
     from gcpi.platform.config import from_dict
 
     with tempfile.TemporaryDirectory(prefix="gcpi-coverage-") as tmp:
-        ctx = MemoryContext(seed=config["seed"], workdir=tmp, run_id=f"{config['name']}-{config['seed']}")
+        ctx = MemoryContext(seed=config["seed"], workdir=tmp, run_id=f"{config['name']}-{config['seed']}",
+                            name=config["name"])
         start = time.perf_counter()
-        explore.run(from_dict(config), ctx)
+        explore.run(from_dict(config).phase_config(), ctx)  # validated as `gcpi run` would
         wall = time.perf_counter() - start
     curve = [(step, m["explore/coverage"], m["explore/cells_reached"]) for step, m in ctx.reports
              if "explore/coverage" in m]

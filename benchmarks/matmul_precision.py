@@ -5,8 +5,8 @@ quantiles. Two ways to run an update are timed:
 
 * ``update``: one jitted ``tqc.update`` call per update on a fixed batch (one dispatch each, as a caller
   looping in Python does);
-* ``train``:  ``tqc.train`` with ``--chunk`` updates fused in one ``lax.scan``, batches sampled from a
-  device replay buffer (the online loop's path; no per-update dispatch hides the device time).
+* ``train``:  ``online.train_and_act`` with ``--chunk`` updates fused in one dispatch, batches sampled
+  from a device replay buffer (the online loop's path; no per-update dispatch hides the device time).
 
 The precisions take turns within each of ``--rounds`` rounds (in a rotating order), so the machine's
 drift hits all alike; the median ms per update and its ratio to ``float32`` (of the medians, and the
@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gcpi.algorithms import replay, tqc
+from gcpi.phases import online
 
 OBS, ACT, BATCH, HIDDEN, CRITICS, QUANTILES = 58, 8, 512, (256, 256), 2, 25
 BUFFER = 100_000
@@ -61,6 +62,7 @@ class Learner:
         self.batch = {k: jnp.asarray(v, jnp.float32) for k, v in _data(rng, BATCH).items()}
         self.buffer = replay.add(replay.init(BUFFER, OBS, ACT), _data(rng, BUFFER))
         self.state = tqc.init(jax.random.PRNGKey(seed), OBS, ACT, _config(precision))
+        self.key = jax.random.PRNGKey(seed + 1)
         self.first, _ = tqc.update(self.state, self.batch, False)  # compiles; kept for the accuracy column
         jax.block_until_ready(self.first)
         self.run_update(2)
@@ -78,11 +80,13 @@ class Learner:
         return elapsed
 
     def run_train(self, n_chunks: int) -> float:
-        """Seconds for ``n_chunks`` fused ``train`` calls of ``chunk`` updates each."""
+        """Seconds for ``n_chunks`` fused ``train_and_act`` calls of ``chunk`` updates each."""
         state = self.state
         start = time.perf_counter()
         for _ in range(n_chunks):
-            state, _ = tqc.train(state, self.buffer, self.chunk, False)
+            state, _, self.buffer, _, _, self.key = online.train_and_act(
+                state, None, self.buffer, transitions=None, obs=self.batch["obs"][:1], key=self.key,
+                n_updates=self.chunk)
         jax.block_until_ready(state)
         elapsed = time.perf_counter() - start
         self.state = state
@@ -100,7 +104,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--updates", type=int, default=200, help="updates per precision per round and mode")
-    parser.add_argument("--chunk", type=int, default=50, help="updates fused in one tqc.train call")
+    parser.add_argument("--chunk", type=int, default=50, help="updates fused in one train_and_act call")
     parser.add_argument("--precisions", default=",".join(typing.get_args(tqc.MatmulPrecision)),
                         help="comma-separated; the first is the ratios' baseline")
     parser.add_argument("--seed", type=int, default=0)

@@ -53,12 +53,13 @@ def test_on_batch_recomputes_lifelong_rewards_and_keeps_the_stored_e3b_bonus(met
         average = (1 - decay) * nov_next.mean() / (1 - decay)  # the first update: the batch mean
         np.testing.assert_allclose(float(normalizer.average(new.rnd.reward_scale)), average, rtol=1e-5)
         lifelong = nov_next / average if method == "rnd" else np.maximum(nov_next - 0.5 * nov_now, 0) / average
+    scale = float(normalizer.std(m.e3b.bonus_stats)) if m.e3b is not None else 1.0  # the raw bonus' running std
     if method in ("rnd", "noveld"):
         expected = lifelong
     elif method == "e3b":
-        expected = batch["reward"]  # the stored episodic bonus, untouched
+        expected = np.asarray(batch["reward"]) / scale  # the stored raw episodic bonus, normalised
     else:
-        expected = lifelong * np.asarray(batch["reward"])
+        expected = lifelong * np.asarray(batch["reward"]) / scale
     np.testing.assert_allclose(np.asarray(out["reward"]), np.asarray(expected), rtol=1e-5, atol=1e-7)
     if m.rnd is not None:  # the predictor trained on this batch: its MSE on it went down
         assert int(new.rnd.step) == 1
@@ -71,21 +72,28 @@ def test_on_batch_recomputes_lifelong_rewards_and_keeps_the_stored_e3b_bonus(met
 
 
 def test_observe_stores_the_e3b_bonus_of_the_reached_state_and_resets_finished_episodes():
+    """The stored bonus is the raw one of s' against C = lambda I + the episode's earlier states, its reset
+    state included (unrewarded); the agent's reward is it over the bonuses' running std."""
     rng = np.random.default_rng(1)
     m = _motivation("e3b")
-    phis, bonuses = [], []
+    phis, resets, bonuses = [], {}, []
     for t in range(5):
         obs, next_obs = (jnp.asarray(rng.normal(size=(3, 4)), jnp.float32) for _ in range(2))
         done = np.array([False, t == 2, False])
+        if t in (0, 3):  # every env's first obs, and env 1's obs after its episode ended at t = 2
+            resets[t] = np.asarray(e3b.embed(m.e3b, obs), np.float64)
         phi = np.asarray(e3b.embed(m.e3b, next_obs), np.float64)
         m, out = motivation.observe(m, obs, next_obs, jnp.asarray(done), warm=True)
         phis.append(phi)
         bonuses.append(np.asarray(out["stored"]))
-        np.testing.assert_array_equal(out["stored"], out["reward"])
+        np.testing.assert_array_equal(out["stored"], out["e3b_bonus"])
+        np.testing.assert_allclose(out["reward"], out["stored"] / float(normalizer.std(m.e3b.bonus_stats)),
+                                   rtol=1e-6)
     phis = np.stack(phis)  # (T, N, d)
 
     def reference(env, t, start):
-        cov = 0.1 * np.eye(phis.shape[-1]) + sum(np.outer(p, p) for p in phis[start:t, env])
+        earlier = [resets[start][env], *phis[start:t, env]]
+        cov = 0.1 * np.eye(phis.shape[-1]) + sum(np.outer(p, p) for p in earlier)
         return phis[t, env] @ np.linalg.solve(cov, phis[t, env])
 
     for t in range(5):

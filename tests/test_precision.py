@@ -83,7 +83,6 @@ def test_tqc_update_act_and_fused_step_pin_every_dot(configured, expected):
         assert_pinned(tqc.update.lower(state, batch, jnp.asarray(True)), expected, at_least=20)
         assert_pinned(tqc.act.lower(state, obs, key), expected, at_least=3)
         assert_pinned(tqc.act.lower(state, obs, key, deterministic=True), expected, at_least=3)
-        assert_pinned(tqc.train.lower(state, buffer, n_updates=3), expected, at_least=20)
         # the online loop's one dispatch per env step: insert, updates, act
         step = online.train_and_act.lower(state, None, buffer, transitions=_batch(rng, 2), obs=obs, key=key,
                                           n_updates=2, with_metrics=True)

@@ -130,6 +130,17 @@ def test_squashed_gaussian_log_prob_matches_change_of_variables():
     assert float(logp[0]) == pytest.approx(np.sum(gauss - np.log(1 - a**2)), rel=1e-4)
 
 
+def train(state, buffer, n_updates, aux=None, aux_step=None, obs=None, deterministic=False):
+    """``n_updates`` fused updates through the online loop's one dispatch, on copies (it donates its inputs);
+    ``-> (state, aux, action, metrics)``."""
+    state, aux, buffer = jax.tree.map(jnp.copy, (state, aux, buffer))
+    obs = np.zeros((1, buffer.data["obs"].shape[1]), np.float32) if obs is None else obs
+    state, aux, _, action, metrics, _ = online.train_and_act(
+        state, aux, buffer, transitions=None, obs=obs, key=jax.random.PRNGKey(9), n_updates=n_updates,
+        with_metrics=True, aux_step=aux_step, deterministic=deterministic)
+    return state, aux, action, metrics
+
+
 def test_update_changes_everything_and_train_matches_repeated_updates():
     cfg = tqc.TQCConfig(hidden=(32, 32), batch_size=16, n_critics=3)
     state = tqc.init(jax.random.PRNGKey(0), 4, 2, cfg)
@@ -139,18 +150,18 @@ def test_update_changes_everything_and_train_matches_repeated_updates():
                            "reward": rng.normal(size=50), "next_obs": rng.normal(size=(50, 4)),
                            "done": np.zeros(50)})
     assert int(buf.size) == 50 and int(buf.ptr) == 50
-    one, metrics = tqc.train(state, buf, n_updates=1)
+    one, _, _, metrics = train(state, buf, n_updates=1)
     for name in ("actor_params", "critic_params", "target_critic_params"):
         changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), getattr(state, name), getattr(one, name))
         assert all(jax.tree.leaves(changed)), name
     assert float(one.log_alpha) != float(state.log_alpha) and int(one.step) == 1
     assert set(metrics) >= {"critic_loss", "actor_loss", "alpha", "entropy"}
-    # a scan of 3 updates equals 3 single updates
-    scanned, _ = tqc.train(state, buf, n_updates=3)
+    # a loop of 3 updates in one dispatch equals 3 single updates
+    looped, *_ = train(state, buf, n_updates=3)
     stepped = state
     for _ in range(3):
-        stepped, _ = tqc.train(stepped, buf, n_updates=1)
-    for a, b in zip(jax.tree.leaves(scanned.actor_params), jax.tree.leaves(stepped.actor_params)):
+        stepped, *_ = train(stepped, buf, n_updates=1)
+    for a, b in zip(jax.tree.leaves(looped.actor_params), jax.tree.leaves(stepped.actor_params)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     # polyak: target = (1 - rho) target + rho online
     expected = jax.tree.map(lambda t, o: (1 - cfg.polyak) * t + cfg.polyak * o,
@@ -166,7 +177,7 @@ def _relabel_with_next_obs_sum(aux, batch):
     return (count + 1, total + jnp.sum(batch["reward"])), batch, {"aux_reward": jnp.mean(batch["reward"])}
 
 
-def test_an_auxiliary_learner_rewrites_every_sampled_batch_and_rides_the_scan():
+def test_an_auxiliary_learner_rewrites_every_sampled_batch_and_rides_the_update_loop():
     cfg = tqc.TQCConfig(hidden=(32, 32), batch_size=16)
     state = tqc.init(jax.random.PRNGKey(3), 4, 2, cfg)
     rng = np.random.default_rng(3)
@@ -175,8 +186,10 @@ def test_an_auxiliary_learner_rewrites_every_sampled_batch_and_rides_the_scan():
     stored = replay.add(replay.init(64, 4, 2), data)
     relabelled = replay.add(replay.init(64, 4, 2), {**data, "reward": data["next_obs"].sum(axis=1)})
     aux0 = (jnp.zeros((), jnp.int32), jnp.zeros(()))
-    with_aux, (count, total), metrics = tqc.train_aux(state, aux0, stored, 3, True, _relabel_with_next_obs_sum)
-    plain, _ = tqc.train(state, relabelled, n_updates=3)
+    obs = jnp.asarray(rng.normal(size=(2, 4)), jnp.float32)
+    with_aux, (count, total), action, metrics = train(state, stored, 3, aux0, _relabel_with_next_obs_sum, obs,
+                                                      deterministic=True)
+    plain, *_ = train(state, relabelled, n_updates=3)
     # the same keys sample the same rows: training on rewritten batches = training on rewritten data
     for a, b in zip(jax.tree.leaves(with_aux), jax.tree.leaves(plain), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
@@ -189,10 +202,7 @@ def test_an_auxiliary_learner_rewrites_every_sampled_batch_and_rides_the_scan():
         expected += rows.sum()
         key = jax.random.split(key, 3)[0]  # the update's own split of the state key
     np.testing.assert_allclose(float(total), expected, rtol=1e-5)
-    # train_aux_and_act acts with the updated policy
-    obs = jnp.asarray(rng.normal(size=(2, 4)), jnp.float32)
-    _, _, _, action, _ = tqc.train_aux_and_act(state, aux0, stored, obs, jax.random.PRNGKey(9), 3, True, True,
-                                                 _relabel_with_next_obs_sum)
+    # the same dispatch then acts with the updated policy
     np.testing.assert_allclose(np.asarray(action), np.asarray(tqc.act(plain, obs, jax.random.PRNGKey(9), True)),
                                rtol=1e-5, atol=1e-6)
 

@@ -1,6 +1,9 @@
 """Truncated Quantile Critics (Kuznetsov et al., 2020), the core learner of every GC-pi phase.
 
-Reads top to bottom: config, networks, losses, one update, the fused many-update ``train``.
+Reads top to bottom: config, networks, losses (the fast quantile Huber loss and its autodiff
+reference), one update, one update on a sampled batch, acting. The loop that fuses an env step's
+insert, updates and action into one dispatch sits beside the online loop that calls it
+(:func:`gcpi.phases.online.train_and_act`).
 
 * ``n_critics`` critics (a ``vmap``-ed ensemble), each with ``n_quantiles`` atoms.
 * Target: pool every target critic's atoms, drop the ``drop_per_critic * n_critics`` largest (a
@@ -19,7 +22,7 @@ Reads top to bottom: config, networks, losses, one update, the fused many-update
   check. The intrinsic learners (RND, E3B) pin theirs the same way.
 
 The state is one pytree (``TQCState``); the config rides along as static data, so
-``update(state, batch)`` and ``train(state, buffer, n_updates)`` are plain jitted functions.
+``update(state, batch)`` and ``act(state, obs, key)`` are plain jitted functions.
 """
 
 from __future__ import annotations
@@ -465,54 +468,22 @@ def sampled_update(
     state: TQCState, buffer: replay.ReplayBuffer, with_metrics: jax.Array | bool = False, aux: Any = None,
     aux_step: AuxStep | None = None,
 ) -> tuple[TQCState, Any, dict[str, jax.Array]]:
-    """One update on a batch sampled from the device ``buffer`` (traceable, not jitted: a building block
-    of the loops that fuse many); ``aux_step`` sees the batch first. ``-> (state, aux, metrics)``."""
-    (state, aux), metrics = _sampled_update(state, buffer, with_metrics, aux, aux_step)
-    return state, aux, metrics
+    """One update on a batch sampled from the device ``buffer``; ``aux_step`` sees the batch first.
 
-
-def _sampled_update(
-    state: TQCState, buffer: replay.ReplayBuffer, with_metrics, aux: Any = None, aux_step: AuxStep | None = None
-) -> tuple[tuple[TQCState, Any], dict]:
+    Traceable, not jitted: the building block of the loop that fuses an env step's updates
+    (:func:`gcpi.phases.online.train_and_act`). ``-> (state, aux, metrics)``, the TQC metrics and the
+    auxiliary learner's together (all TQC metrics 0 unless ``with_metrics``).
+    """
     key, k_batch = jax.random.split(state.key)
     batch = replay.sample(buffer, k_batch, state.config.batch_size)
     aux_metrics: dict[str, jax.Array] = {}
     if aux_step is not None:
         aux, batch, aux_metrics = aux_step(aux, batch)
     state, metrics = _update(state.replace(key=key), batch, with_metrics)
-    return (state, aux), {**metrics, **aux_metrics}
+    return state, aux, {**metrics, **aux_metrics}
 
 
-def _train_aux(
-    state: TQCState, aux: Any, buffer: replay.ReplayBuffer, n_updates: int, with_metrics=True,
-    aux_step: AuxStep | None = None,
-) -> tuple[TQCState, Any, dict]:
-    if n_updates == 1:
-        (state, aux), metrics = _sampled_update(state, buffer, with_metrics, aux, aux_step)
-        return state, aux, metrics
-    (state, aux), metrics = jax.lax.scan(
-        lambda carry, _: _sampled_update(carry[0], buffer, with_metrics, carry[1], aux_step),
-        (state, aux), None, length=n_updates,
-    )
-    return state, aux, jax.tree.map(jnp.mean, metrics)
-
-
-def _train(state: TQCState, buffer: replay.ReplayBuffer, n_updates: int, with_metrics=True) -> tuple[TQCState, dict]:
-    state, _, metrics = _train_aux(state, None, buffer, n_updates, with_metrics)
-    return state, metrics
-
-
-train = jax.jit(_train, static_argnames="n_updates")
-"""``n_updates`` updates on batches sampled from the device buffer, fused in one ``lax.scan``;
-metrics are averaged over them (all 0 unless ``with_metrics``)."""
-
-
-train_aux = jax.jit(_train_aux, static_argnames=("n_updates", "aux_step"))
-"""``train`` with an auxiliary learner: ``train_aux(state, aux, buffer, n_updates, with_metrics, aux_step)
--> (state, aux, metrics)``; see :data:`AuxStep`."""
-
-
-# -- acting, and one env step's device work ------------------------------------------------------
+# -- acting ---------------------------------------------------------------------------------------
 
 
 @pinned_precision
@@ -526,59 +497,3 @@ def _act(state: TQCState, obs: jax.Array, key: jax.Array, deterministic: bool = 
 
 act = jax.jit(_act, static_argnames="deterministic")
 """Actions in ``[-1, 1]`` for a batch of observations (sampled, or the tanh-mean if deterministic)."""
-
-
-def _train_loop(
-    state: TQCState, aux: Any, buffer: replay.ReplayBuffer, n_updates: jax.Array, with_metrics, aux_step
-) -> tuple[TQCState, Any, replay.ReplayBuffer, dict]:
-    """``n_updates`` (a traced count) sampled updates in one while loop; metrics averaged (zeros for 0).
-
-    The buffer rides in the loop's carry. Read there, it cannot be fused with an insert made just
-    before the loop, which is what lets that insert write into a donated buffer in place: where the
-    sampling gather reads the freshly inserted buffer directly, XLA fuses the insert into the gather
-    and then copies the whole buffer to keep it (tens of ms at 1M transitions).
-    """
-
-    def body(_, carry):
-        state, aux, buffer, total = carry
-        (state, aux), metrics = _sampled_update(state, buffer, with_metrics, aux, aux_step)
-        return state, aux, buffer, jax.tree.map(jnp.add, total, metrics)
-
-    shapes = jax.eval_shape(lambda: _sampled_update(state, buffer, with_metrics, aux, aux_step)[1])
-    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
-    n_updates = jnp.asarray(n_updates, jnp.int32)  # traced bounds: a while loop, never unrolled or removed
-    state, aux, buffer, total = jax.lax.fori_loop(0, n_updates, body, (state, aux, buffer, zeros))
-    count = jnp.maximum(n_updates, 1).astype(jnp.float32)
-    return state, aux, buffer, jax.tree.map(lambda t: t / count, total)
-
-
-def _train_aux_and_act(state, aux, buffer, obs, key, n_updates, with_metrics, deterministic, aux_step,
-                       transitions=None):
-    if transitions is not None:
-        buffer = replay.add(buffer, transitions)
-    state, aux, buffer, metrics = _train_loop(state, aux, buffer, n_updates, with_metrics, aux_step)
-    return state, aux, buffer, _act(state, obs, key, deterministic), metrics
-
-
-train_aux_and_act = jax.jit(_train_aux_and_act, static_argnames=("with_metrics", "deterministic", "aux_step"))
-"""One env step's device work in one dispatch: insert, update, act (with an auxiliary learner).
-
-``train_aux_and_act(state, aux, buffer, obs, key, n_updates, with_metrics, deterministic, aux_step,
-transitions=None) -> (state, aux, buffer, action, metrics)``: ``transitions`` (if given) are added to the
-buffer, then ``n_updates`` updates run (traced: any count, 0 included, without a recompile) with
-:data:`AuxStep` ``aux_step`` riding on each batch, then ``obs`` gets actions from the updated policy.
-Metrics are averaged over the updates, and 0 unless ``with_metrics``: a static flag, so the steps
-that need none compile without their reductions (the online loop asks for them on report steps).
-The insert is in place only where the caller's own jit donates the buffer (``gcpi.phases.online``
-does); called as it is, XLA copies the buffer to insert.
-"""
-
-
-def train_and_act(
-    state: TQCState, buffer: replay.ReplayBuffer, obs: jax.Array, key: jax.Array, n_updates: int = 1,
-    with_metrics: bool = False, deterministic: bool = False, transitions: dict | None = None,
-) -> tuple[TQCState, replay.ReplayBuffer, jax.Array, dict]:
-    """:data:`train_aux_and_act` without an auxiliary learner: ``-> (state, buffer, action, metrics)``."""
-    state, _, buffer, action, metrics = train_aux_and_act(state, None, buffer, obs, key, n_updates, with_metrics,
-                                                          deterministic, None, transitions)
-    return state, buffer, action, metrics

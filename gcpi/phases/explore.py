@@ -97,8 +97,9 @@ class ExploreSections:
 REWARD_FIELD = {
     "rnd": "RND reward at the step (novelty(s') / its running average); training recomputes it",
     "noveld": "NovelD reward at the step; training recomputes it from the current predictor",
-    "e3b": "E3B episodic bonus of s' (what the agent is trained on)",
-    "noveld_e3b": "E3B episodic bonus of s' only: training multiplies it by the recomputed NovelD term",
+    "e3b": "raw E3B episodic bonus of s'; training divides it by the running std of all raw bonuses",
+    "noveld_e3b": "raw E3B episodic bonus of s' only: training divides it by the running std of the raw bonuses "
+                  "and multiplies it by the recomputed NovelD term",
     "random": "0 (the random control has no reward)",
 }
 """What the dataset's ``reward`` field holds, per method (also written into the manifest)."""
@@ -165,8 +166,9 @@ class MeansSinceReport:
         return means
 
 
-def _aux_state_dict(m: motivation.Motivation) -> dict[str, Any]:
-    parts = {"rnd": m.rnd, "e3b": m.e3b}
+def _aux_state_dict(learners: motivation.Motivation) -> dict[str, Any]:
+    """The learners' trained state for a checkpoint (each env's C^-1 is not kept: the envs restart)."""
+    parts = {"rnd": learners.rnd, "e3b": learners.e3b}
     return {k: flax.serialization.to_state_dict(v) for k, v in parts.items() if v is not None}
 
 
@@ -255,15 +257,15 @@ def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
     clock = {"step": resume.step if resume is not None else 0}  # env steps taken, for the RND warm-up
     latest: dict[str, float] = {}
 
-    def observe(m: motivation.Motivation, batch: Batch) -> tuple[motivation.Motivation, np.ndarray]:
+    def observe(learners: motivation.Motivation, batch: Batch) -> tuple[motivation.Motivation, np.ndarray]:
         done = np.logical_or(batch["terminated"], batch["truncated"])
         # host arrays straight into the jit: its C++ dispatch copies them (jnp.asarray costs a dispatch each)
-        m, out = motivation.observe(m, batch["obs"], batch["next_obs"], done,
-                                    warm=clock["step"] >= rnd_cfg.warmup_steps)
+        learners, out = motivation.observe(learners, batch["obs"], batch["next_obs"], done,
+                                           warm=clock["step"] >= rnd_cfg.warmup_steps)
         out = jax.device_get(out)  # one transfer: the stored reward and the metrics
         clock["step"] += n
         intrinsic.add({k: v for k, v in out.items() if k != "stored"})
-        return m, out["stored"]
+        return learners, out["stored"]
 
     def on_transition(batch: Batch) -> None:
         next_obs = batch["next_obs"]
