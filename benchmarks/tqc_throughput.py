@@ -12,6 +12,15 @@ share the machine's state) are printed.
 
     python benchmarks/tqc_throughput.py                 # the headline: 1 env, utd 1
     python benchmarks/tqc_throughput.py --envs 4 --utd 0.25
+
+What the online loop's speed came from, measured here (so that nobody measures it again): one
+device dispatch per env step (``online.train_and_act``); a separate insert dispatch cost ~5% of the
+loop's time; eager ``jax.random.split`` and unpacking its result cost three dispatches per step and
+``jnp.asarray(obs)`` one more (host arrays now go straight into the jit); the training metrics'
+reductions ~5% of an update (compiled only into the report steps' variant). Stepping the envs while
+the update runs, with a one-step policy lag, was measured twice and rejected: on two cores the env
+thread competes with XLA's, and the gain was at most 3% of the loop's steps/s, not worth a change to
+the algorithm.
 """
 
 from __future__ import annotations

@@ -330,6 +330,23 @@ def test_bad_search_key(tmp_path, key, message):
     assert err.message.startswith(message)
 
 
+def test_a_search_outside_the_phase_sections_is_an_error_at_its_key(tmp_path):
+    """A baseline sweep searching an explore section would launch identical trials: refused, located."""
+    path = sweep_files(tmp_path, """
+        name: demo
+        experiment: experiments/exp.yaml
+        search:
+          tqc.gamma: {uniform: [0.9, 0.99]}
+          rnd.learning_rate: {grid: [1.0e-4, 1.0e-3]}
+    """)
+    err = error_of(load_sweep, path)
+    assert (err.file, err.line, err.key) == (str(path), 5, "search.rnd.learning_rate")
+    assert err.message == ("not a config key: 'rnd' is not one of: name, phase, seed, env, tqc, train, evaluation,"
+                           " baseline")
+    explore = load_sweep(path, ["experiment.phase=explore", "search.tqc.gamma={grid: [0.9]}"])
+    assert [t.config.phase_config().rnd.learning_rate for t in expand_trials(explore)] == [1e-4, 1e-3]
+
+
 @pytest.mark.parametrize(("spec", "key", "message"), [
     ("{grid: []}", "search.tqc.gamma.grid", "List should have at least 1 item after validation, not 0"),
     ("{uniform: [0.99, 0.9]}", "search.tqc.gamma.uniform", "need lo < hi, got [0.99, 0.9]"),
