@@ -333,6 +333,23 @@ def _metrics_window(config: OnlineConfig, n_envs: int) -> int:
 # -- the loop -------------------------------------------------------------------------------------
 
 
+def _start(envs: gym.vector.VectorEnv, agent: tqc.TQCState, config: OnlineConfig, seed: int, aux: Any,
+           resume: Snapshot | None) -> tuple[Snapshot, np.random.Generator, np.ndarray]:
+    """The snapshot the loop starts from (a fresh one, or ``resume``), its host generator, and the envs'
+    first observations (a resumed run resets them with seeds from that generator)."""
+    n, act_dim = envs.num_envs, envs.single_action_space.shape[0]
+    if resume is None:
+        rng = np.random.default_rng(seed)
+        buffer = replay.init(config.buffer_size, envs.single_observation_space.shape[0], act_dim)
+        fresh = Snapshot(agent, buffer, 0, 0, jax.random.PRNGKey(seed), rng.bit_generator.state, 0.0, aux)
+        obs, _ = envs.reset(seed=[seed * 1000 + i for i in range(n)])
+        return fresh, rng, obs
+    rng = np.random.default_rng()
+    rng.bit_generator.state = resume.rng_state
+    obs, _ = envs.reset(seed=[int(rng.integers(2**31)) for _ in range(n)])
+    return resume, rng, obs
+
+
 def run_online(
     envs: gym.vector.VectorEnv,
     agent: tqc.TQCState,
@@ -355,26 +372,16 @@ def run_online(
     n = envs.num_envs
     if n != config.n_envs:
         raise ValueError(f"config.n_envs = {config.n_envs} but the vector env has {n} envs")
-    obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
-    if resume is None:
-        resume = Snapshot(agent, replay.init(config.buffer_size, obs_dim, act_dim), 0, 0, jax.random.PRNGKey(seed),
-                          np.random.default_rng(seed).bit_generator.state, 0.0, aux)
-        reset_seeds = [seed * 1000 + i for i in range(n)]
-    else:
-        reset_seeds = None
-    step, credit, key = resume.step, resume.update_credit, resume.key
-    rng = np.random.default_rng()
-    rng.bit_generator.state = resume.rng_state
-    if reset_seeds is None:
-        reset_seeds = [int(rng.integers(2**31)) for _ in range(n)]
-    obs, _ = envs.reset(seed=reset_seeds)
+    act_dim = envs.single_action_space.shape[0]
+    start, rng, obs = _start(envs, agent, config, seed, aux, resume)
+    step, credit, key = start.step, start.update_credit, start.key
     # The loop donates agent and aux to each step: it works on copies, so the caller's stay valid (the
     # buffer is the loop's own, or the resumed snapshot's, which it hands over).
-    agent, aux, buffer = _owned(resume.agent), _owned(resume.aux), resume.buffer
+    agent, aux, buffer = _owned(start.agent), _owned(start.aux), start.buffer
     schedule = Schedule(start=step, report=config.report_every, evaluation=eval_every,
                         checkpoint=config.checkpoint_every)
     window = _metrics_window(config, n)
-    returns = _Returns(n, resume.episodes)
+    returns = _Returns(n, start.episodes)
     pending: Batch | None = None  # the last step's transitions, inserted by the next dispatch
     train_metrics: dict[str, jax.Array] = {}
     latest: dict[str, float] = {}
