@@ -498,3 +498,16 @@ def test_an_unknown_exploration_method_names_its_key_and_line(tmp_path):
         """)
     err = error_of(load_run, path)
     assert (err.line, err.key) == (3, "explore.method") and "rnd" in err.message
+
+
+def test_gcpi_defaults_prints_one_phase_or_all_and_refuses_an_unknown_one(capsys):
+    from gcpi.platform.cli import EXIT_CONFIG, main
+
+    assert main(["defaults", "explore"]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["phase"] == "explore"
+    assert main(["defaults"]) == 0
+    assert [d["phase"] for d in yaml.safe_load_all(capsys.readouterr().out)] == [
+        DEFAULT_PHASE, *(p for p in PHASES if p != DEFAULT_PHASE)]
+    assert main(["defaults", "represent"]) == EXIT_CONFIG
+    assert capsys.readouterr().err == (
+        f"gcpi: defaults: unknown phase 'represent' (expected one of: {', '.join(PHASES)})\n")

@@ -71,12 +71,11 @@ def _parser() -> argparse.ArgumentParser:
     ui.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
     _common(ui)
 
-    from gcpi.phases import PHASES
-
     defaults = sub.add_parser("defaults", help="print every config key with its default and doc",
                               description="Every experiment config key with its default, as commented YAML: "
                                           "of one phase, or of each phase (one YAML document each).")
-    defaults.add_argument("phase", nargs="?", choices=list(PHASES), help="only this phase's keys")
+    # checked when it runs: the phases (and JAX with them) are not imported to parse a command line
+    defaults.add_argument("phase", nargs="?", help="only this phase's keys")
     return parser
 
 
@@ -104,6 +103,12 @@ def _dispatch(args: argparse.Namespace) -> int:
     from gcpi.platform import config as cfg
 
     if args.command == "defaults":
+        from gcpi.phases import PHASES
+
+        if args.phase is not None and args.phase not in PHASES:
+            print(f"gcpi: defaults: unknown phase {args.phase!r} (expected one of: {', '.join(PHASES)})",
+                  file=sys.stderr)
+            return EXIT_CONFIG
         print(cfg.defaults_yaml(args.phase), end="")
         return 0
     if args.command == "run":
