@@ -145,6 +145,27 @@ def test_killed_writer_loses_only_the_torn_shard(tmp_path):
     np.testing.assert_array_equal(ds.episode(19)["obs"][:, 0], 19)
 
 
+@pytest.mark.parametrize("record", [b"", b"\x07\x00\x00", None])  # empty, shorter than 16 bytes, missing
+def test_a_torn_shard_whose_progress_record_was_never_written_counts_nothing_lost(tmp_path, record):
+    """A kill between creating a shard and its first progress record: every retry of open must work."""
+    rng = np.random.default_rng(5)
+    with DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=10) as w:
+        for i in range(3):
+            w.add_episode(make_episode(rng, 6, i))
+    torn = tmp_path / "d" / "shard_000099.partial"
+    torn.mkdir()
+    (torn / "obs.bin").write_bytes(b"\x00" * 12)
+    if record is not None:
+        (torn / "progress").write_bytes(record)
+    w = DatasetWriter.open(tmp_path / "d")
+    assert (w.recovery.dropped_shard, w.recovery.lost_transitions) == ("shard_000099", 0)
+    assert not torn.exists()
+    w.close()
+    ds = Dataset(tmp_path / "d")
+    ds.verify()
+    assert len(ds) == 18 and ds.n_episodes == 3
+
+
 def test_shard_sealed_but_not_in_manifest_is_adopted(tmp_path):
     rng = np.random.default_rng(7)
     w = DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=5)

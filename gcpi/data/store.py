@@ -96,6 +96,13 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _recorded_rows(progress: Path) -> int:
+    """The rows a torn shard's progress record counts; 0 where the record is missing or incomplete (a
+    kill or power loss between creating the file and writing its first 16-byte record)."""
+    record = progress.read_bytes() if progress.exists() else b""
+    return int(np.frombuffer(record[:8], "<i8")[0]) if len(record) >= 16 else 0
+
+
 @dataclass
 class Recovery:
     """What reopening a dataset after a crash found: the torn shard it dropped and what was lost."""
@@ -241,8 +248,7 @@ class DatasetWriter:
         self.recovery = Recovery()
         listed = {s["name"] for s in self.manifest["shards"]}
         for partial in sorted(self.root.glob(f"shard_*{_PARTIAL}")):
-            progress = partial / "progress"
-            lost = int(np.frombuffer(progress.read_bytes()[:8], "<i8")[0]) if progress.exists() else 0
+            lost = _recorded_rows(partial / "progress")
             self.recovery = Recovery(partial.name.removesuffix(_PARTIAL), lost, self.recovery.adopted_shards)
             shutil.rmtree(partial)
         for shard in sorted(p for p in self.root.glob("shard_*") if p.is_dir() and p.name not in listed):
