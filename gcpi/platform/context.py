@@ -10,6 +10,7 @@ steps are the first attempt's).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -74,7 +75,8 @@ class MlflowContext:
     def resolve(self, reference: str) -> Path:
         """``run:<run_id>/<artifact path>`` is downloaded into the workdir; anything else is a local path."""
         if reference.startswith("run:"):
-            run_id, _, artifact = reference[4:].partition("/")
+            run_id, artifact = _run_reference(reference)
+            tracking.retrying(lambda: self._mlflow.get_run(run_id))  # an unknown run fails here, nothing made
             target = self._workdir.root / "resolved" / run_id
             target.mkdir(parents=True, exist_ok=True)
             return Path(self._mlflow.download_artifacts(run_id, artifact, str(target)))
@@ -85,6 +87,21 @@ class MlflowContext:
 
     def finish(self, status: str = "FINISHED") -> None:
         tracking.terminate(self._mlflow, self.run_id, status)
+
+
+_RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,255}")  # MLflow's own run-id rule
+
+
+def _run_reference(reference: str) -> tuple[str, str]:
+    """(run id, artifact path) of ``run:<id>/<path>``, checked before anything touches the disk: the id
+    names one directory of ``resolved/`` and the path stays inside the run's artifacts."""
+    run_id, _, artifact = reference.removeprefix("run:").partition("/")
+    if not _RUN_ID.fullmatch(run_id):
+        raise ValueError(f"reference {reference!r}: {run_id!r} is not a run id")
+    parts = Path(artifact).parts
+    if not artifact or Path(artifact).is_absolute() or ".." in parts or "\\" in artifact:
+        raise ValueError(f"reference {reference!r}: expected run:<run id>/<artifact path inside the run>")
+    return run_id, artifact
 
 
 class LocalContext(MlflowContext):
