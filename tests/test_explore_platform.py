@@ -7,6 +7,7 @@ reads the MLflow ledger (metrics, artifacts) and the dataset back.
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -69,3 +70,34 @@ def test_a_killed_explore_sweep_resumes_its_dataset_and_leaves_manifest_maps_and
     assert location["path"] == str(root.resolve()) and location["n_transitions"] == TOTAL
     manifest = json.loads(Path(mlflow.download_artifacts(run_id, "dataset/manifest.json", str(tmp_path))).read_text())
     assert manifest["n_transitions"] == TOTAL
+
+
+def test_resuming_a_finished_explore_run_is_refused_and_leaves_its_dataset_untouched(tmp_path):
+    """A finished run has no checkpoint: resuming it used to reopen its dataset and delete every shard."""
+    import hashlib
+
+    from test_sweep import GCPI, client, runs_of
+
+    exp = experiment()
+    exp["train"] = {**exp["train"], "total_steps": 400, "checkpoint_every": 0}
+    exp["explore"] = {**exp["explore"], "shard_size": 100}
+    path = write(tmp_path / "exp.yaml", exp)
+    workdir = tmp_path / "w"
+    first = subprocess.run([*GCPI, "run", str(path), "--no-progress", "--workdir", str(workdir)],
+                           capture_output=True, text=True, timeout=600, check=False)
+    assert first.returncode == 0, first.stderr[-3000:]
+    (run,) = runs_of(client(workdir), "runs")
+    root = workdir / "datasets" / run.info.run_id
+
+    def digests() -> dict[str, str]:
+        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file()}
+
+    before = digests()
+    assert len(Dataset(root)) == 400 and sum(".npy" in k or ".bin" in k for k in before) > 4
+    again = subprocess.run([*GCPI, "run", str(path), "--no-progress", "--resume", run.info.run_id,
+                            "--workdir", str(workdir)], capture_output=True, text=True, timeout=600, check=False)
+    assert again.returncode == 1 and again.stderr.endswith("finished: there is nothing to resume (start a new run"
+                                                          " instead)\n"), again.stderr[-3000:]
+    assert digests() == before
+    assert client(workdir).get_run(run.info.run_id).info.status == "FINISHED"

@@ -320,6 +320,13 @@ def test_a_killed_in_process_run_continues_from_its_checkpoint_with_gcpi_run_res
             proc.kill()
     assert mlflow.get_run(run.info.run_id).data.metrics["env_step"] < total
 
+    # resuming with another config is refused, naming the key, and touches nothing
+    changed = gcpi("run", str(path), "--no-progress", "--resume", run.info.run_id, "--set", "tqc.gamma=0.9",
+                   workdir=workdir)
+    assert changed.returncode == 1 and changed.stderr.count("\n") == 1, changed.stderr[-3000:]
+    assert f"gcpi: run {run.info.run_id} was started with another config: tqc.gamma (0.99 -> 0.9)" in changed.stderr
+    assert mlflow.get_run(run.info.run_id).data.tags.get("gcpi.restarts") is None
+
     result = gcpi("run", str(path), "--no-progress", "--resume", run.info.run_id, workdir=workdir)
     assert result.returncode == 0, result.stderr[-3000:]
     (after,) = runs_of(mlflow, "runs")
@@ -327,3 +334,6 @@ def test_a_killed_in_process_run_continues_from_its_checkpoint_with_gcpi_run_res
     assert after.data.metrics["env_step"] == total
     assert_complete_history(mlflow, run.info.run_id, total)
     assert not (checkpoints / run.info.run_id).exists()  # a finished run leaves no local checkpoint behind
+    again = gcpi("run", str(path), "--no-progress", "--resume", run.info.run_id, workdir=workdir)
+    assert again.returncode == 1 and again.stderr == (
+        f"gcpi: run {run.info.run_id} finished: there is nothing to resume (start a new run instead)\n")

@@ -115,7 +115,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         from mlflow.exceptions import MlflowException
 
         from gcpi.platform.report import print_results
-        from gcpi.platform.runner import run_local
+        from gcpi.platform.runner import ResumeError, run_local
 
         config = cfg.load_run(args.file, args.overrides)
         workdir = _workdir(args)
@@ -123,6 +123,9 @@ def _dispatch(args: argparse.Namespace) -> int:
             run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume)
         except MlflowException as err:  # e.g. --resume with a run id the ledger does not know
             print(f"gcpi: {err.message}", file=sys.stderr)
+            return 1
+        except ResumeError as err:
+            print(f"gcpi: {err}", file=sys.stderr)
             return 1
         print_results(workdir, run_ids=[run_id])
         return 0

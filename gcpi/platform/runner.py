@@ -13,7 +13,7 @@ from typing import Any
 
 from gcpi.phases import PHASES
 from gcpi.platform import tracking
-from gcpi.platform.config import RunConfig, from_dict
+from gcpi.platform.config import RunConfig, flatten, from_dict
 from gcpi.platform.context import LocalContext, TuneContext
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
@@ -43,6 +43,7 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
         run_id = tracking.start_run(mlflow, experiment, config.name, run_tags(config, "run"))
     else:
         run_id = resume_run
+        check_resumable(mlflow, run_id, config)  # before anything (a dataset, a checkpoint) is touched
         _continue(mlflow, run_id, run_tags(config, "run"))
     ctx = LocalContext(workdir, run_id, config.seed, config.name, show_progress=show_progress)
     return run_id, _run_phase(config, ctx)
@@ -67,6 +68,33 @@ def run_trial(params: Mapping[str, Any]) -> None:
         _continue(mlflow, run_id, tags)
     ctx = TuneContext(workdir, run_id, config.seed, config.name)
     _run_phase(config, ctx)
+
+
+class ResumeError(RuntimeError):
+    """A ``gcpi run --resume`` that must not go ahead; nothing was touched."""
+
+
+def check_resumable(mlflow: Any, run_id: str, config: RunConfig) -> None:
+    """Refuse to resume ``run_id`` with ``config`` unless it is an in-process run that did not finish, of
+    the same phase, with the same config: resuming a finished run would reopen (and empty) what it left,
+    and a changed config would train a run whose params and ``config.yaml`` disagree."""
+    run = tracking.retrying(lambda: mlflow.get_run(run_id))
+    tags, status = run.data.tags, run.info.status
+    if tags.get("gcpi.kind") != "run":
+        kind = tags.get("gcpi.kind", "not a gcpi run")
+        hint = f"; `gcpi resume {tags['gcpi.sweep']}` resumes its sweep" if tags.get("gcpi.sweep") else ""
+        raise ResumeError(f"run {run_id} is a {kind}, not a `gcpi run`{hint}")
+    if status == "FINISHED":
+        raise ResumeError(f"run {run_id} finished: there is nothing to resume (start a new run instead)")
+    if tags.get("gcpi.phase") != config.phase:
+        raise ResumeError(f"run {run_id} is of phase {tags.get('gcpi.phase')!r}, the config of {config.phase!r}")
+    logged = run.data.params  # the flattened config, as the first start logged it (values cut at 6000)
+    now = {k: v[:6000] for k, v in flatten(config).items()}
+    changed = sorted(k for k in logged.keys() | now.keys() if logged.get(k) != now.get(k)) if logged else []
+    if changed:
+        shown = ", ".join(f"{k} ({logged.get(k, '-')} -> {now.get(k, '-')})" for k in changed[:8])
+        more = f" and {len(changed) - 8} more" if len(changed) > 8 else ""
+        raise ResumeError(f"run {run_id} was started with another config: {shown}{more}")
 
 
 def _continue(mlflow: Any, run_id: str, tags: Mapping[str, str]) -> None:
