@@ -6,6 +6,7 @@ networks, and reads the ledger back with ``mlflow.MlflowClient``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -295,6 +296,45 @@ def test_gcpi_ui_serves_the_sweep_on_loopback_only(killed_sweep):
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
+
+
+def session_processes(session: int) -> list[int]:
+    """Live (not zombie) processes of a session, from /proc/<pid>/stat."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[3]) == session and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+def test_sigterm_to_gcpi_ui_stops_the_server_with_it_and_leaves_no_process(tmp_path):
+    """As a supervisor or `docker stop` does: SIGTERM to gcpi alone, not to its process group."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([*GCPI, "ui", "--port", str(port), "--workdir", str(tmp_path / "w")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for(lambda: listening_addresses(port) == {"127.0.0.1"}, 180, "the MLflow UI", proc)
+        assert [p for p in session_processes(proc.pid) if p != proc.pid], "mlflow ui runs as a child"
+        os.kill(proc.pid, signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+        deadline = time.monotonic() + 5
+        while (listening_addresses(port) or session_processes(proc.pid)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert listening_addresses(port) == set() and session_processes(proc.pid) == []
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        for pid in session_processes(proc.pid):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
 
 
 # -- an in-process run killed: gcpi run --resume ----------------------------------------------------

@@ -6,7 +6,9 @@ A bad config stops before anything runs: exit code 2 and one line ``file:line: k
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -165,10 +167,37 @@ def _ui(workdir: Workdir, host: str, port: int) -> int:
     if workdir.tracking_uri.startswith("sqlite:"):
         command += ["--default-artifact-root", workdir.artifacts.as_uri()]
     print(f"MLflow UI for {workdir.tracking_uri} on http://{host}:{port}  (Ctrl-C stops it)", flush=True)
+    # The server runs in a process group of its own, and SIGTERM, SIGINT and SIGHUP to gcpi (a
+    # supervisor, `docker stop`, Ctrl-C) are passed on to the whole group: mlflow ui and its uvicorn
+    # worker stop with gcpi instead of living on, orphaned, on the port.
+    server = subprocess.Popen(command, env=env, cwd=Path(workdir.root) if workdir.root.exists() else None,
+                              process_group=0)
+    stopping: list[int] = []
+
+    def forward(signum: int, _frame: object) -> None:
+        stopping.append(signum)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(server.pid, signum)
+
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)}
     try:
-        return subprocess.call(command, env=env, cwd=Path(workdir.root) if workdir.root.exists() else None)
-    except KeyboardInterrupt:
-        return 0
+        code = server.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if server.poll() is None or stopping:  # make sure nothing of the group is left
+            _stop_group(server)
+    return 0 if stopping else code
+
+
+def _stop_group(server: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """SIGTERM the server's process group, then SIGKILL whatever is left of it after ``grace_s``."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(server.pid, signal.SIGTERM)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        server.wait(timeout=grace_s)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(server.pid, signal.SIGKILL)
 
 
 if __name__ == "__main__":
