@@ -81,9 +81,10 @@ def check_resumable(mlflow: Any, run_id: str, config: RunConfig) -> None:
     run = tracking.retrying(lambda: mlflow.get_run(run_id))
     tags, status = run.data.tags, run.info.status
     if tags.get("gcpi.kind") != "run":
-        what = f"a {tags['gcpi.kind']}" if "gcpi.kind" in tags else "not a gcpi run"
+        if "gcpi.kind" not in tags:
+            raise ResumeError(f"run {run_id} is not a gcpi run")
         hint = f"; `gcpi resume {tags['gcpi.sweep']}` resumes its sweep" if tags.get("gcpi.sweep") else ""
-        raise ResumeError(f"run {run_id} is {what}, not a `gcpi run`{hint}")
+        raise ResumeError(f"run {run_id} is a {tags['gcpi.kind']}, not a `gcpi run`{hint}")
     if status == "FINISHED":
         raise ResumeError(f"run {run_id} finished: there is nothing to resume (start a new run instead)")
     if tags.get("gcpi.phase") != config.phase:
