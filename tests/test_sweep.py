@@ -7,9 +7,11 @@ networks, and reads the ledger back with ``mlflow.MlflowClient``.
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -140,7 +142,8 @@ def test_a_sweep_with_a_missing_reference_stops_with_exit_2(tmp_path):
 
 @pytest.fixture(scope="module")
 def killed_sweep(tmp_path_factory):
-    """A 2-trial sweep whose trial 0 has its worker SIGKILLed after its first checkpoint."""
+    """A 2-trial sweep whose trial 0 has its worker SIGKILLed after its first checkpoint; meanwhile a second
+    `gcpi sweep` and a `gcpi resume` of it are tried, and the listening sockets of its Ray are read."""
     root = tmp_path_factory.mktemp("sweep")
     total = 1500
     path = write(root / "sweep.yaml", {"name": "ksweep", "seeds": [0, 1], "resources": {"cpu": 1},
@@ -148,19 +151,27 @@ def killed_sweep(tmp_path_factory):
     workdir = root / "w"
     proc = subprocess.Popen([*GCPI, "sweep", str(path), "--workdir", str(workdir)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
+    rivals = []
     try:
         mlflow = wait_for(lambda: (workdir / "tune" / "ksweep").exists() and client(workdir), 120, "Tune", proc)
+        rivals = [subprocess.Popen([*GCPI, *command, "--workdir", str(workdir)], stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True)
+                  for command in (("sweep", str(path)), ("resume", "ksweep"))]
         wait_for(lambda: progress(mlflow, "ksweep", 0) >= CHECKPOINT_EVERY + REPORT_EVERY, 300,
                  "trial 0 past its first checkpoint", proc)
+        listening = listening_sockets(process_tree(proc.pid))
         victim = trial_runs(mlflow, "ksweep")[0]
         killed_at = progress(mlflow, "ksweep", 0)
         assert killed_at < total, "trial 0 finished before it could be killed: make it longer"
         os.kill(int(victim.data.tags["gcpi.pid"]), signal.SIGKILL)
+        refused = [(rival.wait(timeout=300), rival.stderr.read()) for rival in rivals]
         out, _ = proc.communicate(timeout=600)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-    return {"rc": proc.returncode, "out": out, "workdir": workdir, "total": total, "config": experiment(total)}
+        for p in (proc, *rivals):
+            if p.poll() is None:
+                p.kill()
+    return {"rc": proc.returncode, "out": out, "workdir": workdir, "total": total, "config": experiment(total),
+            "driver": proc.pid, "listening": listening, "refused": refused}
 
 
 def test_a_sweep_leaves_a_parent_and_a_child_run_per_trial_with_params_metrics_and_artifacts(killed_sweep):
@@ -215,6 +226,24 @@ def test_the_same_config_and_seed_give_identical_metrics_in_process_twice_and_on
             assert local[name] == on_ray[name], name
 
 
+def test_a_second_driver_of_a_live_sweep_is_refused_naming_the_first(killed_sweep):
+    """`gcpi sweep` of the same name and `gcpi resume` while the driver lives: one line each, exit 1, and the
+    live sweep keeps its one parent run, FINISHED (the second no longer marks it FAILED)."""
+    for code, err in killed_sweep["refused"]:
+        assert code == 1 and err.count("\n") == 1, err[-3000:]
+        assert err.startswith(f"gcpi: sweep 'ksweep' is in use by pid {killed_sweep['driver']} on "), err
+    parents = [r for r in runs_of(client(killed_sweep["workdir"]), "ksweep") if r.data.tags["gcpi.kind"] == "sweep"]
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+
+
+def test_the_local_ray_listens_on_loopback_only(killed_sweep):
+    listening = killed_sweep["listening"]
+    programs = {program for _, _, program in listening}
+    assert {"gcs_server", "raylet"} <= programs, listening  # the check saw Ray's servers, not nothing
+    beyond = [(ip, port, program) for ip, port, program in listening if not is_loopback(ip)]
+    assert beyond == [], beyond
+
+
 def test_the_ledger_lists_the_sweep_runs_as_json(killed_sweep):
     result = gcpi("ledger", "--format", "json", workdir=killed_sweep["workdir"], timeout=120)
     assert result.returncode == 0, result.stderr
@@ -256,6 +285,52 @@ def test_after_the_driver_is_killed_resume_finishes_the_sweep_in_the_same_mlflow
 # -- the MLflow UI ------------------------------------------------------------------------------------
 
 
+def process_tree(root: int) -> list[int]:
+    """``root`` and every process descending from it (from /proc/<pid>/stat)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except OSError:
+            continue
+        children.setdefault(ppid, []).append(int(stat.parent.name))
+    tree, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        tree.append(pid)
+        todo += children.get(pid, [])
+    return tree
+
+
+def listening_sockets(pids: list[int]) -> set[tuple[str, int, str]]:
+    """(address, port, program) of every TCP socket in LISTEN state held by ``pids`` (/proc/net/tcp, tcp6)."""
+    owners: dict[str, str] = {}
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            program = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode()
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                with contextlib.suppress(OSError):
+                    link = os.readlink(fd)
+                    if link.startswith("socket:["):
+                        owners[link[8:-1]] = Path(program).name
+    found = set()
+    for table, family in (("tcp", socket.AF_INET), ("tcp6", socket.AF_INET6)):
+        for line in Path(f"/proc/net/{table}").read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] != "0A" or fields[9] not in owners:
+                continue
+            address, port = fields[1].split(":")
+            raw = bytes.fromhex(address)
+            raw = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))  # /proc prints 32-bit words LE
+            found.add((socket.inet_ntop(family, raw), int(port, 16), owners[fields[9]]))
+    return found
+
+
+def is_loopback(ip: str) -> bool:
+    address = ipaddress.ip_address(ip)
+    return (getattr(address, "ipv4_mapped", None) or address).is_loopback
+
+
 def listening_addresses(port: int) -> set[str]:
     """Local IPv4 addresses listening on ``port`` (from /proc/net/tcp; state 0A = LISTEN)."""
     found = set()
@@ -268,7 +343,6 @@ def listening_addresses(port: int) -> set[str]:
 
 
 def test_gcpi_ui_serves_the_sweep_on_loopback_only(killed_sweep):
-    import socket
     import urllib.request
 
     with socket.socket() as s:

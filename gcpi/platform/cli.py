@@ -88,6 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from gcpi.platform.context import worker_environment
 
         os.environ.update(worker_environment(args.threads))  # before JAX starts its backend
+    from gcpi.ownership import OwnedError
     from gcpi.platform.config import ConfigError
 
     try:
@@ -95,6 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print(f"gcpi: {err}", file=sys.stderr)
         return EXIT_CONFIG
+    except OwnedError as err:  # a run, dataset or sweep that another live process owns: nothing touched
+        print(f"gcpi: {err}", file=sys.stderr)
+        return 1
 
 
 def _workdir(args: argparse.Namespace) -> Workdir:

@@ -89,14 +89,14 @@ class MlflowContext:
         tracking.terminate(self._mlflow, self.run_id, status)
 
 
-_RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,255}")  # MLflow's own run-id rule
+RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,255}")  # MLflow's own run-id rule
 
 
 def _run_reference(reference: str) -> tuple[str, str]:
     """(run id, artifact path) of ``run:<id>/<path>``, checked before anything touches the disk: the id
     names one directory of ``resolved/`` and the path stays inside the run's artifacts."""
     run_id, _, artifact = reference.removeprefix("run:").partition("/")
-    if not _RUN_ID.fullmatch(run_id):
+    if not RUN_ID.fullmatch(run_id):
         raise ValueError(f"reference {reference!r}: {run_id!r} is not a run id")
     parts = Path(artifact).parts
     if not artifact or Path(artifact).is_absolute() or ".." in parts or "\\" in artifact:

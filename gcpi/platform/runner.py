@@ -11,10 +11,11 @@ import os
 from collections.abc import Mapping
 from typing import Any
 
+from gcpi.ownership import Ownership
 from gcpi.phases import PHASES
 from gcpi.platform import tracking
 from gcpi.platform.config import RunConfig, flatten, from_dict
-from gcpi.platform.context import LocalContext, TuneContext
+from gcpi.platform.context import RUN_ID, LocalContext, TuneContext
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
 
@@ -44,9 +45,16 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
     else:
         run_id = resume_run
         check_resumable(mlflow, run_id, config)  # before anything (a dataset, a checkpoint) is touched
-        _continue(mlflow, run_id, run_tags(config, "run"))
-    ctx = LocalContext(workdir, run_id, config.seed, config.name, show_progress=show_progress)
-    return run_id, _run_phase(config, ctx)
+    with run_ownership(workdir, run_id):  # a second `--resume` of a live run is refused here
+        if resume_run is not None:
+            _continue(mlflow, run_id, run_tags(config, "run"))
+        ctx = LocalContext(workdir, run_id, config.seed, config.name, show_progress=show_progress)
+        return run_id, _run_phase(config, ctx)
+
+
+def run_ownership(workdir: Workdir, run_id: str) -> Ownership:
+    """The OS lock that makes this process the one owner of run ``run_id`` (its checkpoint, its dataset)."""
+    return Ownership(workdir.runs / run_id / "owner.lock", f"run {run_id}")
 
 
 def run_trial(params: Mapping[str, Any]) -> None:
@@ -66,8 +74,9 @@ def run_trial(params: Mapping[str, Any]) -> None:
         run_id = tracking.start_run(mlflow, spec["experiment_id"], config.name, tags, parent_id=spec["parent_run_id"])
     else:  # a retry after a crash, or a restored sweep: continue the trial's own run
         _continue(mlflow, run_id, tags)
-    ctx = TuneContext(workdir, run_id, config.seed, config.name)
-    _run_phase(config, ctx)
+    with run_ownership(workdir, run_id):
+        ctx = TuneContext(workdir, run_id, config.seed, config.name)
+        _run_phase(config, ctx)
 
 
 class ResumeError(RuntimeError):
@@ -78,6 +87,8 @@ def check_resumable(mlflow: Any, run_id: str, config: RunConfig) -> None:
     """Refuse to resume ``run_id`` with ``config`` unless it is an in-process run that did not finish, of
     the same phase, with the same config: resuming a finished run would reopen (and empty) what it left,
     and a changed config would train a run whose params and ``config.yaml`` disagree."""
+    if not RUN_ID.fullmatch(run_id):
+        raise ResumeError(f"{run_id!r} is not a run id")
     run = tracking.retrying(lambda: mlflow.get_run(run_id))
     tags, status = run.data.tags, run.info.status
     if tags.get("gcpi.kind") != "run":

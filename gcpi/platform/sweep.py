@@ -12,15 +12,20 @@ driver settles every trial's MLflow status and puts the thesis-style plot on the
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
+import re
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
+from gcpi.ownership import Ownership
 from gcpi.platform import ledger, tracking
-from gcpi.platform.config import SweepConfig, expand_trials, variant_label
+from gcpi.platform.config import ConfigError, SweepConfig, expand_trials, variant_label
 from gcpi.platform.context import worker_environment
+from gcpi.platform.models import NAME_PATTERN
 from gcpi.platform.runner import run_trial, trial_identity
 from gcpi.platform.workdir import Workdir
 
@@ -33,8 +38,18 @@ class SweepError(RuntimeError):
     """A sweep that cannot start or resume (no such sweep, nothing to restore)."""
 
 
+LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+"""What keeps a local Ray on loopback. Ray 2.x binds its gRPC servers (GCS, raylets, workers) and agents
+to the node IP, which on Linux is the machine's reachable address; with clusters "disabled" (the flag
+Ray sets itself on macOS and Windows) the node IP is 127.0.0.1 and every server listens there only."""
+
+
 def _init_ray(address: str | None, cpus_per_trial: float) -> None:
-    """Start a local Ray sized to the machine, or join ``address`` / ``RAY_ADDRESS``; workers get the XLA env."""
+    """Start a local Ray on loopback sized to the machine, or join ``address`` / ``RAY_ADDRESS`` (which
+    keeps its own network and auth settings, see the README); workers get the XLA env."""
+    address = address or os.environ.get("RAY_ADDRESS")
+    if not address:
+        _loopback_ray()
     import ray
 
     if ray.is_initialized():
@@ -43,11 +58,24 @@ def _init_ray(address: str | None, cpus_per_trial: float) -> None:
     env.update({k: v for k, v in os.environ.items() if k.startswith("GCPI_") or k == "JAX_PLATFORMS"})
     options: dict[str, Any] = {"runtime_env": {"env_vars": env}, "include_dashboard": False,
                                "configure_logging": True, "logging_level": "WARNING"}
-    address = address or os.environ.get("RAY_ADDRESS")
     if address:
         ray.init(address=address, **options)
-    else:
-        ray.init(num_cpus=os.cpu_count(), **options)
+        return
+    ray.init(num_cpus=os.cpu_count(), **options)
+    node_ip = ray.util.get_node_ip_address()
+    if not ipaddress.ip_address(node_ip).is_loopback:
+        ray.shutdown()
+        raise SweepError(f"the local Ray would listen on {node_ip}, not on loopback only: refusing to run "
+                         "(this Ray version ignores RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0)")
+
+
+def _loopback_ray() -> None:
+    """Set ``LOOPBACK_ENV`` for the Ray processes this one starts, and for Ray in this process if it is
+    already imported (it reads the flag once, at import)."""
+    os.environ.update(LOOPBACK_ENV)
+    constants = sys.modules.get("ray._private.ray_constants")
+    if constants is not None:
+        constants.ENABLE_RAY_CLUSTER = False
 
 
 def _quiet_tune() -> None:
@@ -81,11 +109,19 @@ def _parent_run(mlflow: Any, experiment: str, name: str) -> str | None:
 
 
 def run_sweep(sweep: SweepConfig, workdir: Workdir, address: str | None = None) -> list[dict[str, Any]]:
-    """Run every trial of ``sweep`` on Ray Tune; returns the sweep's ledger rows when it ends."""
+    """Run every trial of ``sweep`` on Ray Tune; returns the sweep's ledger rows when it ends.
+
+    The driver owns the sweep (``sweep_ownership``) from before it looks for an earlier parent run to
+    the end: a second ``gcpi sweep`` or ``gcpi resume`` of the name is refused, naming this process."""
+    workdir.create()
+    with sweep_ownership(workdir, sweep.name):
+        return _start(sweep, workdir, address)
+
+
+def _start(sweep: SweepConfig, workdir: Workdir, address: str | None) -> list[dict[str, Any]]:
     from ray import tune
 
     _quiet_tune()
-    workdir.create()
     trials = expand_trials(sweep)
     mlflow = tracking.client(workdir.tracking_uri)
     experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root)
@@ -124,6 +160,16 @@ def run_sweep(sweep: SweepConfig, workdir: Workdir, address: str | None = None) 
 
 def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> list[dict[str, Any]]:
     """Restore sweep ``name`` from Ray storage and finish it: errored and unfinished trials resume."""
+    if not re.fullmatch(NAME_PATTERN, name):
+        raise ConfigError("gcpi resume", None, "NAME", f"{name!r} is not a sweep name (letters, digits, _ . -, "
+                                                       "starting with a letter or digit)")
+    if not workdir.root.is_dir():
+        raise SweepError(f"no sweep {name!r} to resume: there is no workdir {workdir.root}")
+    with sweep_ownership(workdir, name):
+        return _restore(name, workdir, address)
+
+
+def _restore(name: str, workdir: Workdir, address: str | None) -> list[dict[str, Any]]:
     from ray import tune
 
     _quiet_tune()
@@ -140,6 +186,11 @@ def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> lis
     tuner = tune.Tuner.restore(path, trainable=_trainable(resources["cpu"], resources["gpu"]),
                                resume_unfinished=True, resume_errored=True)
     return _finish(tuner.fit(), mlflow, found.experiment_id, parent, name, workdir)
+
+
+def sweep_ownership(workdir: Workdir, name: str) -> Ownership:
+    """The OS lock that makes this process the one driver of sweep ``name`` in ``workdir``."""
+    return Ownership(workdir.root / "locks" / f"sweep-{name}.lock", f"sweep {name!r}")
 
 
 def _tune_path(workdir: Workdir, name: str) -> str:

@@ -10,8 +10,11 @@ embedded ones.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import stat
+import warnings
 from pathlib import Path
 
 DEFAULT_WORKDIR = "gcpi-runs"
@@ -57,17 +60,40 @@ class Workdir:
         return self.root / "runs"
 
     def create(self) -> Workdir:
-        """Make the local directories; returns self."""
-        for path in (self.root, self.artifacts, self.datasets, self.jax_cache, self.runs):
+        """Make the local directories, the workdir (and a local Ray storage) private to this user (0700);
+        warns if an existing one is group- or world-writable. Why: ``gcpi resume`` unpickles Tune's
+        state from the storage and every trial runs compiled code from ``jax-cache/``, so whoever can
+        write there can run code as the next user of the workdir."""
+        roots = [self.root] + ([Path(self.storage)] if "://" not in self.storage else [])
+        for root in roots:
+            _private_dir(root)
+        for path in (self.artifacts, self.datasets, self.jax_cache, self.runs):
             path.mkdir(parents=True, exist_ok=True)
-        if "://" not in self.storage:
-            Path(self.storage).mkdir(parents=True, exist_ok=True)
         return self
 
     def environment(self) -> dict[str, str]:
         """Env vars that point a worker process at this workdir."""
         return {"GCPI_WORKDIR": str(self.root), "MLFLOW_TRACKING_URI": self.tracking_uri,
                 "GCPI_STORAGE": self.storage}
+
+
+class UnsafeWorkdirWarning(UserWarning):
+    """A workdir (or Ray storage) that other users can write to."""
+
+
+def _private_dir(path: Path) -> None:
+    """Create ``path`` 0700 (its missing parents too, with the umask's mode); warn when an existing one is
+    group- or world-writable."""
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(FileExistsError):  # made concurrently by another trial
+            path.mkdir(mode=0o700)
+        return
+    mode = path.stat().st_mode
+    if mode & (stat.S_IWGRP | stat.S_IWOTH):
+        warnings.warn(f"{path} is writable by other users (mode {stat.filemode(mode)}): anyone who can write "
+                      "there can run code in your runs (Tune's pickled state, jax-cache/); chmod 700 it "
+                      "unless you trust them all", UnsafeWorkdirWarning, stacklevel=3)
 
 
 def enable_compilation_cache(path: Path) -> None:
