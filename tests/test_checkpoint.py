@@ -1,6 +1,10 @@
 """Checkpoint files: exact round trips, atomic replacement, no pickle, and the platform's snapshot path."""
 
 import dataclasses
+import hashlib
+import json
+import logging
+import shutil
 from pathlib import Path
 
 import jax
@@ -94,13 +98,24 @@ class _Bomb:
         return _leave_marker, (str(self.marker),)
 
 
+def _rehash(path, name):
+    """Rewrite the manifest entry of ``name`` to match the file (what an attacker who swaps a file does too)."""
+    manifest = json.loads((path / "manifest.json").read_text())
+    data = (path / name).read_bytes()
+    manifest["files"][name] = {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    (path / "manifest.json").write_text(json.dumps(manifest))
+
+
 def test_load_never_unpickles_an_object_npy(tmp_path):
     path = checkpoint.save(tmp_path / "ckpt", {"weights": np.zeros(BIG, np.float32)})
     marker = tmp_path / "executed"
     bomb = np.empty(1, dtype=object)
     bomb[0] = _Bomb(marker)
     np.save(path / "arrays" / "0.npy", bomb, allow_pickle=True)  # an attacker swaps the array file
-    with pytest.raises(ValueError, match="allow_pickle"):
+    with pytest.raises(checkpoint.CheckpointCorrupt, match=r"arrays/0\.npy: holds \d+ bytes"):
+        checkpoint.load(path)
+    _rehash(path, "arrays/0.npy")  # ... and the manifest
+    with pytest.raises(checkpoint.CheckpointCorrupt, match="allow_pickle"):
         checkpoint.load(path)
     assert not marker.exists()
     # the crafted file really is a pickle bomb: a loader that allowed pickles would have run it
@@ -210,3 +225,114 @@ def test_visited_states_state_dict_round_trip_through_a_checkpoint_restores_stat
     copy.add(data[added:])
     np.testing.assert_array_equal(copy.states, original.states)
     np.testing.assert_array_equal(copy.sample(np.random.default_rng(5)), original.sample(np.random.default_rng(5)))
+
+
+# -- completeness and integrity by content (issue 12, section 4) ---------------------------------------
+
+
+def test_the_manifest_lists_every_file_with_its_size_and_sha256(tmp_path):
+    path = checkpoint.save(tmp_path / "ckpt", {"a": np.ones(BIG, np.float32), "b": np.zeros(BIG, np.int32), "n": 1})
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert manifest["format"] == "gcpi-checkpoint" and manifest["version"] == 1
+    on_disk = {p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file()} - {"manifest.json"}
+    assert set(manifest["files"]) == on_disk == {"state.msgpack", "arrays/0.npy", "arrays/1.npy"}
+    for name, entry in manifest["files"].items():
+        data = (path / name).read_bytes()
+        assert entry == {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def _flip_bit(path, offset=-5):
+    data = bytearray(path.read_bytes())
+    data[offset] ^= 0x40
+    path.write_bytes(bytes(data))
+
+
+def test_a_bit_flip_in_an_array_is_an_error_naming_the_file(tmp_path):
+    """It used to load as inf (0x3f800000 -> 0x7f800000)."""
+    path = checkpoint.save(tmp_path / "ckpt", {"w": np.ones(BIG, np.float32)})
+    _flip_bit(path / "arrays" / "0.npy", -1)
+    with pytest.raises(checkpoint.CheckpointCorrupt, match=r"ckpt/arrays/0\.npy: checksum mismatch") as err:
+        checkpoint.load(path)
+    assert err.value.path == path / "arrays" / "0.npy" and isinstance(err.value, ValueError)
+    with pytest.raises(checkpoint.CheckpointCorrupt):  # never "no checkpoint": that would start the run afresh
+        checkpoint.exists(path)
+
+
+def _with_previous(tmp_path, previous, current):
+    """``ckpt`` holding ``current`` and ``ckpt.old`` holding ``previous`` (a save that died between renames
+    leaves ``.old`` beside the new one; so does a power loss after the first rename)."""
+    checkpoint.save(tmp_path / "prev", previous)
+    path = checkpoint.save(tmp_path / "ckpt", current)
+    shutil.move(tmp_path / "prev", tmp_path / "ckpt.old")
+    return path
+
+
+@pytest.mark.parametrize("damage", ["flip_array", "empty_state", "no_manifest", "truncated_manifest"])
+def test_a_damaged_checkpoint_falls_back_to_a_complete_old_twin_with_a_warning(tmp_path, caplog, damage):
+    previous = {"w": np.full(BIG, 2.0, np.float32), "step": 100}
+    path = _with_previous(tmp_path, previous, {"w": np.ones(BIG, np.float32), "step": 200})
+    bad = {"flip_array": path / "arrays" / "0.npy", "empty_state": path / "state.msgpack",
+           "no_manifest": path / "manifest.json", "truncated_manifest": path / "manifest.json"}[damage]
+    if damage == "flip_array":
+        _flip_bit(bad)
+    elif damage == "no_manifest":
+        bad.unlink()
+    else:  # a power loss's zero-length file, a torn manifest
+        bad.write_bytes(bad.read_bytes()[: 0 if damage == "empty_state" else 20])
+    with caplog.at_level(logging.WARNING, logger="gcpi.platform.checkpoint"):
+        assert checkpoint.exists(path)
+        assert_trees_equal(previous, checkpoint.load(path))
+    assert str(bad) in caplog.text and "previous checkpoint" in caplog.text
+
+
+def test_a_missing_primary_uses_the_old_twin_and_no_checkpoint_is_file_not_found(tmp_path):
+    assert not checkpoint.exists(tmp_path / "ckpt")
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        checkpoint.load(tmp_path / "ckpt")
+    checkpoint.save(tmp_path / "ckpt", {"step": 1})
+    (tmp_path / "ckpt").rename(tmp_path / "ckpt.old")  # a crash between the two renames of a save
+    assert checkpoint.exists(tmp_path / "ckpt") and checkpoint.load(tmp_path / "ckpt") == {"step": 1}
+
+
+def test_when_both_are_damaged_the_error_names_both_files(tmp_path):
+    path = _with_previous(tmp_path, {"w": np.ones(BIG, np.float32)}, {"w": np.ones(BIG, np.float32)})
+    _flip_bit(path / "arrays" / "0.npy")
+    (tmp_path / "ckpt.old" / "state.msgpack").write_bytes(b"")
+    with pytest.raises(checkpoint.CheckpointCorrupt) as err:
+        checkpoint.load(path)
+    assert err.value.path == path / "arrays" / "0.npy"
+    assert str(tmp_path / "ckpt.old" / "state.msgpack") in str(err.value) and "damaged too" in str(err.value)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m["files"].update({"../outside": m["files"]["state.msgpack"]}), "lists '../outside'"),
+    (lambda m: m["files"].update({"/etc/passwd": m["files"]["state.msgpack"]}), "lists '/etc/passwd'"),
+    (lambda m: m["files"].pop("state.msgpack"), "lists no state.msgpack"),
+    (lambda m: m.update(format="something-else"), "is not a gcpi-checkpoint version 1 manifest"),
+    (lambda m: m["files"]["state.msgpack"].update(size="12"), "has no size and sha256"),
+])
+def test_a_manifest_that_names_other_files_or_is_malformed_is_refused_naming_it(tmp_path, edit, message):
+    path = checkpoint.save(tmp_path / "ckpt", {"step": 1})
+    manifest = json.loads((path / "manifest.json").read_text())
+    edit(manifest)
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(checkpoint.CheckpointCorrupt, match=message) as err:
+        checkpoint.load(path)
+    assert err.value.path == path / "manifest.json"
+
+
+def test_a_stub_that_names_an_array_the_manifest_does_not_list_is_refused(tmp_path):
+    import flax.serialization
+
+    path = checkpoint.save(tmp_path / "ckpt", {"w": np.ones(BIG, np.float32)})
+    (path / "state.msgpack").write_bytes(flax.serialization.msgpack_serialize({"w": {"__npy__": "../../x"}}))
+    _rehash(path, "state.msgpack")
+    with pytest.raises(checkpoint.CheckpointCorrupt, match="refers to array '../../x'"):
+        checkpoint.load(path)
+
+
+def test_a_checkpoint_of_the_previous_format_is_refused_with_a_clear_message(tmp_path):
+    path = checkpoint.save(tmp_path / "ckpt", {"step": 1})
+    (path / "manifest.json").unlink()  # what the code before manifests wrote
+    with pytest.raises(checkpoint.CheckpointCorrupt, match="written by an older gcpi .* start the run again"):
+        checkpoint.load(path)
