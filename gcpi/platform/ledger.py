@@ -1,7 +1,8 @@
 """The MLflow ledger, read side: every gcpi run with its status, seed, compute time and latest metrics.
 
-Reads any MLflow tracking URI through one ``MlflowClient`` (never the global mlflow state). The tags
-and metric names are the platform's MLflow conventions (``gcpi.kind``, ``gcpi.sweep``, ``wall_s``, ...).
+Reads any MLflow tracking URI through one ``tracking.client`` (an ``MlflowClient`` that retries while the
+store is busy; never the global mlflow state). The tags and metric names are the platform's MLflow
+conventions (``gcpi.kind``, ``gcpi.sweep``, ``wall_s``, ...).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from rich.console import Console
 from rich.table import Table
 
 from gcpi.phases import PHASES, Column
+from gcpi.platform import tracking
 
 FIELDS = ("run_id", "sweep", "phase", "status", "seed", "variant", "name", "wall_s", "step", "metrics")
 """The keys of one ledger row, in order (also the keys of every object in the JSON output)."""
@@ -38,7 +40,7 @@ History = list[tuple[int, float]]
 def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents: bool = False) -> list[dict]:
     """Every gcpi run (kinds ``trial`` and ``run``; ``sweep`` parents on request) in every experiment,
     optionally only one sweep's, newest first."""
-    client = MlflowClient(tracking_uri)
+    client = tracking.client(tracking_uri)
     experiments = _paged(lambda token: client.search_experiments(max_results=_PAGE_SIZE, page_token=token))
     experiment_ids = [e.experiment_id for e in experiments]
     if not experiment_ids:
@@ -99,7 +101,7 @@ def metric_histories(
 ) -> dict[str, dict[str, History]]:
     """The ``(step, value)`` history of each metric of each run, sorted by step; where a resumed run
     logged a step twice, the later value wins."""
-    client = MlflowClient(tracking_uri)
+    client = tracking.client(tracking_uri)
     names = list(metric_names)
     return {run_id: {name: _history(client, run_id, name) for name in names} for run_id in run_ids}
 
@@ -109,7 +111,7 @@ def sweep_goal_histories(
 ) -> dict[str, list[dict[str, History]]]:
     """Per variant (``gcpi.variant``, or the sweep name where empty), one dict per trial (by seed) of
     the histories of its ``eval/goal_*/<metric>`` metrics, in the order the run logged them."""
-    client = MlflowClient(tracking_uri)
+    client = tracking.client(tracking_uri)
     pattern = re.compile(rf"eval/goal_[^/]+/{re.escape(metric)}")
     rows = ledger_rows(tracking_uri, sweep)
     rows.sort(key=lambda r: (r["variant"] or sweep, r["seed"] is None, r["seed"] or 0, r["run_id"]))

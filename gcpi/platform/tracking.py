@@ -5,55 +5,246 @@ per sweep (tag ``gcpi.kind=sweep``); a child run per trial (``gcpi.kind=trial``,
 ``mlflow.parentRunId``), tagged with phase, seed, sweep, trial id, variant, git commit and host;
 params are the flattened config; metrics use the env step as step. Only ``MlflowClient`` is used
 (no global mlflow state), so any tracking URI works. The read side is ``gcpi.platform.ledger``.
+
+Many writers share one store (Ray Tune trials on one SQLite file, or one tracking server), so
+``client()`` returns a ``RetryingClient``: every call it makes is retried on a transient store error
+(a locked or busy database, a lost connection) until ``GCPI_TRACKING_RETRY_S`` seconds have passed,
+and then fails with one ``TrackingUnavailable`` naming the store and the call.
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
+import logging
+import os
+import random
+import re
 import socket
+import sqlite3
 import subprocess
+import threading
 import time
+import uuid
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
+import requests
+import sqlalchemy.exc
 from mlflow import MlflowClient
-from mlflow.entities import Metric, Param, RunTag, ViewType
+from mlflow.entities import Experiment, Metric, Param, Run, RunTag, ViewType
 from mlflow.exceptions import MlflowException
+from mlflow.protos.databricks_pb2 import (
+    INTERNAL_ERROR,
+    REQUEST_LIMIT_EXCEEDED,
+    TEMPORARILY_UNAVAILABLE,
+    ErrorCode,
+)
 
 RUNS_EXPERIMENT = "runs"
+RETRY_ENV = "GCPI_TRACKING_RETRY_S"
+DEFAULT_RETRY_S = 120.0
+CREATE_TOKEN_TAG = "gcpi.create_token"
+"""A tag with a fresh id on every run ``RetryingClient.create_run`` makes: how a retry finds a run
+whose creation committed although its answer was lost."""
 T = TypeVar("T")
 
+_log = logging.getLogger(__name__)
+_TRANSIENT_CODES = {ErrorCode.Name(TEMPORARILY_UNAVAILABLE), ErrorCode.Name(REQUEST_LIMIT_EXCEEDED)}
+_TRANSIENT_TEXT = re.compile(
+    r"database is locked|database is busy|database table is locked|deadlock|temporarily unavailable"
+    r"|connection (refused|reset|aborted)|max retries exceeded|timed out|remote end closed|too many \d+ error",
+    re.IGNORECASE,
+)
+_PERMANENT_TEXT = re.compile(r"no such (table|column)|syntax error|readonly database", re.IGNORECASE)
+_IN_CALL = threading.local()  # set while a retried call runs: calls it makes itself are not retried again
 
-def client(tracking_uri: str) -> MlflowClient:
-    """An MLflow client for ``tracking_uri`` (a SQLite store is created on first use)."""
-    return MlflowClient(tracking_uri=tracking_uri)
+
+class TrackingUnavailable(MlflowException):
+    """The tracking store stayed locked, busy or unreachable for the whole retry deadline."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, error_code=TEMPORARILY_UNAVAILABLE)
 
 
-def retrying(fn: Callable[[], T], attempts: int = 5) -> T:
-    """Call ``fn``, retrying briefly when SQLite reports a locked database (concurrent trials)."""
-    for attempt in range(attempts):
+def retry_seconds() -> float:
+    """How long a tracking call keeps retrying: ``GCPI_TRACKING_RETRY_S`` (seconds), else 120."""
+    raw = os.environ.get(RETRY_ENV, "").strip()
+    try:
+        return float(raw) if raw else DEFAULT_RETRY_S
+    except ValueError:
+        raise ValueError(f"{RETRY_ENV}={raw!r} is not a number of seconds") from None
+
+
+def is_transient(err: BaseException) -> bool:
+    """Whether ``err`` is the store being busy or out of reach (retry) rather than a real error."""
+    if isinstance(err, TrackingUnavailable):  # a deadline already spent further down
+        return False
+    text = str(err)
+    if _PERMANENT_TEXT.search(text):
+        return False
+    if isinstance(err, MlflowException):
+        # MLflow's SQLAlchemy store wraps every OperationalError (SQLite's "database is locked",
+        # a dropped Postgres/MySQL connection) as TEMPORARILY_UNAVAILABLE; the REST client raises
+        # INTERNAL_ERROR with the text of a refused or timed-out request. Any other code is a real
+        # answer (RESOURCE_DOES_NOT_EXIST, INVALID_PARAMETER_VALUE, ...).
+        if err.error_code in _TRANSIENT_CODES:
+            return True
+        return err.error_code == ErrorCode.Name(INTERNAL_ERROR) and bool(_TRANSIENT_TEXT.search(text))
+    if isinstance(err, (requests.exceptions.ConnectionError, requests.exceptions.Timeout,
+                        ConnectionError, TimeoutError)):
+        return True
+    if isinstance(err, (sqlalchemy.exc.OperationalError, sqlite3.OperationalError)):
+        return bool(_TRANSIENT_TEXT.search(text))  # raw, while MLflow opens the store
+    return False
+
+
+def _redacted(uri: str) -> str:
+    """A tracking URI fit for an error message (no password)."""
+    return re.sub(r"//[^/@]*@", "//***@", uri)
+
+
+def _retry(fn: Callable[[], T], store: str, call: str, recover: Callable[[], T | None] | None = None) -> T:
+    """``fn()``, retried with exponential backoff and jitter while it fails transiently, for up to
+    ``retry_seconds()``. Before each retry ``recover()``, if given, may return the result instead
+    (the first attempt took effect though it failed). Raises ``TrackingUnavailable`` at the deadline."""
+    limit = retry_seconds()
+    started = time.monotonic()
+    delay, attempts = 0.1, 0
+    while True:
         try:
+            if attempts and recover is not None and (found := recover()) is not None:
+                return found
             return fn()
-        except MlflowException as err:
-            if "locked" not in str(err).lower() or attempt == attempts - 1:
+        except Exception as err:
+            if not is_transient(err):
                 raise
-            time.sleep(0.2 * 2**attempt)
-    raise AssertionError("unreachable")
+            attempts += 1
+            left = started + limit - time.monotonic()
+            reason = str(err).strip().splitlines()[0][:300] if str(err).strip() else type(err).__name__
+            if left <= 0:
+                raise TrackingUnavailable(
+                    f"tracking store {_redacted(store)} still busy or unreachable: {call} failed {attempts} "
+                    f"times over {time.monotonic() - started:.1f} s ({RETRY_ENV}={limit:g}); last error: {reason}"
+                ) from err
+            if attempts == 1:
+                _log.warning("tracking store %s busy (%s: %s); retrying for up to %g s",
+                             _redacted(store), call, reason, limit)
+            time.sleep(min(left, delay * random.uniform(0.5, 1.5)))
+            delay = min(2 * delay, 5.0)
+
+
+class RetryingClient(MlflowClient):
+    """An ``MlflowClient`` whose every public method (and its construction, which opens the store)
+    is retried on a transient store error; real errors are raised at once. See ``is_transient``.
+
+    Retrying is safe because a failed attempt left nothing behind, or repeating it changes nothing:
+
+    - SQLite: MLflow's session commits once, at its end. "database is locked" is SQLITE_BUSY, raised
+      when a lock cannot be had within the busy timeout (MLflow sets 20 s); a transaction is only
+      durable once COMMIT holds the EXCLUSIVE lock and finalises the journal, and a COMMIT refused
+      with SQLITE_BUSY leaves it uncommitted, after which MLflow rolls it back. So a locked error
+      means nothing of that transaction was written: ``create_run``, ``create_experiment`` and the
+      rest may simply run again.
+    - A remote server may commit and then lose its answer (a read timeout, a reset). ``create_run``
+      tags each run with a fresh ``gcpi.create_token`` and, before a retry, looks for a run with it;
+      ``create_experiment`` repeated meets RESOURCE_ALREADY_EXISTS (see ``experiment_id``).
+    - ``log_batch`` writes params, metrics and tags in separate transactions, so part of a batch
+      may be in: a param logged again with the same value is accepted, a metric identical in
+      (key, value, timestamp, step) is skipped (it is the metrics table's primary key, and MLflow
+      filters such duplicates on insert), tags are upserted.
+    - ``update_run``, ``set_terminated``, ``set_tag`` set values; ``log_artifact(s)`` overwrites the
+      same path; reads change nothing.
+    """
+
+    def __init__(self, tracking_uri: str) -> None:
+        self._store_uri = tracking_uri
+        self._retried("MlflowClient", lambda: MlflowClient.__init__(self, tracking_uri))
+
+    def _retried(self, call: str, fn: Callable[[], T], recover: Callable[[], T | None] | None = None) -> T:
+        """``fn()`` under ``_retry``, unless already inside a retried call (no retries of retries)."""
+        if getattr(_IN_CALL, "active", False):
+            return fn()
+        _IN_CALL.active = True
+        try:
+            return _retry(fn, self._store_uri, f"{call}()", recover)
+        finally:
+            _IN_CALL.active = False
+
+    def create_run(self, experiment_id: str, start_time: int | None = None, tags: dict[str, Any] | None = None,
+                   run_name: str | None = None) -> Run:
+        """``MlflowClient.create_run``, retried; a retry first looks for the run the last try may have made."""
+        token = uuid.uuid4().hex
+        tagged = {**(tags or {}), CREATE_TOKEN_TAG: token}
+
+        def made() -> Run | None:
+            found = MlflowClient.search_runs(self, [experiment_id], f"tags.`{CREATE_TOKEN_TAG}` = '{token}'",
+                                             run_view_type=ViewType.ALL, max_results=1)
+            return found[0] if found else None
+
+        return self._retried("create_run", lambda: MlflowClient.create_run(
+            self, experiment_id, start_time=start_time, tags=tagged, run_name=run_name), recover=made)
+
+
+def _retrying_method(name: str) -> Callable[..., Any]:
+    """A method that calls ``MlflowClient.<name>`` (looked up at call time) under ``_retried``."""
+    @functools.wraps(getattr(MlflowClient, name))
+    def method(self: RetryingClient, *args: Any, **kwargs: Any) -> Any:
+        return self._retried(name, lambda: getattr(MlflowClient, name)(self, *args, **kwargs))
+    return method
+
+
+for _name, _member in vars(MlflowClient).items():
+    if not _name.startswith("_") and inspect.isfunction(_member) and _name not in vars(RetryingClient):
+        setattr(RetryingClient, _name, _retrying_method(_name))
+
+
+def client(tracking_uri: str) -> RetryingClient:
+    """An MLflow client for ``tracking_uri`` that retries transient store errors (a SQLite store is
+    created on first use)."""
+    return RetryingClient(tracking_uri)
+
+
+def retrying(fn: Callable[[], T], store: str = "(unknown)") -> T:
+    """Call ``fn`` under the same retry policy as ``RetryingClient`` (for a plain ``MlflowClient``;
+    a ``RetryingClient`` already retries each call itself)."""
+    return _retry(fn, store, "a tracking call")
 
 
 def experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None = None) -> str:
-    """The id of experiment ``name``, created (artifacts under ``artifact_root/name``) or restored if needed."""
+    """The id of experiment ``name``, created (artifacts under ``artifact_root/name``) or restored if needed.
+
+    Many trials may create it at once: one that loses the race looks it up again."""
     found = mlflow.get_experiment_by_name(name)
-    if found is not None:
-        if found.lifecycle_stage == "deleted":
+    if found is None:
+        location = (artifact_root / name).as_uri() if artifact_root is not None else None
+        try:
+            return mlflow.create_experiment(name, artifact_location=location)
+        except MlflowException as err:  # created concurrently by another process?
+            found = _created_meanwhile(mlflow, name)
+            if found is None:
+                raise MlflowException(
+                    f"experiment {name!r} could not be created in tracking store "
+                    f"{_redacted(mlflow.tracking_uri)} and is not there either: {err.message}",
+                    error_code=err.error_code) from err
+    if found.lifecycle_stage == "deleted":
+        try:
             mlflow.restore_experiment(found.experiment_id)
-        return found.experiment_id
-    location = (artifact_root / name).as_uri() if artifact_root is not None else None
-    try:
-        return mlflow.create_experiment(name, artifact_location=location)
-    except MlflowException:  # created concurrently by another process
-        return mlflow.get_experiment_by_name(name).experiment_id
+        except MlflowException:  # restored concurrently by another process?
+            if mlflow.get_experiment(found.experiment_id).lifecycle_stage == "deleted":
+                raise
+    return found.experiment_id
+
+
+def _created_meanwhile(mlflow: MlflowClient, name: str, tries: int = 3) -> Experiment | None:
+    """Experiment ``name`` if it shows up within a few looks (another process just created it)."""
+    for attempt in range(tries):
+        if (found := mlflow.get_experiment_by_name(name)) is not None:
+            return found
+        if attempt < tries - 1:
+            time.sleep(0.2)
+    return None
 
 
 def find_run(mlflow: MlflowClient, experiment: str, tags: Mapping[str, str]) -> str | None:
@@ -84,7 +275,7 @@ def log_params(mlflow: MlflowClient, run_id: str, params: Mapping[str, str]) -> 
     logged = mlflow.get_run(run_id).data.params
     items = [Param(k, str(v)[:6000]) for k, v in params.items() if k not in logged]
     for i in range(0, len(items), 100):
-        retrying(lambda chunk=items[i:i + 100]: mlflow.log_batch(run_id, params=chunk))
+        mlflow.log_batch(run_id, params=items[i:i + 100])
 
 
 def log_metrics(mlflow: MlflowClient, run_id: str, metrics: Mapping[str, float], step: int) -> None:
@@ -92,12 +283,12 @@ def log_metrics(mlflow: MlflowClient, run_id: str, metrics: Mapping[str, float],
     now = int(time.time() * 1000)
     items = [Metric(k, float(v), now, int(step)) for k, v in metrics.items()]
     for i in range(0, len(items), 500):
-        retrying(lambda chunk=items[i:i + 500]: mlflow.log_batch(run_id, metrics=chunk))
+        mlflow.log_batch(run_id, metrics=items[i:i + 500])
 
 
 def set_tags(mlflow: MlflowClient, run_id: str, tags: Mapping[str, str]) -> None:
     """Set string tags on a run."""
-    retrying(lambda: mlflow.log_batch(run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()]))
+    mlflow.log_batch(run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
 
 
 def last_steps(mlflow: MlflowClient, run_id: str) -> dict[str, int]:
@@ -108,7 +299,7 @@ def last_steps(mlflow: MlflowClient, run_id: str) -> dict[str, int]:
 
 def terminate(mlflow: MlflowClient, run_id: str, status: str = "FINISHED") -> None:
     """End a run with an MLflow status (FINISHED, FAILED, KILLED)."""
-    retrying(lambda: mlflow.set_terminated(run_id, status=status))
+    mlflow.set_terminated(run_id, status=status)
 
 
 @functools.cache
