@@ -1,7 +1,10 @@
 """The dataset store: round trip, crash recovery, samplers that respect episodes, memory maps."""
 
+import hashlib
 import json
 import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -10,7 +13,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from gcpi.data import Dataset, DatasetWriter
+from gcpi.data import Dataset, DatasetWriter, dataset_location
+from gcpi.data.store import DatasetCorrupt
+from gcpi.ownership import OwnedError
 
 OBS, ACT = 5, 2
 
@@ -115,7 +120,7 @@ WRITER = textwrap.dedent("""
 """)
 
 
-def test_killed_writer_loses_only_the_torn_shard(tmp_path):
+def test_killed_writer_holds_the_dataset_until_sigkill_then_loses_only_the_torn_shard(tmp_path):
     root, flag = tmp_path / "d", tmp_path / "ready"
     proc = subprocess.Popen([sys.executable, "-c", WRITER, str(root), str(flag)])
     try:
@@ -126,6 +131,12 @@ def test_killed_writer_loses_only_the_torn_shard(tmp_path):
             assert proc.returncode is None, "writer died early"
             import time
             time.sleep(0.05)
+        # while it lives, a second writer is refused, naming it, and its open shard and sealed ones stay
+        before = digests(root)
+        assert "shard_000002.partial/obs.bin" in before and "shard_000001/obs.bin" in before
+        with pytest.raises(OwnedError, match=rf"is in use by pid {proc.pid} on "):
+            DatasetWriter.open(root)
+        assert digests(root) == before
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait()
@@ -166,12 +177,18 @@ def test_a_torn_shard_whose_progress_record_was_never_written_counts_nothing_los
     assert len(ds) == 18 and ds.n_episodes == 3
 
 
+def abandon(writer):
+    """What a killed writer leaves behind: its files as they are; its lock, released by the kernel."""
+    writer._owner.release()
+
+
 def test_shard_sealed_but_not_in_manifest_is_adopted(tmp_path):
     rng = np.random.default_rng(7)
     w = DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=5)
     w.add_episode(make_episode(rng, 6, 0))
     manifest = (tmp_path / "d" / "manifest.json").read_text()
     w.add_episode(make_episode(rng, 6, 1))
+    abandon(w)
     (tmp_path / "d" / "manifest.json").write_text(manifest)  # as if we died before the manifest update
     w2 = DatasetWriter.open(tmp_path / "d")
     assert w2.recovery.adopted_shards == ["shard_000001"] and w2.recovery.lost_transitions == 0
@@ -188,6 +205,7 @@ def test_reopening_at_a_checkpointed_position_rolls_back_later_shards(tmp_path):
     assert position == {"shards": 2, "transitions": 18, "episodes": 3}
     for i in range(3, 7):  # after the "checkpoint": two more sealed shards and a torn one
         w.add_episode(make_episode(rng, 6, i))
+    abandon(w)
     w2 = DatasetWriter.open(tmp_path / "d", keep_shards=position["shards"])
     assert w2.position() == position
     assert w2.recovery.rolled_back_shards == ["shard_000002", "shard_000003"]
@@ -259,3 +277,212 @@ def test_minari_export_round_trip(tmp_path):
             np.testing.assert_array_equal(got.terminations, ep["terminated"])
     finally:
         os.environ.pop("MINARI_DATASETS_PATH", None)
+
+
+# -- integrity on read (issue 12, section 4) ----------------------------------------------------------
+
+
+def small_dataset(root, episodes=4, shard_size=10):
+    rng = np.random.default_rng(11)
+    with DatasetWriter(root, OBS, ACT, shard_size=shard_size, run={"run_id": "r1"}) as w:
+        for i in range(episodes):
+            w.add_episode(make_episode(rng, 6, i))
+    return root
+
+
+def flip(path, offset=3):
+    data = bytearray(path.read_bytes())
+    data[offset] ^= 0x10
+    path.write_bytes(bytes(data))
+
+
+def edit_manifest(root, edit):
+    manifest = json.loads((root / "manifest.json").read_text())
+    edit(manifest)
+    (root / "manifest.json").write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize("name", ["../outside", "/tmp/outside", "shard_1", "shard_000000/../../outside", "", 7])
+def test_a_manifest_naming_a_shard_outside_the_pattern_is_refused_naming_the_manifest_and_entry(tmp_path, name):
+    root = small_dataset(tmp_path / "d")
+    shutil.copytree(root / "shard_000000", tmp_path / "outside")  # a readable shard there: it must not be read
+    edit_manifest(root, lambda m: m["shards"][0].update(name=name))
+    for open_ in (Dataset, DatasetWriter.open):
+        with pytest.raises(DatasetCorrupt, match=rf"manifest.json: shard entry 0 names {re.escape(repr(name))}") as err:
+            open_(root)
+        assert err.value.path == root / "manifest.json"
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m["shards"][0].update(count=m["shards"][0]["count"] + 1), "counts 24 transitions"),
+    (lambda m: m.update(n_transitions=1), "counts 1 transitions"),
+    (lambda m: m["shards"][1].update(first_episode=0), "starts at episode 0"),
+    (lambda m: m["shards"][0]["sha256"].pop("obs"), "sha256 must give the digest"),
+    (lambda m: m["shards"][0].update(count=True), "must be whole numbers"),
+    (lambda m: m["schema"].update(obs=["object", [5]]), "schema is not"),
+    (lambda m: m.update(version=2), "has version 2"),
+    (lambda m: m.update(shards={"a": 1}), "shards must be a list"),
+])
+def test_an_inconsistent_manifest_is_one_clear_error_naming_it(tmp_path, edit, message):
+    root = small_dataset(tmp_path / "d")
+    edit_manifest(root, edit)
+    for open_ in (Dataset, DatasetWriter.open):
+        with pytest.raises(DatasetCorrupt, match=message) as err:
+            open_(root)
+        assert err.value.path == root / "manifest.json"
+
+
+@pytest.mark.parametrize("content", [b"", b'{"format": "gcpi-dataset", "shar', b"\xff\xfe", b"[1, 2]"])
+def test_a_truncated_or_invalid_manifest_is_a_dataset_error_not_a_json_error(tmp_path, content):
+    root = small_dataset(tmp_path / "d")
+    before = digests(root)
+    (root / "manifest.json").write_bytes(content)
+    for open_ in (Dataset, DatasetWriter.open):
+        with pytest.raises(DatasetCorrupt, match=r"manifest.json: (is not valid JSON|does not hold a JSON object)"):
+            open_(root)
+    assert {k: v for k, v in digests(root).items() if k != "manifest.json"} == {
+        k: v for k, v in before.items() if k != "manifest.json"}  # nothing deleted
+
+
+def test_a_torn_meta_json_of_an_unlisted_sealed_shard_is_an_error_naming_it(tmp_path):
+    root = small_dataset(tmp_path / "d")
+    edit_manifest(root, lambda m: m.update(shards=m["shards"][:1], n_transitions=12, n_episodes=2))
+    meta = root / "shard_000001" / "meta.json"
+    meta.write_bytes(meta.read_bytes()[:30])
+    with pytest.raises(DatasetCorrupt, match="meta.json: is not valid JSON") as err:
+        DatasetWriter.open(root)
+    assert err.value.path == meta and (root / "shard_000001").exists()
+
+
+def test_an_unlisted_sealed_shard_with_a_flipped_byte_is_not_adopted(tmp_path):
+    root = small_dataset(tmp_path / "d")
+    edit_manifest(root, lambda m: m.update(shards=m["shards"][:1], n_transitions=12, n_episodes=2))
+    flip(root / "shard_000001" / "obs.bin")
+    with pytest.raises(DatasetCorrupt, match="obs.bin: checksum mismatch"):
+        DatasetWriter.open(root)
+
+
+def test_a_bit_flip_in_a_shard_is_detected_when_opening_by_default_and_lazily_on_first_touch(tmp_path):
+    root = small_dataset(tmp_path / "d")
+    flip(root / "shard_000001" / "next_obs.bin")
+    with pytest.raises(DatasetCorrupt, match=r"shard_000001/next_obs.bin: checksum mismatch") as err:
+        Dataset(root)
+    assert err.value.path == root / "shard_000001" / "next_obs.bin"
+    lazy = Dataset(root, verify="lazy")
+    lazy.gather("obs", np.arange(12))  # shard 0 is whole
+    lazy.episode(0)
+    with pytest.raises(DatasetCorrupt, match="checksum mismatch"):
+        lazy.gather("obs", np.array([13]))
+    with pytest.raises(DatasetCorrupt, match="checksum mismatch"):
+        lazy.episode(2)
+    assert len(Dataset(root, verify=False)) == 24  # trusted: a writer reading back its own data
+    with pytest.raises(DatasetCorrupt):
+        Dataset(root, verify=False).verify()
+    with pytest.raises(ValueError, match="verify must be"):
+        Dataset(root, verify="yes")
+
+
+@pytest.mark.parametrize("verify", [True, False, "lazy"])
+def test_a_shard_file_shorter_than_its_count_is_a_clear_error_in_every_mode(tmp_path, verify):
+    root = small_dataset(tmp_path / "d")
+    path = root / "shard_000001" / "action.bin"
+    path.write_bytes(path.read_bytes()[:-8])
+    with pytest.raises(DatasetCorrupt, match=r"action.bin: holds 88 bytes; the 12 rows its shard counts need 96"):
+        Dataset(root, verify=verify)
+    with pytest.raises(DatasetCorrupt, match="action.bin: holds 88 bytes"):
+        DatasetWriter.open(root)
+    (root / "shard_000000" / "episodes.npy").write_bytes(b"")
+    path.write_bytes(b"\0" * 96)
+    with pytest.raises(DatasetCorrupt, match=r"episodes.npy: is not a plain .npy array"):
+        Dataset(root, verify=False)
+
+
+def write_location(artifact, record):
+    artifact.mkdir(exist_ok=True)
+    (artifact / "location.json").write_text(record if isinstance(record, str) else json.dumps(record))
+    return artifact
+
+
+def test_location_json_opens_the_dataset_it_names_and_verifies_it(tmp_path):
+    root = small_dataset(tmp_path / "d")
+    artifact = write_location(tmp_path / "artifact", {"path": str(root.resolve()), "run_id": "r1"})
+    assert dataset_location(artifact) == root.resolve() and len(Dataset(artifact)) == 24
+    flip(root / "shard_000000" / "reward.bin")
+    with pytest.raises(DatasetCorrupt, match="reward.bin: checksum mismatch"):
+        Dataset(artifact)  # opening by reference verifies
+
+
+@pytest.mark.parametrize("record, message", [
+    ('{"path": "/x"', "is not valid JSON"),
+    ('["/x"]', "does not hold a JSON object"),
+    ({"run_id": "r1"}, "must hold"),
+    ({"path": 3}, "must hold"),
+    ({"path": ""}, "must hold"),
+    ({"path": "d"}, "must hold"),  # relative: against which directory?
+    ({"path": "/no/such/dir"}, "holds no manifest.json here"),
+    ({"path": "/etc"}, "holds no manifest.json here"),
+    ({"path": "NOTGCPI"}, "is not a gcpi-dataset manifest"),
+    ({"path": "ROOT", "run_id": "r2"}, "names run 'r2', but .* holds the dataset of run 'r1'"),
+    ("x" * 70_000, "is larger than 65536 bytes"),
+])
+def test_a_bad_location_json_is_one_clear_error_naming_it(tmp_path, record, message):
+    root = small_dataset(tmp_path / "d")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "manifest.json").write_text('{"format": "something"}')
+    if isinstance(record, dict) and record.get("path") in ("ROOT", "NOTGCPI"):
+        record = {**record, "path": str((root if record["path"] == "ROOT" else tmp_path / "other").resolve())}
+    artifact = write_location(tmp_path / "artifact", record)
+    for open_ in (dataset_location, Dataset):
+        with pytest.raises(DatasetCorrupt, match=message) as err:
+            open_(artifact)
+        assert err.value.path == artifact / "location.json"
+
+
+# -- one writer at a time (issue 12, section 3) --------------------------------------------------------
+
+
+def digests(root):
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_a_second_writer_is_refused_naming_the_holder_and_touches_nothing(tmp_path):
+    rng = np.random.default_rng(12)
+    root = tmp_path / "d"
+    first = DatasetWriter(root, OBS, ACT, shard_size=10)
+    for i in range(3):  # a sealed shard and an open one (shard_000001.partial)
+        first.add_episode(make_episode(rng, 6, i))
+    first._current.files["obs"].flush()
+    assert (root / "shard_000001.partial").is_dir()
+    before = digests(root)
+    for second in (lambda: DatasetWriter.open(root), lambda: DatasetWriter.open(root, keep_shards=0),
+                   lambda: DatasetWriter(root, OBS, ACT)):
+        with pytest.raises(OwnedError, match=rf"dataset {re.escape(str(root))} is in use by pid {os.getpid()} "):
+            second()
+    assert digests(root) == before
+    first.add_episode(make_episode(rng, 6, 3))  # the first writer goes on undisturbed
+    first.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        first.add_episode(make_episode(rng, 6, 4))
+    again = DatasetWriter.open(root)
+    assert again.recovery.dropped_shard is None and again.n_transitions == 24
+    again.close()
+    ds = Dataset(root)  # the lock file is no shard
+    assert (root / ".lock").is_file() and len(ds) == 24 and ".lock" not in json.dumps(ds.manifest)
+    ds.verify()
+
+
+def test_a_writer_dropped_after_an_exception_does_not_block_the_next_in_the_same_process(tmp_path):
+    """A phase that raised mid-run leaves its writer to the garbage collector; a resume in the same
+    process (the in-process retry, the tests' crash simulations) must get the dataset."""
+    rng = np.random.default_rng(13)
+
+    def crashing_run():
+        w = DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=10)
+        w.add_episode(make_episode(rng, 6, 0))
+        w.self_ref = w  # a reference cycle: only the cycle collector frees it
+        raise KeyError("boom")
+
+    with pytest.raises(KeyError):
+        crashing_run()
+    DatasetWriter.open(tmp_path / "d").close()

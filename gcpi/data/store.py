@@ -20,29 +20,64 @@ Rules that make it crash-safe and cheap:
   the manifest update loses nothing.
 * Reading memory-maps every field (``np.memmap``): 100M transitions (~26 GB) never enter the heap.
   x, y are ``obs[..., :2]`` in the mazes; they are read from ``obs``, not stored twice.
+* Durability: every shard file (``episodes.npy`` included) is fsynced before ``meta.json`` is written,
+  the shard directory before its rename, the dataset directory after it and after every manifest.
+
+Integrity on read. Every manifest, ``meta.json`` and ``location.json`` is checked for shape before use
+(shard names ``shard_NNNNNN`` only, counts that add up, file sizes that match the counts), and
+:class:`Dataset` re-hashes the shards it reads (``verify``: every shard on open by default, or each on
+its first touch); any damage is one :class:`DatasetCorrupt` naming the file.
+
+One writer at a time: a :class:`DatasetWriter` holds ``<root>/.lock`` (:mod:`gcpi.ownership`) from
+before it inspects the directory until :meth:`DatasetWriter.close`; a second writer is refused with
+:class:`~gcpi.ownership.OwnedError` naming the holder. The kernel drops the lock when its process dies
+(even by SIGKILL), so the next writer recovers the torn shard as before.
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 import time
 from collections.abc import Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import numpy as np
+
+from gcpi.ownership import OwnedError, Ownership
 
 log = logging.getLogger(__name__)
 
 FORMAT = "gcpi-dataset"
 VERSION = 1
 MANIFEST = "manifest.json"
+LOCK = ".lock"
 _PARTIAL = ".partial"
+_SHARD = re.compile(r"shard_\d{6}")
+_TORN = re.compile(r"shard_\d{6}\.partial")
+_HEX64 = re.compile(r"[0-9a-f]{64}")
+_MAX_JSON_BYTES = 64 << 20  # a manifest of 10,000 shards is ~10 MB
+_MAX_LOCATION_BYTES = 64 << 10
+
+
+class DatasetCorrupt(ValueError):
+    """A dataset file is damaged, inconsistent or not what it should be; ``path`` names it."""
+
+    def __init__(self, path: str | os.PathLike, problem: str) -> None:
+        self.path, self.problem = Path(path), problem
+        super().__init__(f"dataset file {path}: {problem}")
+
+    def __reduce__(self) -> tuple[Any, ...]:  # picklable (Ray ships exceptions between processes)
+        return type(self), (self.path, self.problem)
 
 
 def schema(obs_dim: int, act_dim: int) -> dict[str, tuple[str, tuple[int, ...]]]:
@@ -101,6 +136,155 @@ def _recorded_rows(progress: Path) -> int:
     kill or power loss between creating the file and writing its first 16-byte record)."""
     record = progress.read_bytes() if progress.exists() else b""
     return int(np.frombuffer(record[:8], "<i8")[0]) if len(record) >= 16 else 0
+
+
+# -- integrity: every file a reader or writer relies on is checked before use ---------------------------
+
+
+def _is_int(value: Any, low: int = 0) -> bool:
+    return type(value) is int and value >= low
+
+
+def _read_json(path: Path, limit: int = _MAX_JSON_BYTES) -> dict[str, Any]:
+    """The JSON object in ``path``; :class:`DatasetCorrupt` if it is missing, too large, not JSON or no object."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(limit + 1)
+    except FileNotFoundError:
+        raise DatasetCorrupt(path, "is missing") from None
+    except OSError as err:
+        raise DatasetCorrupt(path, f"cannot be read ({err.strerror})") from None
+    if len(data) > limit:
+        raise DatasetCorrupt(path, f"is larger than {limit} bytes")
+    try:
+        value = json.loads(data)
+    except ValueError:  # JSONDecodeError and UnicodeDecodeError
+        raise DatasetCorrupt(path, "is not valid JSON (truncated or damaged)") from None
+    if not isinstance(value, dict):
+        raise DatasetCorrupt(path, "does not hold a JSON object")
+    return value
+
+
+def _check_shard_meta(path: Path, meta: Mapping[str, Any], fields: Mapping[str, Any], what: str) -> None:
+    """Raise :class:`DatasetCorrupt` (naming ``path``) unless ``meta`` (a manifest entry or meta.json) is well formed."""
+    count, episodes = meta.get("count"), meta.get("n_episodes")
+    if not (_is_int(count, 1) and _is_int(episodes, 1) and episodes <= count and _is_int(meta.get("first_episode"))):
+        raise DatasetCorrupt(path, f"{what}: count, n_episodes and first_episode must be whole numbers "
+                                   "(1 <= n_episodes <= count)")
+    digests, expected = meta.get("sha256"), {*fields, "episodes.npy"}
+    if not (isinstance(digests, dict) and set(digests) == expected
+            and all(isinstance(v, str) and _HEX64.fullmatch(v) for v in digests.values())):
+        raise DatasetCorrupt(path, f"{what}: sha256 must give the digest of each of {sorted(expected)}")
+
+
+def _check_manifest(path: Path, manifest: Mapping[str, Any]) -> None:
+    """Raise :class:`DatasetCorrupt` naming ``path`` unless ``manifest`` is a consistent gcpi dataset manifest."""
+    if manifest.get("format") != FORMAT:
+        raise DatasetCorrupt(path, f"is not a {FORMAT} manifest")
+    if manifest.get("version") != VERSION:
+        raise DatasetCorrupt(path, f"has version {manifest.get('version')!r}; this gcpi reads version {VERSION}")
+    obs, act = manifest.get("obs_dim"), manifest.get("act_dim")
+    if not (_is_int(obs, 1) and _is_int(act, 1) and obs <= 1 << 16 and act <= 1 << 16):
+        raise DatasetCorrupt(path, "obs_dim and act_dim must be whole numbers in 1..65536")
+    fields = {k: [d, list(s)] for k, (d, s) in schema(obs, act).items()}
+    if manifest.get("schema") != fields:
+        raise DatasetCorrupt(path, f"schema is not the {FORMAT} version {VERSION} schema of its obs_dim and act_dim")
+    totals = [manifest.get(k) for k in ("n_transitions", "n_episodes")]
+    if not (_is_int(manifest.get("shard_size"), 1) and all(_is_int(t) for t in totals)):
+        raise DatasetCorrupt(path, "shard_size, n_transitions and n_episodes must be whole numbers")
+    shards = manifest.get("shards")
+    if not isinstance(shards, list):
+        raise DatasetCorrupt(path, "shards must be a list")
+    names: set[str] = set()
+    rows = episodes = 0
+    for i, entry in enumerate(shards):
+        name = entry.get("name") if isinstance(entry, dict) else None
+        if not isinstance(name, str) or not _SHARD.fullmatch(name) or name in names:
+            raise DatasetCorrupt(path, f"shard entry {i} names {name!r}, not a distinct shard_NNNNNN directory "
+                                       "of the dataset")
+        _check_shard_meta(path, entry, fields, f"shard entry {i} ({name})")
+        if entry["first_episode"] != episodes:
+            raise DatasetCorrupt(path, f"shard entry {i} ({name}) starts at episode {entry['first_episode']}, "
+                                       f"but the shards before it hold {episodes}")
+        names.add(name)
+        rows, episodes = rows + entry["count"], episodes + entry["n_episodes"]
+    if [rows, episodes] != totals:
+        raise DatasetCorrupt(path, f"counts {totals[0]} transitions in {totals[1]} episodes, but its shards "
+                                   f"hold {rows} in {episodes}")
+
+
+def _read_manifest(path: Path) -> dict[str, Any]:
+    """The checked manifest at ``path`` (:class:`DatasetCorrupt` if it is damaged or inconsistent)."""
+    manifest = _read_json(path)
+    _check_manifest(path, manifest)
+    return manifest
+
+
+def _file_name(field_name: str) -> str:
+    """The file of a shard that a ``sha256`` key names (fields are ``<name>.bin``)."""
+    return field_name if field_name.endswith(".npy") else f"{field_name}.bin"
+
+
+def _check_sizes(directory: Path, count: int, fields: Mapping[str, tuple[Any, tuple[int, ...]]]) -> None:
+    """Every field file of a shard holds exactly ``count`` rows (a torn or truncated file is an error, not
+    a memory-map crash)."""
+    for k, (dtype, shape) in fields.items():
+        path = directory / f"{k}.bin"
+        try:
+            size = path.stat().st_size
+        except FileNotFoundError:
+            raise DatasetCorrupt(path, "is missing") from None
+        expected = count * np.dtype(dtype).itemsize * int(np.prod(shape, dtype=np.int64))
+        if size != expected:
+            raise DatasetCorrupt(path, f"holds {size} bytes; the {count} rows its shard counts need {expected}")
+
+
+def _episode_lengths(path: Path, n_episodes: int, count: int) -> np.ndarray:
+    """A shard's episode lengths, checked against its counts."""
+    try:
+        lengths = np.load(path, allow_pickle=False)
+    except (ValueError, EOFError, OSError) as err:
+        raise DatasetCorrupt(path, f"is not a plain .npy array ({err})") from None
+    if lengths.dtype != np.int64 or lengths.shape != (n_episodes,) or (lengths < 1).any() or lengths.sum() != count:
+        raise DatasetCorrupt(path, f"does not hold {n_episodes} episode lengths adding up to {count} rows")
+    return lengths
+
+
+def _check_digests(files: list[tuple[Path, str]], workers: int = 1) -> None:
+    """Hash each ``(path, sha256)`` (on ``workers`` threads); :class:`DatasetCorrupt` names the first mismatch."""
+    if workers > 1 and len(files) > 1:
+        with ThreadPoolExecutor(min(workers, len(files))) as pool:  # hashlib and reads release the GIL
+            digests = list(pool.map(lambda item: _sha256(item[0]), files))
+    else:
+        digests = [_sha256(path) for path, _ in files]
+    for (path, expected), digest in zip(files, digests, strict=True):
+        if digest != expected:
+            raise DatasetCorrupt(path, "checksum mismatch: its content is not what was sealed")
+
+
+def _shard_digests(directory: Path, shard: Mapping[str, Any]) -> list[tuple[Path, str]]:
+    return [(directory / _file_name(k), digest) for k, digest in shard["sha256"].items()]
+
+
+def _own(root: Path) -> Ownership:
+    """The lock on the dataset at ``root``. A writer this process dropped after an exception may hold it
+    until it is collected: collect once before refusing our own pid."""
+    try:
+        return Ownership(root / LOCK, f"dataset {root}")
+    except OwnedError as err:
+        if err.holder.get("pid") != os.getpid():
+            raise
+    gc.collect()
+    return Ownership(root / LOCK, f"dataset {root}")
+
+
+@contextlib.contextmanager
+def _released_on_error(owner: Ownership) -> Iterator[None]:
+    try:
+        yield
+    except BaseException:
+        owner.release()
+        raise
 
 
 @dataclass
@@ -165,7 +349,10 @@ class _ShardFiles:
         os.close(self._progress)
         os.unlink(self.directory / "progress")
         lengths = np.asarray(self.episode_lengths, dtype=np.int64)
-        np.save(self.directory / "episodes.npy", lengths, allow_pickle=False)
+        with open(self.directory / "episodes.npy", "wb") as f:
+            np.save(f, lengths, allow_pickle=False)
+            f.flush()
+            os.fsync(f.fileno())  # before meta.json, which promises it
         meta = {
             "count": self.count,
             "first_episode": first_episode,
@@ -173,7 +360,7 @@ class _ShardFiles:
             "sha256": {**{k: h.hexdigest() for k, h in self.hashes.items()},
                        "episodes.npy": _sha256(self.directory / "episodes.npy")},
         }
-        _write_json_atomic(self.directory / "meta.json", meta)
+        _write_json_atomic(self.directory / "meta.json", meta)  # and fsyncs the shard directory (before its rename)
         return meta
 
 
@@ -186,7 +373,7 @@ class DatasetWriter:
 
     ``add`` takes one row per env (the vector env's step); each env's running episode is kept in
     memory and written when it terminates or is truncated. ``close`` writes unfinished episodes too,
-    marked truncated at their last step.
+    marked truncated at their last step, and gives up the dataset's lock (taken before anything is read).
     """
 
     def __init__(
@@ -199,12 +386,18 @@ class DatasetWriter:
         env_spec: Mapping[str, Any] | None = None,
         run: Mapping[str, Any] | None = None,
     ) -> None:
-        self.root = Path(root)
-        if (self.root / MANIFEST).exists() or any(self.root.glob("shard_*")):
-            raise FileExistsError(f"{self.root} already holds a dataset; reopen it with DatasetWriter.open()")
         if shard_size < 1:
             raise ValueError("shard_size must be positive")
+        self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
+        self._owner = _own(self.root)
+        with _released_on_error(self._owner):
+            if (self.root / MANIFEST).exists() or any(self.root.glob("shard_*")):
+                raise FileExistsError(f"{self.root} already holds a dataset; reopen it with DatasetWriter.open()")
+            self._create(obs_dim, act_dim, shard_size, env_spec, run)
+
+    def _create(self, obs_dim: int, act_dim: int, shard_size: int, env_spec: Mapping[str, Any] | None,
+                run: Mapping[str, Any] | None) -> None:
         self.manifest: dict[str, Any] = {
             "format": FORMAT,
             "version": VERSION,
@@ -237,34 +430,63 @@ class DatasetWriter:
 
         ``keep_shards`` rolls the dataset back to its first ``keep_shards`` sealed shards (the position a
         checkpoint recorded, see :meth:`position`): the shards sealed after it are deleted, since the
-        resumed run takes those steps again (no duplicates).
+        resumed run takes those steps again (no duplicates). Raises :class:`~gcpi.ownership.OwnedError`
+        while another writer holds the dataset (nothing is touched), :class:`DatasetCorrupt` if the
+        manifest, a shard's sizes or an adopted shard's hashes are wrong (nothing is deleted).
         """
         self = cls.__new__(cls)
         self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"no dataset at {self.root} (missing {MANIFEST})")
+        self._owner = _own(self.root)
+        with _released_on_error(self._owner):
+            self._recover(keep_shards)
+        return self
+
+    def _recover(self, keep_shards: int | None) -> None:
         manifest_path = self.root / MANIFEST
         if not manifest_path.exists():
             raise FileNotFoundError(f"no dataset at {self.root} (missing {MANIFEST})")
-        self.manifest = json.loads(manifest_path.read_text())
+        self.manifest = _read_manifest(manifest_path)
+        fields = {k: (d, tuple(s)) for k, (d, s) in self.manifest["schema"].items()}
+        kept = self.manifest["shards"][:keep_shards]  # before anything is deleted: the shards it keeps are whole
+        for shard in kept:
+            _check_sizes(self.root / shard["name"], shard["count"], fields)
         self.recovery = Recovery()
         listed = {s["name"] for s in self.manifest["shards"]}
-        for partial in sorted(self.root.glob(f"shard_*{_PARTIAL}")):
+        for shard in sorted(p for p in self.root.iterdir()
+                            if _SHARD.fullmatch(p.name) and p.is_dir() and p.name not in listed):
+            if not (shard / "meta.json").exists():  # renamed without meta cannot happen; treat as torn
+                shutil.rmtree(shard)
+                continue
+            self._adopt(shard, fields)
+        for partial in sorted(p for p in self.root.iterdir() if _TORN.fullmatch(p.name) and p.is_dir()):
             lost = _recorded_rows(partial / "progress")
             self.recovery = Recovery(partial.name.removesuffix(_PARTIAL), lost, self.recovery.adopted_shards)
             shutil.rmtree(partial)
-        for shard in sorted(p for p in self.root.glob("shard_*") if p.is_dir() and p.name not in listed):
-            meta_path = shard / "meta.json"
-            if not meta_path.exists():  # renamed without meta cannot happen; treat as torn
-                shutil.rmtree(shard)
-                continue
-            self._register(shard.name, json.loads(meta_path.read_text()))
-            self.recovery.adopted_shards.append(shard.name)
         if keep_shards is not None:
             self._roll_back(keep_shards)
         self._init_state()
         self._write_manifest()
         if self.recovery.dropped_shard or self.recovery.adopted_shards or self.recovery.rolled_back_shards:
             log.warning("reopened dataset %s after a crash: %s", self.root, self.recovery)
-        return self
+
+    def _adopt(self, shard: Path, fields: Mapping[str, tuple[str, tuple[int, ...]]]) -> None:
+        """Register a sealed shard the manifest does not list yet (a crash before the manifest update),
+        after checking it whole: its meta, sizes and every hash."""
+        meta_path = shard / "meta.json"
+        meta = _read_json(meta_path)
+        _check_shard_meta(meta_path, meta, fields, "meta")
+        expected = _shard_name(len(self.manifest["shards"]))
+        if shard.name != expected or meta["first_episode"] != self.manifest["n_episodes"]:
+            raise DatasetCorrupt(meta_path, f"describes a sealed shard the manifest does not list, but not the "
+                                            f"one after its last ({expected}, from episode "
+                                            f"{self.manifest['n_episodes']})")
+        _check_sizes(shard, meta["count"], fields)
+        _check_digests(_shard_digests(shard, meta))
+        _episode_lengths(shard / "episodes.npy", meta["n_episodes"], meta["count"])
+        self._register(shard.name, {k: meta[k] for k in ("count", "first_episode", "n_episodes", "sha256")})
+        self.recovery.adopted_shards.append(shard.name)
 
     def _roll_back(self, keep_shards: int) -> None:
         shards = self.manifest["shards"]
@@ -303,6 +525,8 @@ class DatasetWriter:
 
     def add_episode(self, episode: Mapping[str, np.ndarray]) -> int:
         """Append one whole episode (arrays of equal length L); returns its episode id."""
+        if not self._owner.held:
+            raise RuntimeError(f"the writer of {self.root} is closed")
         length = len(episode["obs"])
         if length == 0:
             raise ValueError("an episode needs at least one transition")
@@ -358,12 +582,18 @@ class DatasetWriter:
         self._seal()
 
     def close(self) -> None:
-        """Write every unfinished episode, its last step marked truncated (the data stops there), and seal."""
-        for i in sorted(self._running):
-            if self._running[i]:
-                self._running[i][-1]["truncated"] = np.asarray(True)
-            self._commit_running(i)
-        self._seal()
+        """Write every unfinished episode, its last step marked truncated (the data stops there), seal, and
+        release the dataset's lock."""
+        if not self._owner.held:
+            return
+        try:
+            for i in sorted(self._running):
+                if self._running[i]:
+                    self._running[i][-1]["truncated"] = np.asarray(True)
+                self._commit_running(i)
+            self._seal()
+        finally:
+            self._owner.release()
 
     def __enter__(self) -> Self:
         return self
@@ -390,28 +620,55 @@ def dataset_location(path: str | os.PathLike) -> Path:
     """The dataset directory ``path`` stands for: itself, or the one its ``location.json`` names.
 
     A run's ``dataset/`` artifact (what ``ctx.resolve("run:<id>/dataset")`` downloads) holds the
-    manifest and ``location.json``; the shards stay where the explorer wrote them.
+    manifest and ``location.json``; the shards stay where the explorer wrote them. A ``location.json``
+    must hold a JSON object (at most 64 KiB) whose ``path`` is the absolute path of a directory holding
+    a gcpi dataset manifest, of the run its ``run_id`` names if it names one; anything else is a
+    :class:`DatasetCorrupt` naming the location file, and nothing else is read.
     """
     path = Path(path)
-    if (path / LOCATION).exists():
-        return Path(json.loads((path / LOCATION).read_text())["path"])
+    location = path / LOCATION
+    if location.exists() or location.is_symlink():
+        return _read_location(location)
     return path
+
+
+def _read_location(location: Path) -> Path:
+    record = _read_json(location, _MAX_LOCATION_BYTES)
+    target = record.get("path")
+    if not isinstance(target, str) or not target or "\0" in target or not Path(target).is_absolute():
+        raise DatasetCorrupt(location, 'must hold {"path": "<absolute path of the dataset directory>", ...}')
+    directory = Path(target)
+    if not (directory / MANIFEST).is_file():
+        raise DatasetCorrupt(location, f"points at {target}, which holds no {MANIFEST} here: not a gcpi dataset "
+                                       "(the data stays where its explorer wrote it)")
+    manifest = _read_json(directory / MANIFEST)
+    if manifest.get("format") != FORMAT:
+        raise DatasetCorrupt(location, f"points at {target}, whose {MANIFEST} is not a {FORMAT} manifest")
+    run_id, holder = record.get("run_id"), manifest.get("run")
+    holder = holder.get("run_id") if isinstance(holder, dict) else None
+    if run_id is not None and holder is not None and run_id != holder:
+        raise DatasetCorrupt(location, f"names run {run_id!r}, but {target} holds the dataset of run {holder!r}")
+    return directory
 
 
 class Dataset:
     """A read-only, memory-mapped view of a dataset's sealed shards, with vectorised samplers.
 
     ``root`` is a dataset directory or a directory with a ``location.json`` (a run's ``dataset/`` artifact).
+    The manifest, every shard's sizes and episode lengths are always checked on open. ``verify``: True
+    (the default, for a phase opening a dataset by reference) hashes every shard file on open; "lazy"
+    hashes a shard when it is first read; False trusts the shard contents (a writer reading back its
+    own data). Damage is a :class:`DatasetCorrupt` naming the file.
     """
 
-    def __init__(self, root: str | os.PathLike) -> None:
+    def __init__(self, root: str | os.PathLike, verify: bool | Literal["lazy"] = True) -> None:
+        if verify not in (True, False, "lazy"):
+            raise ValueError(f"verify must be True, False or 'lazy', not {verify!r}")
         self.root = dataset_location(root)
         path = self.root / MANIFEST
         if not path.exists():
             raise FileNotFoundError(f"no dataset at {self.root} (missing {MANIFEST})")
-        self.manifest = json.loads(path.read_text())
-        if self.manifest.get("format") != FORMAT:
-            raise ValueError(f"{path} is not a {FORMAT} manifest")
+        self.manifest = _read_manifest(path)
         self.fields = {k: (np.dtype(d).newbyteorder("<"), tuple(s)) for k, (d, s) in self.manifest["schema"].items()}
         self.obs_dim, self.act_dim = self.manifest["obs_dim"], self.manifest["act_dim"]
         self._maps: list[dict[str, np.memmap]] = []
@@ -419,12 +676,18 @@ class Dataset:
         for shard in self.manifest["shards"]:
             directory = self.root / shard["name"]
             count = shard["count"]
+            _check_sizes(directory, count, self.fields)
+            if verify:
+                _check_digests([(directory / "episodes.npy", shard["sha256"]["episodes.npy"])])
+            lengths.append(_episode_lengths(directory / "episodes.npy", shard["n_episodes"], count))
             self._maps.append({
                 k: np.memmap(directory / f"{k}.bin", dtype=dtype, mode="r", shape=(count, *shape))
                 for k, (dtype, shape) in self.fields.items()
             })
             counts.append(count)
-            lengths.append(np.load(directory / "episodes.npy", allow_pickle=False))
+        self._unverified = set(range(len(self._maps))) if verify else set()
+        if verify is True:
+            self.verify()
         self.shard_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self.episode_lengths = np.concatenate(lengths) if lengths else np.zeros(0, np.int64)
         self.episode_starts = np.concatenate([[0], np.cumsum(self.episode_lengths)[:-1]]).astype(np.int64)
@@ -446,6 +709,7 @@ class Dataset:
         out = np.empty((len(index), *shape), dtype)
         shard = np.searchsorted(self.shard_offsets, index, side="right") - 1
         for s in np.unique(shard):  # a loop over shards, never over rows
+            self._touch(int(s))
             rows = shard == s
             out[rows] = self._maps[s][name][index[rows] - self.shard_offsets[s]]
         return out
@@ -492,6 +756,7 @@ class Dataset:
         start, length = int(self.episode_starts[position]), int(self.episode_lengths[position])
         s = int(np.searchsorted(self.shard_offsets, start, side="right") - 1)
         local = start - int(self.shard_offsets[s])
+        self._touch(s)
         return {k: m[local : local + length] for k, m in self._maps[s].items()}
 
     def sample_episodes(self, rng: np.random.Generator, n: int) -> Iterator[dict[str, np.ndarray]]:
@@ -499,10 +764,16 @@ class Dataset:
         for position in rng.integers(0, self.n_episodes, size=n):
             yield self.episode(int(position))
 
-    def verify(self) -> None:
-        """Re-hash every shard file against the manifest; raises ValueError on the first mismatch."""
-        for shard in self.manifest["shards"]:
-            for name, digest in shard["sha256"].items():
-                path = self.root / shard["name"] / (name if name.endswith(".npy") else f"{name}.bin")
-                if _sha256(path) != digest:
-                    raise ValueError(f"checksum mismatch in {path}")
+    def verify(self, workers: int | None = None) -> None:
+        """Re-hash every shard file against the manifest (on ``workers`` threads, default up to 4); raises
+        :class:`DatasetCorrupt` naming the first file that differs."""
+        files = [f for shard in self.manifest["shards"] for f in _shard_digests(self.root / shard["name"], shard)]
+        _check_digests(files, workers or min(4, os.cpu_count() or 1))
+        self._unverified.clear()
+
+    def _touch(self, s: int) -> None:
+        """Hash shard ``s`` before its first read (``verify="lazy"``)."""
+        if s in self._unverified:
+            shard = self.manifest["shards"][s]
+            _check_digests(_shard_digests(self.root / shard["name"], shard), min(4, os.cpu_count() or 1))
+            self._unverified.discard(s)
