@@ -68,8 +68,8 @@ tracking.terminate(mlflow, run, "FINISHED")
 
 
 def _env(**extra: str) -> dict[str, str]:
-    """The environment of a child process: this checkout importable, quiet MLflow."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), **extra}
+    """The environment of a child process: this checkout importable, no MLflow telemetry (seconds at exit)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MLFLOW_DISABLE_TELEMETRY": "true", **extra}
     env.pop("PYTEST_CURRENT_TEST", None)  # MLflow's read-only-session check is for its own tests
     return env
 

@@ -132,7 +132,7 @@ def _retry(fn: Callable[[], T], store: str, call: str, recover: Callable[[], T |
                 _log.warning("tracking store %s busy (%s: %s); retrying for up to %g s",
                              _redacted(store), call, reason, limit)
             time.sleep(min(left, delay * random.uniform(0.5, 1.5)))
-            delay = min(2 * delay, 5.0)
+            delay = min(2 * delay, 2.0)  # SQLite itself waits up to 20 s per try
 
 
 class RetryingClient(MlflowClient):
