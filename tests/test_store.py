@@ -395,6 +395,10 @@ def test_a_shard_file_shorter_than_its_count_is_a_clear_error_in_every_mode(tmp_
     path.write_bytes(b"\0" * 96)
     with pytest.raises(DatasetCorrupt, match=r"episodes.npy: is not a plain .npy array"):
         Dataset(root, verify=False)
+    with open(root / "shard_000000" / "episodes.npy", "wb") as f:
+        np.savez(f, np.array([6, 6]))  # an archive, not an array
+    with pytest.raises(DatasetCorrupt, match=r"episodes.npy: is not a plain .npy array"):
+        Dataset(root, verify=False)
 
 
 def write_location(artifact, record):

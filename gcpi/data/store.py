@@ -245,6 +245,8 @@ def _episode_lengths(path: Path, n_episodes: int, count: int) -> np.ndarray:
         lengths = np.load(path, allow_pickle=False)
     except (ValueError, EOFError, OSError) as err:
         raise DatasetCorrupt(path, f"is not a plain .npy array ({err})") from None
+    if not isinstance(lengths, np.ndarray):  # an .npz archive
+        raise DatasetCorrupt(path, "is not a plain .npy array")
     if lengths.dtype != np.int64 or lengths.shape != (n_episodes,) or (lengths < 1).any() or lengths.sum() != count:
         raise DatasetCorrupt(path, f"does not hold {n_episodes} episode lengths adding up to {count} rows")
     return lengths
