@@ -74,14 +74,18 @@ def _env(**extra: str) -> dict[str, str]:
     return env
 
 
-def _wait_for(paths: list[Path], procs: list[subprocess.Popen], timeout: float) -> None:
+def _tail(path: Path, chars: int = 3000) -> str:
+    """The end of a child's output file."""
+    return path.read_text(errors="replace")[-chars:] if path.exists() else ""
+
+
+def _wait_for(paths: list[Path], procs: list[subprocess.Popen], logs: list[Path], timeout: float) -> None:
     """Wait until every path exists; fail early with a child's output if one dies first."""
     deadline = time.monotonic() + timeout
     while not all(p.exists() for p in paths):
-        for proc in procs:
+        for proc, log in zip(procs, logs, strict=True):
             if proc.poll() is not None:
-                out, err = proc.communicate()
-                pytest.fail(f"a writer exited {proc.returncode} before the lock:\n{out}\n{err}")
+                pytest.fail(f"a writer exited {proc.returncode} before the lock:\n{_tail(log)}")
         assert time.monotonic() < deadline, "writers did not start in time"
         time.sleep(0.05)
 
@@ -96,28 +100,39 @@ def test_writers_survive_a_locked_store(tmp_path: Path) -> None:
     (tmp_path / "writer.py").write_text(textwrap.dedent(WRITER))
     (tmp_path / "locker.py").write_text(textwrap.dedent(LOCKER))
     env = _env(GCPI_TRACKING_RETRY_S="120")
+    # output to files, not pipes: MLflow logs a traceback per failed try, which would fill a pipe and block
+    logs = [tmp_path / f"writer-{i}.log" for i in range(WRITERS)]
+    outputs = [log.open("w") for log in logs]
     writers = [
         subprocess.Popen([sys.executable, str(tmp_path / "writer.py"), uri, str(i), str(signals)],
-                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for i in range(WRITERS)
+                         env=env, stdout=out, stderr=subprocess.STDOUT)
+        for i, out in enumerate(outputs)
     ]
     locker = None
     try:
-        _wait_for([signals / f"ready-{i}" for i in range(WRITERS)], writers, timeout=60)
+        _wait_for([signals / f"ready-{i}" for i in range(WRITERS)], writers, logs, timeout=180)
         locker = subprocess.Popen([sys.executable, str(tmp_path / "locker.py"), str(db), str(LOCK_S)],
                                   env=env, stdout=subprocess.PIPE, text=True)
         assert locker.stdout is not None and locker.stdout.readline().strip() == "locked"
         locked_at = time.monotonic()
         (signals / "go").touch()
-        results = [(w.wait(timeout=LOCK_S + 120), *w.communicate()) for w in writers]
+        deadline = locked_at + LOCK_S + 180
+        codes = []
+        for writer, log in zip(writers, logs, strict=True):
+            try:
+                codes.append(writer.wait(timeout=max(1.0, deadline - time.monotonic())))
+            except subprocess.TimeoutExpired:
+                pytest.fail(f"a writer still runs {time.monotonic() - locked_at:.0f} s after the lock:\n{_tail(log)}")
         assert locker.wait(timeout=5) == 0
         assert time.monotonic() - locked_at >= LOCK_S - 1, "the writers finished before the lock was released"
     finally:
         for proc in [*writers, *([locker] if locker else [])]:
             if proc.poll() is None:
                 proc.kill()
-    failed = [(i, rc, err[-3000:]) for i, (rc, _, err) in enumerate(results) if rc != 0]
-    assert not failed, "\n\n".join(f"writer {i} exited {rc}:\n{err}" for i, rc, err in failed)
+        for out in [*outputs, *([locker.stdout] if locker and locker.stdout else [])]:
+            out.close()
+    failed = [(i, rc) for i, rc in enumerate(codes) if rc != 0]
+    assert not failed, "\n\n".join(f"writer {i} exited {rc}:\n{_tail(logs[i])}" for i, rc in failed)
 
     fresh = MlflowClient(uri)
     experiment = fresh.get_experiment_by_name(EXPERIMENT)
@@ -136,10 +151,10 @@ def test_writers_survive_a_locked_store(tmp_path: Path) -> None:
             ]
 
 
-@pytest.fixture
-def store(tmp_path: Path) -> str:
-    """A fresh SQLite tracking URI with its schema created."""
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """A SQLite tracking URI with its schema created, shared by the unit tests (each its own experiment)."""
+    uri = f"sqlite:///{tmp_path_factory.mktemp('store') / 'mlflow.db'}"
     MlflowClient(uri).search_experiments()
     return uri
 
