@@ -424,8 +424,9 @@ def test_defaults_yaml_documents_and_round_trips(tmp_path):
         assert from_dict(yaml.safe_load(text)) == experiment_model(phase)()
         assert load_run(write(tmp_path, "defaults.yaml", text)) == experiment_model(phase)()
         lines = text.splitlines()
-        assert f"  batch_size: {TQCConfig().batch_size}  # replay batch per update (>= 1)" in lines
-        assert "  hidden: [256, 256]  # hidden layer widths of the actor and of each critic" in lines
+        assert f"  batch_size: {TQCConfig().batch_size}  # replay batch per update (>= 1; <= 65536)" in lines
+        assert ("  hidden: [256, 256]  # hidden layer widths of the actor and of each critic"
+                " (each >= 1; each <= 8192; at most 16 items)") in lines
         assert all("  # " in line for line in lines[1:])
         assert f"phase: {phase}  # the phase to run: {' | '.join(PHASES)}" in lines
         assert "eval_every" not in text  # the evaluation cadence is evaluation.every

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gcpi._fields import option
+from gcpi._fields import option, widths
 from gcpi.algorithms import replay
 
 MatmulPrecision = Literal["float32", "tensorfloat32", "bfloat16"]
@@ -58,18 +58,20 @@ def check_matmul_precision(name: str) -> None:
 class TQCConfig:
     """Hyper-parameters; the defaults are the thesis' (chapter 4) and the TQC paper's."""
 
-    hidden: tuple[int, ...] = option((256, 256), "hidden layer widths of the actor and of each critic")
-    n_critics: int = option(2, "critics in the ensemble", ge=1)
-    n_quantiles: int = option(25, "quantiles per critic", ge=1)
-    drop_per_critic: int = option(2, "target atoms dropped per critic from the pooled sorted atoms", ge=0)
+    hidden: tuple[int, ...] = widths((256, 256), "hidden layer widths of the actor and of each critic")
+    n_critics: int = option(2, "critics in the ensemble", ge=1, le=64)
+    n_quantiles: int = option(25, "quantiles per critic", ge=1, le=1024)
+    drop_per_critic: int = option(
+        2, "target atoms dropped per critic from the pooled sorted atoms", ge=0, le=1023)
     gamma: float = option(0.99, "discount", ge=0.0, le=1.0)
     polyak: float = option(0.005, "target-critic averaging rate", gt=0.0, le=1.0)
-    learning_rate: float = option(3e-4, "Adam step size (actor, critics, alpha)", gt=0.0)
-    batch_size: int = option(512, "replay batch per update", ge=1)
+    learning_rate: float = option(3e-4, "Adam step size (actor, critics, alpha)", gt=0.0, le=1.0)
+    batch_size: int = option(512, "replay batch per update", ge=1, le=65_536)
     init_alpha: float = option(1.0, "initial entropy temperature", gt=0.0)
     target_entropy: float | None = option(None, "entropy target; null = -|A|")
-    log_std_min: float = option(-20.0, "policy log-std lower clip")
-    log_std_max: float = option(2.0, "policy log-std upper clip")
+    # exp(2 * 10) and exp(2 * -40) stay inside float32's normal range
+    log_std_min: float = option(-20.0, "policy log-std lower clip", ge=-40.0, le=10.0)
+    log_std_max: float = option(2.0, "policy log-std upper clip", ge=-40.0, le=10.0)
     huber_kappa: float = option(1.0, "quantile Huber threshold", gt=0.0)
     matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
         "float32", "precision of the networks' and the loss's matrix products; float32 = as on a CPU")
@@ -79,6 +81,8 @@ class TQCConfig:
             raise ValueError("drop_per_critic must lie in [0, n_quantiles)")
         if self.n_critics < 1 or self.batch_size < 1 or not 0 < self.polyak <= 1:
             raise ValueError("need n_critics >= 1, batch_size >= 1 and polyak in (0, 1]")
+        if not self.log_std_min < self.log_std_max:
+            raise ValueError("need log_std_min < log_std_max")
         check_matmul_precision(self.matmul_precision)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
 

@@ -215,7 +215,8 @@ class EnvConfig:
 
     agent: Literal["ant", "point"] = option("ant", "the agent: ant (29-d state) or point (4-d)")
     maze: Literal["umaze", "medium", "large"] = option("umaze", "the D4RL layout")
-    max_episode_steps: int = option(EPISODE_STEPS, "time limit of an episode, agent steps", ge=1)
+    max_episode_steps: int = option(
+        EPISODE_STEPS, "time limit of an episode, agent steps", ge=1, le=100 * EPISODE_STEPS)
     reset_noise: float = option(0.1, "uniform start noise around (0, 0), units", ge=0.0, lt=CELL / 2)
     ant_model: Literal["gymnasium", "d4rl"] = option(
         DEFAULT_ANT_MODEL, "the ant's physics: d4rl (30 N m motors, 0.02 s; rarely flips) | gymnasium "

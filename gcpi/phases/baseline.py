@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcpi._fields import ConfigKeyError, option, section
+from gcpi._fields import MAX_WIDTH, ConfigKeyError, option, section, widths
 from gcpi.algorithms import tqc
 from gcpi.algorithms.tqc import TQCConfig
 from gcpi.analysis.curves import goal_title
@@ -58,9 +58,12 @@ class BaselineConfig:
     goals: Literal["eval_goal", "eval_goals", "states"] = option(
         "eval_goal", "training goals: the one evaluation goal `goal` | all evaluation goals | visited states")
     goal: tuple[float, float] = option((8.0, 0.0), "x, y of the evaluation goal when goals = eval_goal")
-    repr_hidden: tuple[int, ...] = option((256, 256), "hidden widths of the random representation net")
-    repr_dim: int = option(256, "output size of the random representation net (its third 256 layer)", ge=1)
-    goal_buffer_size: int = option(100_000, "visited states kept as goals when goals = states", ge=1)
+    repr_hidden: tuple[int, ...] = widths((256, 256), "hidden widths of the random representation net")
+    repr_dim: int = option(
+        256, "output size of the random representation net (its third 256 layer)", ge=1, le=MAX_WIDTH)
+    # a host array of 29-d float32 states: 1.2 GB at 10^7 (DISCERN keeps 1024)
+    goal_buffer_size: int = option(
+        100_000, "visited states kept as goals when goals = states", ge=1, le=10_000_000)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -26,7 +26,7 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
-from gcpi._fields import option
+from gcpi._fields import MAX_STEPS, option
 from gcpi.algorithms import tqc
 from gcpi.envs import EnvConfig, is_flipped
 from gcpi.phases.online import scale_action
@@ -43,11 +43,14 @@ START_XY = np.zeros(2, dtype=np.float32)
 class EvaluationConfig:
     """When and how the goal policy is evaluated (the platform's ``evaluation`` section)."""
 
-    every: int = option(100_000, "env steps between evaluations; 0 = only at the end", ge=0)
-    episodes: int = option(10, "episodes per evaluation goal", ge=1)
+    every: int = option(100_000, "env steps between evaluations; 0 = only at the end", ge=0, le=MAX_STEPS)
+    # goals x episodes envs are built at once: 10 per goal in the thesis
+    episodes: int = option(10, "episodes per evaluation goal", ge=1, le=100)
+    # under a cell (4 units): a neighbouring cell's goal never lies within it of the start
     success_radius: float = option(
-        0.5, "success: x, y within this distance at any step from the first action on", gt=0.0)
-    max_episode_steps: int = option(0, "steps per evaluation episode; 0 = the env's time limit", ge=0)
+        0.5, "success: x, y within this distance at any step from the first action on", gt=0.0, lt=4.0)
+    max_episode_steps: int = option(
+        0, "steps per evaluation episode; 0 = the env's time limit", ge=0, le=100_000)
 
 
 def goal_label(goal: np.ndarray) -> str:

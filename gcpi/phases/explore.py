@@ -40,7 +40,7 @@ import flax.serialization
 import jax
 import numpy as np
 
-from gcpi._fields import option, section
+from gcpi._fields import MAX_STEPS, ConfigKeyError, option, section
 from gcpi.algorithms import replay, tqc
 from gcpi.algorithms.intrinsic import motivation
 from gcpi.algorithms.intrinsic.e3b import E3BConfig
@@ -51,7 +51,7 @@ from gcpi.analysis.coverage import Coverage
 from gcpi.analysis.maps import coverage_curve, plot_density, plot_visitation
 from gcpi.data.store import LOCATION, Dataset, DatasetWriter
 from gcpi.envs import ACT_DIM, OBS_DIM, EnvConfig
-from gcpi.envs.layouts import Layout
+from gcpi.envs.layouts import CELL, Layout
 from gcpi.envs.maze import is_flipped
 from gcpi.phases.context import RunContext
 from gcpi.phases.online import (
@@ -75,10 +75,20 @@ class ExploreConfig:
 
     method: Literal["rnd", "noveld", "e3b", "noveld_e3b", "random"] = option(
         "rnd", "intrinsic reward: rnd | noveld | e3b | noveld_e3b | random (the control)")
+    # at most 100 bins per cell side: 10^6 bins of the large maze
     resolution: float = option(
-        0.5, "side of the coverage grid's bins, units (must divide the 4-unit cell)", gt=0.0)
-    plot_every: int = option(100_000, "env steps between refreshes of the maps; 0 = only at the end", ge=0)
-    shard_size: int = option(1_000_000, "transitions per dataset shard (a checkpoint also seals one)", ge=1)
+        0.5, "side of the coverage grid's bins, units (must divide the 4-unit cell)", ge=CELL / 100, le=CELL)
+    plot_every: int = option(
+        100_000, "env steps between refreshes of the maps; 0 = only at the end", ge=0, le=MAX_STEPS)
+    # 10^8 transitions of ~270 bytes are a 27 GB shard (the thesis' 100M-step dataset is 26 GB in all)
+    shard_size: int = option(
+        1_000_000, "transitions per dataset shard (a checkpoint also seals one)", ge=1, le=100_000_000)
+
+    def __post_init__(self) -> None:
+        per_cell = CELL / self.resolution if self.resolution > 0 else 0.0  # Coverage's test: whole bins
+        if abs(per_cell - round(per_cell)) > 1e-9 or round(per_cell) < 1:
+            raise ConfigKeyError(("resolution",), f"{self.resolution} does not divide the {CELL:g}-unit cell "
+                                 f"into whole bins (use {CELL:g} / n: 4, 2, 1, 0.5, 0.25, ...)")
 
 
 @dataclasses.dataclass(frozen=True)

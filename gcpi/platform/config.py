@@ -123,9 +123,22 @@ def to_yaml(cfg: RunConfig) -> str:
 _BOUND_SIGNS = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
 
 
+def _bounds(metadata: Sequence[Any], prefix: str = "") -> list[str]:
+    """``>= 1``, ``<= 8192``, ... of pydantic metadata (annotated_types bounds, nested FieldInfos)."""
+    notes = []
+    for m in metadata:
+        if isinstance(m, FieldInfo):
+            notes += _bounds(m.metadata, prefix)
+        notes += [f"{prefix}{sign} {getattr(m, bound)}" for bound, sign in _BOUND_SIGNS.items() if hasattr(m, bound)]
+    return notes
+
+
 def _comment(field: FieldInfo) -> str:
-    notes = [f"{sign} {getattr(m, bound)}" for m in field.metadata
-             for bound, sign in _BOUND_SIGNS.items() if hasattr(m, bound)]
+    notes = _bounds(field.metadata)
+    args = typing.get_args(field.annotation)
+    if typing.get_origin(field.annotation) is tuple and len(args) == 2 and args[1] is Ellipsis:
+        notes += _bounds(typing.get_args(args[0])[1:], "each ")  # the elements' Annotated metadata
+    notes += [f"at most {m.max_length} items" for m in field.metadata if getattr(m, "max_length", None)]
     if typing.get_origin(field.annotation) is Literal:
         notes.append("one of: " + ", ".join(map(str, typing.get_args(field.annotation))))
     return f"  # {field.description}" + (f" ({'; '.join(notes)})" if notes else "")

@@ -12,27 +12,63 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import math
+import types
 import typing
 from collections.abc import Collection
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import (
+    AllowInfNan,
     BaseModel,
     ConfigDict,
     Field,
     PrivateAttr,
+    Strict,
     StrictInt,
     create_model,
     field_validator,
     model_validator,
 )
 
-from gcpi._fields import ConfigKeyError
+from gcpi._fields import MAX_SEED, ConfigKeyError
 from gcpi.phases import DEFAULT_PHASE, PHASES
 from gcpi.platform.yaml_source import Source, validate
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+
+INT64 = 2**63 - 1
+"""The bound of an int field that declares none: what numpy and JAX take without overflow."""
+
+FiniteFloat = Annotated[float, Strict(), AllowInfNan(False)]
+"""A float from a float or an int, never a bool, a string, NaN or infinity."""
+
+Seed = Annotated[int, Strict(), Field(ge=0, le=MAX_SEED)]
+"""A seed: an int in [0, MAX_SEED] (``jax.random.PRNGKey`` keeps 32 bits)."""
+
+
+def strict_type(hint: Any, bounds: dict[str, Any]) -> Any:
+    """``hint`` made strict: ints and bools only from ints and bools, finite floats only from numbers.
+
+    ``bounds`` (``ge``, ``gt``, ``le``, ``lt``) apply to the number, to each element of a tuple, and to
+    the number of an optional (``float | None``); an int without an upper bound gets ``le=INT64``.
+    """
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is bool:
+        return Annotated[bool, Strict()]
+    if hint is int:
+        return Annotated[int, Strict(), Field(**({"le": INT64} | bounds if not {"le", "lt"} & set(bounds)
+                                                 else bounds))]
+    if hint is float:
+        return Annotated[FiniteFloat, Field(**bounds)]
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple[strict_type(args[0], bounds), ...]  # type: ignore[misc]
+        return tuple[tuple(strict_type(arg, bounds) for arg in args)]  # type: ignore[misc]
+    if origin in (typing.Union, types.UnionType):
+        return typing.Union[tuple(strict_type(arg, bounds) for arg in args)]  # noqa: UP007
+    return hint  # Literal, str, nested models: exact already
 
 
 # -- sections from dataclasses --------------------------------------------------------------------
@@ -66,14 +102,14 @@ def _section_model(dc: type, exclude: frozenset[str]) -> type[Section]:
     for f in dataclasses.fields(dc):
         if f.name in exclude:
             continue
-        kwargs = {k: f.metadata[k] for k in ("ge", "gt", "le", "lt") if k in f.metadata}
+        bounds = {k: f.metadata[k] for k in ("ge", "gt", "le", "lt") if k in f.metadata}
+        kwargs: dict[str, Any] = {k: f.metadata[k] for k in ("max_length",) if k in f.metadata}
         if f.default is not dataclasses.MISSING:
             kwargs["default"] = f.default
         elif f.default_factory is not dataclasses.MISSING:
             kwargs["default_factory"] = f.default_factory
-        if hints[f.name] in (int, bool):
-            kwargs["strict"] = True  # no "3" -> 3, true -> 1 or 3.0 -> 3
-        fields[f.name] = (hints[f.name], Field(description=f.metadata.get("doc"), **kwargs))
+        # strict numbers (no "3" -> 3, true -> 1 or 3.0 -> 3; no true -> 1.0 or "3e-4" -> 3e-4), finite floats
+        fields[f.name] = (strict_type(hints[f.name], bounds), Field(description=f.metadata.get("doc"), **kwargs))
     name = dc.__name__.removesuffix("Config") + "Section"
     model = create_model(name, __base__=Section, __module__=__name__, __doc__=first_line(dc), **fields)
     model.dataclass = dc
@@ -97,9 +133,10 @@ class RunConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: str = Field("run", pattern=NAME_PATTERN, description="run name (letters, digits, _ . -)")
+    name: str = Field("run", pattern=NAME_PATTERN, max_length=240,
+                      description="run name (letters, digits, _ . -)")
     phase: str = Field(DEFAULT_PHASE, description="the phase to run: " + " | ".join(PHASES))
-    seed: StrictInt = Field(0, ge=0, description="seed of the run (networks, envs, replay)")
+    seed: Seed = Field(0, description="seed of the run (networks, envs, replay)")
 
     @model_validator(mode="after")
     def _sections_agree(self) -> RunConfig:
@@ -169,17 +206,29 @@ def reserved_search_key(key: str) -> str | None:
 
 _RANGES = ("uniform", "loguniform", "randint")
 
+MAX_VALUES = 10_000
+"""The most values of one grid or choice."""
+
+MAX_TRIALS = 100_000
+"""The most trials of one sweep (the thesis ran 371 experiments in all)."""
+
+Int64 = Annotated[int, Strict(), Field(ge=-INT64 - 1, le=INT64)]
+"""An int numpy draws from without overflow."""
+
 
 class Search(BaseModel):
     """One search dimension: exactly one of its forms."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    grid: list[Any] | None = Field(None, min_length=1, description="every value, crossed with other grids")
-    choice: list[Any] | None = Field(None, min_length=1, description="a uniform random choice")
-    uniform: tuple[float, float] | None = Field(None, description="uniform in [lo, hi)")
-    loguniform: tuple[float, float] | None = Field(None, description="log-uniform in [lo, hi), lo > 0")
-    randint: tuple[StrictInt, StrictInt] | None = Field(None, description="an integer in [lo, hi]")
+    grid: list[Any] | None = Field(None, min_length=1, max_length=MAX_VALUES,
+                                   description="every value, crossed with other grids")
+    choice: list[Any] | None = Field(None, min_length=1, max_length=MAX_VALUES,
+                                     description="a uniform random choice")
+    uniform: tuple[FiniteFloat, FiniteFloat] | None = Field(None, description="uniform in [lo, hi), finite")
+    loguniform: tuple[FiniteFloat, FiniteFloat] | None = Field(
+        None, description="log-uniform in [lo, hi), lo > 0, finite")
+    randint: tuple[Int64, Int64] | None = Field(None, description="an integer in [lo, hi], 64-bit")
 
     @model_validator(mode="after")
     def _one_form(self) -> Search:
@@ -192,7 +241,13 @@ class Search(BaseModel):
                 raise ConfigKeyError((self.form,), f"need lo < hi, got [{lo}, {hi}]")
             if self.form == "loguniform" and lo <= 0:
                 raise ConfigKeyError((self.form,), f"need lo > 0, got {lo}")
+            if self.form == "uniform" and not math.isfinite(hi - lo):
+                raise ConfigKeyError((self.form,), f"hi - lo overflows a float, got [{lo}, {hi}]")
         return self
+
+    def size(self) -> int | None:
+        """The number of values of a grid (None for the random forms)."""
+        return len(self.grid) if self.grid is not None else None
 
     @property
     def form(self) -> str:
@@ -216,8 +271,8 @@ class Resources(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    cpu: float = Field(1.0, gt=0, description="CPU cores per trial")
-    gpu: float = Field(0.0, ge=0, description="GPUs per trial; fractions share a GPU")
+    cpu: FiniteFloat = Field(1.0, gt=0, le=1024, description="CPU cores per trial")
+    gpu: FiniteFloat = Field(0.0, ge=0, le=64, description="GPUs per trial; fractions share a GPU")
 
 
 class SweepConfig(BaseModel):
@@ -225,18 +280,20 @@ class SweepConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: str = Field(pattern=NAME_PATTERN, description="sweep name: the MLflow experiment and Tune dir")
+    name: str = Field(pattern=NAME_PATTERN, max_length=200,
+                      description="sweep name: the MLflow experiment and Tune dir")
     experiment: str | dict[str, Any] = Field(
         description="the experiment: a path relative to the sweep file, or an inline mapping")
-    seeds: list[typing.Annotated[StrictInt, Field(ge=0)]] = Field(
-        default_factory=lambda: [0], min_length=1, description="seeds of every variant")
+    seeds: list[Seed] = Field(
+        default_factory=lambda: [0], min_length=1, max_length=MAX_VALUES, description="seeds of every variant")
     search: dict[str, Search] = Field(default_factory=dict, description="dotted experiment key -> dimension")
-    num_samples: StrictInt = Field(1, ge=1, description="random draws of the non-grid dimensions")
-    search_seed: StrictInt = Field(0, ge=0, description="seeds the random draws")
+    num_samples: StrictInt = Field(1, ge=1, le=MAX_VALUES, description="random draws of the non-grid dimensions")
+    search_seed: Seed = Field(0, description="seeds the random draws")
     resources: Resources = Field(default_factory=Resources, description="per trial")
-    max_concurrent: StrictInt = Field(0, ge=0, description="trials at once; 0 = as many as resources allow")
-    max_failures: StrictInt = Field(2, ge=0, description="retries of a failed trial")
-    stop: dict[str, float] = Field(default_factory=dict, description="Tune stop criteria: metric -> bound")
+    max_concurrent: StrictInt = Field(0, ge=0, le=MAX_TRIALS,
+                                      description="trials at once; 0 = as many as resources allow")
+    max_failures: StrictInt = Field(2, ge=0, le=1000, description="retries of a failed trial")
+    stop: dict[str, FiniteFloat] = Field(default_factory=dict, description="Tune stop criteria: metric -> bound")
 
     _experiment_config: RunConfig | None = PrivateAttr(None)
     _experiment_file: str = PrivateAttr("")
@@ -253,9 +310,11 @@ class SweepConfig(BaseModel):
     @field_validator("seeds")
     @classmethod
     def _unique(cls, seeds: list[int]) -> list[int]:
+        seen: set[int] = set()
         for i, seed in enumerate(seeds):
-            if seed in seeds[:i]:
+            if seed in seen:
                 raise ConfigKeyError((i,), f"duplicate seed {seed}")
+            seen.add(seed)
         return seeds
 
     @field_validator("search")
@@ -265,6 +324,17 @@ class SweepConfig(BaseModel):
             if problem := reserved_search_key(key):
                 raise ConfigKeyError((key,), problem)
         return search
+
+    @model_validator(mode="after")
+    def _bounded(self) -> SweepConfig:
+        """At most MAX_TRIALS trials, counted before anything is expanded."""
+        grids = [s.size() for s in self.search.values() if s.size() is not None]
+        random = len(grids) < len(self.search)
+        count = math.prod(grids) * (self.num_samples if random else 1) * len(self.seeds)
+        if count > MAX_TRIALS:
+            raise ConfigKeyError(("search",) if self.search else ("seeds",),
+                                 f"the sweep expands to {count} trials, more than {MAX_TRIALS}")
+        return self
 
     @property
     def experiment_config(self) -> RunConfig:

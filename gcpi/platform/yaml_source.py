@@ -1,17 +1,22 @@
 """YAML files with their line maps, ``--set`` overrides, and errors that name the file, the line and the key.
 
-``read`` parses a file with ``safe_load`` and records the line of every key; a :class:`Source` turns a
+``read`` parses a file with a safe loader and records the line of every key; a :class:`Source` turns a
 path inside the data (a pydantic error's location, a :class:`~gcpi._fields.ConfigKeyError`'s key)
 into a :class:`ConfigError` at the override that set it or at the nearest line of the file.
+
+The loader is PyYAML's safe loader with limits, each a located error before anything is built: a file
+of at most ``MAX_FILE_BYTES``, nesting at most ``MAX_DEPTH`` deep, no alias inside its own anchor (a
+recursive alias) and at most ``MAX_NODES`` nodes with every alias expanded (an alias bomb). It reads
+``3e-4`` (no dot) as the float YAML 1.2 says it is, where YAML 1.1 reads a string.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import typing
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
@@ -22,6 +27,15 @@ from gcpi._fields import ConfigKeyError
 
 Loc = tuple[str | int, ...]
 M = TypeVar("M", bound=BaseModel)
+
+MAX_FILE_BYTES = 1 << 20
+"""The largest config file (the shipped ones are under 2 KB)."""
+
+MAX_DEPTH = 32
+"""The deepest nesting of mappings and lists (a sweep's grid of hidden sizes is 6 deep)."""
+
+MAX_NODES = 100_000
+"""The most YAML nodes of one document, every alias expanded."""
 
 
 class ConfigError(Exception):
@@ -64,23 +78,131 @@ def overlap(a: Loc, b: Loc) -> bool:
 # -- reading --------------------------------------------------------------------------------------
 
 
+class YAMLLimitError(yaml.YAMLError):
+    """A document over one of the loader's limits, at ``mark``, below the keys ``path``."""
+
+    def __init__(self, message: str, mark: yaml.Mark | None, path: Loc) -> None:
+        super().__init__(message)
+        self.message, self.mark, self.path = message, mark, path
+
+
+class Loader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` with bounded depth and expanded size, no recursive alias, YAML 1.2 floats."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._path: list[str | int] = []
+        self._depth = 0
+        self._open_anchors: set[str] = set()
+        self._sizes: dict[int, int] = {}  # id(node) -> its node count, aliases expanded
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
+        """PyYAML's ``compose_node``, checked: depth, recursive aliases and expanded size."""
+        label = index.value if isinstance(index, yaml.ScalarNode) else index  # None: a mapping key
+        if label is not None:
+            self._path.append(label)
+        self._depth += 1
+        try:
+            event = self.peek_event()
+            if self._depth > MAX_DEPTH:
+                raise self._limit(f"YAML nested deeper than {MAX_DEPTH} levels", event)
+            anchor = event.anchor
+            if isinstance(event, yaml.AliasEvent):
+                anchor = None
+                if event.anchor in self._open_anchors:
+                    raise self._limit(f"recursive YAML alias *{event.anchor} (inside its own anchor)", event)
+            elif anchor is not None:
+                self._open_anchors.add(anchor)
+            try:
+                node = super().compose_node(parent, index)
+            finally:
+                self._open_anchors.discard(anchor)
+            if self._expanded(node) > MAX_NODES:
+                raise self._limit(f"YAML aliases expand to more than {MAX_NODES} nodes", event)
+            return node
+        finally:
+            self._depth -= 1
+            if label is not None:
+                self._path.pop()
+
+    def _expanded(self, node: yaml.Node) -> int:
+        """``node``'s count of nodes with its aliases expanded (its children are counted already)."""
+        size = self._sizes.get(id(node))
+        if size is None:
+            if isinstance(node, yaml.SequenceNode):
+                children = node.value
+            elif isinstance(node, yaml.MappingNode):
+                children = [part for pair in node.value for part in pair]
+            else:
+                children = []
+            size = 1 + sum(self._sizes.get(id(child)) or self._expanded(child) for child in children)
+            self._sizes[id(node)] = size
+        return size
+
+    def _limit(self, message: str, event: yaml.Event) -> YAMLLimitError:
+        return YAMLLimitError(message, event.start_mark, tuple(self._path))
+
+
+# YAML 1.2 floats: 3e-4 and 1E+3 as well as 1.5e-3 (YAML 1.1 wants a dot and reads 3e-4 as a string)
+Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_node(text: str) -> tuple[Any, yaml.Node | None]:
+    """(data, node graph) of the one YAML document in ``text``, loaded safely within the limits.
+
+    The limits are checked while the node graph is composed, before any data is constructed; a
+    document over one raises :class:`YAMLLimitError`, bad YAML another ``yaml.YAMLError``.
+    """
+    if len(text) > MAX_FILE_BYTES:
+        raise YAMLLimitError(f"YAML text longer than {MAX_FILE_BYTES} characters", None, ())
+    loader = Loader(text)
+    try:
+        node = loader.get_single_node()
+        return (None if node is None else loader.construct_document(node)), node
+    finally:
+        loader.dispose()
+
+
+def load_text(text: str) -> Any:
+    """The data of the one YAML document in ``text`` (see :func:`load_node`)."""
+    return load_node(text)[0]
+
+
+def yaml_problem(exc: yaml.YAMLError) -> tuple[int | None, str, str]:
+    """(line, dotted key, message) of a YAML error."""
+    if isinstance(exc, YAMLLimitError):
+        return (exc.mark.line + 1 if exc.mark else None), ".".join(map(str, exc.path)), exc.message
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc)
+    return (mark.line + 1 if mark else None), "", f"YAML syntax error: {problem}"
+
+
 def read(path: str | os.PathLike[str], display: str | None = None) -> tuple[Any, dict[Loc, int], str]:
     """(data, key lines, file name) of a YAML file; an empty file is ``{}``."""
     file = display or str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(file, None, "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(file, None, "", getattr(exc, "strerror", None) or str(exc)) from None
+    except OSError as exc:
+        raise ConfigError(file, None, "", exc.strerror or str(exc)) from None
+    if len(raw) > MAX_FILE_BYTES:
+        line = raw[:MAX_FILE_BYTES].count(b"\n") + 1
+        raise ConfigError(file, line, "", f"file too large: a config file has at most {MAX_FILE_BYTES} bytes")
     try:
-        data = yaml.safe_load(text)
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(file, raw[: exc.start].count(b"\n") + 1, "", f"not UTF-8: {exc.reason}") from None
+    try:
+        data, node = load_node(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        problem = getattr(exc, "problem", None) or str(exc)
-        line = mark.line + 1 if mark else None
-        raise ConfigError(file, line, "", f"YAML syntax error: {problem}") from None
+        line, key, message = yaml_problem(exc)
+        raise ConfigError(file, line, key, message) from None
     lines: dict[Loc, int] = {(): 1}
     _record_lines(node, (), lines, file)
     return ({} if data is None else data), lines, file
@@ -170,7 +292,9 @@ def parse_override(text: str) -> tuple[tuple[str, ...], Any]:
     if not sep or not all(path):
         raise ConfigError("--set", None, text, "expected KEY=VALUE, a dotted KEY, e.g. tqc.batch_size=256")
     try:
-        return path, yaml.safe_load(raw)
+        return path, load_text(raw)
+    except YAMLLimitError as exc:
+        raise ConfigError("--set", None, text, f"bad value: {exc.message}") from None
     except yaml.YAMLError as exc:
         raise ConfigError("--set", None, text, f"bad value: {getattr(exc, 'problem', None) or exc}") from None
 
