@@ -19,7 +19,7 @@ import pytest
 
 from gcpi.phases import PHASES
 from gcpi.platform import cli
-from gcpi.platform.config import ConfigError, expand_trials, load_run, load_sweep
+from gcpi.platform.config import ConfigError, expand_trials, load_run, load_sweep, to_yaml
 from gcpi.platform.yaml_source import MAX_FILE_BYTES
 
 SWEEPS = Path(__file__).parents[1] / "sweeps"
@@ -138,7 +138,7 @@ CASES = [
     Case("deep-flow", "run", DEEP_FLOW, 2, "tqc.hidden" + ".0" * 30, "YAML nested deeper than 32 levels"),
     Case("deep-block", "run", DEEP_BLOCK, 32, "env." + ".".join(f"k{i}" for i in range(1, 31)),
          "YAML nested deeper than 32 levels"),
-    Case("alias-bomb", "run", BOMB, 6, "f", "YAML aliases expand to more than 100000 nodes"),
+    Case("alias-bomb", "run", BOMB, 6, "f", "more than 100000 YAML nodes with aliases expanded"),
     Case("huge-file", "run", BIG, BIG.encode()[:MAX_FILE_BYTES].count(b"\n") + 1, "", "file too large"),
     Case("deep-override", "run", "seed: 0\n", None, "tqc.hidden=" + "[" * 5000 + "]" * 5000,
          "bad value: YAML nested deeper than 32 levels", ("tqc.hidden=" + "[" * 5000 + "]" * 5000,)),
@@ -239,6 +239,11 @@ def test_ints_for_floats_and_yaml12_floats_still_load(tmp_path: Path) -> None:
     cfg = load_run(path, ["tqc.init_alpha=5e-1"])
     assert (cfg.tqc.learning_rate, cfg.env.reset_noise, cfg.tqc.init_alpha) == (3e-4, 0.1, 0.5)
     assert load_run(path, ["tqc.learning_rate=1e-3"]).tqc.learning_rate == 1e-3
+    with pytest.raises(ConfigError, match="valid string"):  # 1e5 is a float (YAML 1.2): a name quotes it
+        load_run(path, ["name=1e5"])
+    cfg = load_run(path, ["name='1e5'"])
+    path.write_text(to_yaml(cfg))  # the resolved config.yaml quotes it, so it reads back equal
+    assert "name: '1e5'" in path.read_text() and load_run(path) == cfg
 
 
 def test_the_largest_allowed_values_still_load(tmp_path: Path) -> None:

@@ -118,7 +118,7 @@ class Loader(yaml.SafeLoader):
             finally:
                 self._open_anchors.discard(anchor)
             if self._expanded(node) > MAX_NODES:
-                raise self._limit(f"YAML aliases expand to more than {MAX_NODES} nodes", event)
+                raise self._limit(f"more than {MAX_NODES} YAML nodes with aliases expanded (an alias bomb?)", event)
             return node
         finally:
             self._depth -= 1
@@ -143,12 +143,10 @@ class Loader(yaml.SafeLoader):
         return YAMLLimitError(message, event.start_mark, tuple(self._path))
 
 
-# YAML 1.2 floats: 3e-4 and 1E+3 as well as 1.5e-3 (YAML 1.1 wants a dot and reads 3e-4 as a string)
-Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
+YAML12_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$")
+"""YAML 1.2 floats with an exponent: 3e-4 and 1E+3 as well as 1.5e-3 (YAML 1.1 wants a dot)."""
+
+Loader.add_implicit_resolver("tag:yaml.org,2002:float", YAML12_FLOAT, list("-+0123456789"))
 
 
 def load_node(text: str) -> tuple[Any, yaml.Node | None]:
@@ -324,8 +322,11 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[tuple[str, tuple[s
 
 
 class _Dumper(yaml.SafeDumper):
-    """Safe dumper writing lists in flow style (``hidden: [256, 256]``)."""
+    """Safe dumper writing lists in flow style (``hidden: [256, 256]``); quotes a string like ``1e5``,
+    which the :class:`Loader` reads as a float."""
 
+
+_Dumper.add_implicit_resolver("tag:yaml.org,2002:float", YAML12_FLOAT, list("-+0123456789"))
 
 _Dumper.add_representer(
     list, lambda dumper, value: dumper.represent_sequence("tag:yaml.org,2002:seq", value, flow_style=True))
