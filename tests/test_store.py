@@ -490,3 +490,18 @@ def test_a_writer_dropped_after_an_exception_does_not_block_the_next_in_the_same
     with pytest.raises(KeyError):
         crashing_run()
     DatasetWriter.open(tmp_path / "d").close()
+
+
+def test_an_abandoned_writer_frees_the_dataset_at_once_and_its_torn_shard_is_dropped(tmp_path):
+    """What a failed phase does (``abandon``): no seal of what is buffered, the lock released now."""
+    rng = np.random.default_rng(14)
+    w = DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=10)
+    w.add_episode(make_episode(rng, 12, 0))  # sealed
+    w.add_episode(make_episode(rng, 4, 1))  # in the open shard
+    w.abandon()
+    with pytest.raises(RuntimeError, match="is closed"):
+        w.add_episode(make_episode(rng, 4, 2))
+    w2 = DatasetWriter.open(tmp_path / "d")  # no OwnedError, no garbage collection needed
+    assert w2.recovery.dropped_shard == "shard_000001" and w2.recovery.lost_transitions == 4
+    w2.close()
+    assert len(Dataset(tmp_path / "d")) == 12

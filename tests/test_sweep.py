@@ -137,6 +137,18 @@ def test_a_sweep_with_a_missing_reference_stops_with_exit_2(tmp_path):
     assert line.startswith(f"gcpi: {path}:3: experiment:"), line
 
 
+def test_a_sweep_asking_more_cores_than_the_local_ray_has_stops_before_any_run(tmp_path):
+    cores = os.cpu_count()
+    path = write(tmp_path / "sweep.yaml", {"name": "big", "seeds": [0], "resources": {"cpu": cores + 1},
+                                           "experiment": experiment(200)})
+    result = gcpi("sweep", str(path), workdir=tmp_path / "w", timeout=120)
+    assert result.returncode == 1, result.stderr[-3000:]
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"gcpi: resources.cpu is {cores + 1} per trial, but the local Ray has {cores} cores: no trial could ever "
+        "start (lower it, or join a cluster with --address)")
+    assert runs_of(client(tmp_path / "w"), "big") == []  # no parent run was made
+
+
 # -- a sweep on local Ray, with a worker killed mid-run --------------------------------------------
 
 

@@ -1,6 +1,14 @@
 """The transition dataset store (sharded, memory-mapped, append-only) and its Minari export."""
 
-from gcpi.data.store import LOCATION, Dataset, DatasetCorrupt, DatasetWriter, Recovery, dataset_location, schema
+from gcpi.data.store import (
+    LOCATION,
+    Dataset,
+    DatasetCorrupt,
+    DatasetWriter,
+    Recovery,
+    dataset_location,
+    schema,
+)
 
 __all__ = ["LOCATION", "Dataset", "DatasetCorrupt", "DatasetWriter", "Recovery", "dataset_location", "schema"]
 

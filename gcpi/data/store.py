@@ -342,6 +342,12 @@ class _ShardFiles:
         self.episode_lengths.append(n)
         os.pwrite(self._progress, np.array([self.count, len(self.episode_lengths)], "<i8").tobytes(), 0)
 
+    def abandon(self) -> None:
+        """Close the files as they are (the shard stays torn, as after a crash)."""
+        for f in self.files.values():
+            f.close()
+        os.close(self._progress)
+
     def seal(self, first_episode: int) -> dict[str, Any]:
         """Flush, fsync and describe the shard; returns its meta (also written as meta.json)."""
         for f in self.files.values():
@@ -594,6 +600,19 @@ class DatasetWriter:
                     self._running[i][-1]["truncated"] = np.asarray(True)
                 self._commit_running(i)
             self._seal()
+        finally:
+            self._owner.release()
+
+    def abandon(self) -> None:
+        """Release the dataset without writing what is still buffered, as a crash would (the next open
+        drops the torn shard): for a run that failed, whose resume rolls back to its checkpoint anyway."""
+        if not self._owner.held:
+            return
+        try:
+            if self._current is not None:
+                self._current.abandon()
+                self._current = None
+            self._running = {}
         finally:
             self._owner.release()
 

@@ -189,7 +189,7 @@ def _aux_restore(template: motivation.Motivation, state: dict[str, Any]) -> moti
 
 def _buffer_from_tail(root: Path, capacity: int, obs_dim: int, act_dim: int) -> replay.ReplayBuffer:
     """The replay buffer of a resumed run: the dataset's last ``capacity`` transitions."""
-    ds = Dataset(root)
+    ds = Dataset(root, verify="lazy")  # its own data: hash only the tail shards the buffer reads
     index = np.arange(max(len(ds) - capacity, 0), len(ds))
     rows = {k: ds.gather(k, index) for k in ("obs", "action", "next_obs", "reward")}
     rows["done"] = ds.gather("terminated", index).astype(np.float32)
@@ -347,6 +347,9 @@ def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
         log_dataset()
         if cfg.method != "random":
             ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
+    except BaseException:
+        writer.abandon()  # the dataset is free at once for a retry (a crash leaves the same torn shard)
+        raise
     finally:
         envs.close()
     return {**result.metrics, **latest}

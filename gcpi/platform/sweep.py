@@ -122,6 +122,10 @@ def _start(sweep: SweepConfig, workdir: Workdir, address: str | None) -> list[di
     from ray import tune
 
     _quiet_tune()
+    cores = os.cpu_count() or 1
+    if not (address or os.environ.get("RAY_ADDRESS")) and sweep.resources.cpu > cores:
+        raise SweepError(f"resources.cpu is {sweep.resources.cpu:g} per trial, but the local Ray has {cores} "
+                         "cores: no trial could ever start (lower it, or join a cluster with --address)")
     trials = expand_trials(sweep)
     mlflow = tracking.client(workdir.tracking_uri)
     experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root)
