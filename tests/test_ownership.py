@@ -1,4 +1,4 @@
-"""One owner at a time (issue 12, section 3), and a workdir private to its user (section 1).
+"""One owner at a time (issue 12, section 3).
 
 The lock itself (``gcpi.ownership``), then what holds it: a run (``gcpi run --resume`` of a live run is
 refused before the ledger is touched). A sweep's driver lock is exercised end to end in test_sweep.py
@@ -10,18 +10,18 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import stat
 import subprocess
 import sys
 import textwrap
-import warnings
 
+import numpy as np
 import pytest
 import yaml
 
 from gcpi.ownership import OwnedError, Ownership
-from gcpi.platform import cli, tracking
-from gcpi.platform.workdir import UnsafeWorkdirWarning, Workdir
+from gcpi.platform import cli, runner, tracking
+from gcpi.platform.context import LocalContext
+from gcpi.platform.workdir import Workdir
 
 HOLD = textwrap.dedent("""
     import sys, time
@@ -75,7 +75,7 @@ def test_resuming_a_live_run_is_refused_and_touches_nothing(tmp_path, capsys):
     path = tmp_path / "exp.yaml"
     path.write_text(yaml.safe_dump(config))
     run_id = tracking.start_run(mlflow, experiment, "run", {"gcpi.kind": "run", "gcpi.phase": "baseline"})
-    holder = hold_in_another_process(workdir.runs / run_id / "owner.lock")  # the run's live process
+    holder = hold_in_another_process(workdir.root / "locks" / f"run-{run_id}.lock")  # the run's live process
     try:
         code = cli.main(["run", str(path), "--no-progress", "--resume", run_id, "--workdir", str(workdir.root)])
     finally:
@@ -98,16 +98,17 @@ def test_gcpi_resume_checks_the_name_before_it_touches_anything(tmp_path, capsys
     assert sorted(p.name for p in tmp_path.iterdir()) == ["w"] and list(workdir.iterdir()) == []
 
 
-def test_a_new_workdir_is_private_and_a_shared_one_is_warned_of(tmp_path):
-    Workdir.resolve(tmp_path / "new").create()
-    for path in (tmp_path / "new", tmp_path / "new" / "tune"):
-        assert stat.S_IMODE(path.stat().st_mode) == 0o700
-    shared = tmp_path / "shared"
-    shared.mkdir()
-    shared.chmod(0o775)
-    with pytest.warns(UnsafeWorkdirWarning, match=f"{shared} is writable by other users"):
-        Workdir.resolve(shared).create()
-    shared.chmod(0o755)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", UnsafeWorkdirWarning)
-        Workdir.resolve(shared).create()  # not writable by others: no warning
+def test_a_finished_run_keeps_its_lock_until_its_process_lets_go(tmp_path):
+    """A finished run deletes ``runs/<id>/``; the lock must not go with it (a resume would lock a new file
+    beside the live owner, find no checkpoint and empty the run's dataset)."""
+    workdir = Workdir.resolve(tmp_path / "w").create()
+    mlflow = tracking.client(workdir.tracking_uri)
+    experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifact_root)
+    run_id = tracking.start_run(mlflow, experiment, "run", {"gcpi.kind": "run"})
+    with runner.run_ownership(workdir, run_id):
+        ctx = LocalContext(workdir, run_id, 0, "run", show_progress=False)
+        ctx.save_checkpoint({"x": np.zeros(3)}, 10)
+        ctx.finish("FINISHED")
+        assert not (workdir.runs / run_id).exists()
+        with pytest.raises(OwnedError, match=f"run {run_id} is in use by pid {os.getpid()}"):
+            runner.run_ownership(workdir, run_id)

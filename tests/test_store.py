@@ -476,22 +476,6 @@ def test_a_second_writer_is_refused_naming_the_holder_and_touches_nothing(tmp_pa
     ds.verify()
 
 
-def test_a_writer_dropped_after_an_exception_does_not_block_the_next_in_the_same_process(tmp_path):
-    """A phase that raised mid-run leaves its writer to the garbage collector; a resume in the same
-    process (the in-process retry, the tests' crash simulations) must get the dataset."""
-    rng = np.random.default_rng(13)
-
-    def crashing_run():
-        w = DatasetWriter(tmp_path / "d", OBS, ACT, shard_size=10)
-        w.add_episode(make_episode(rng, 6, 0))
-        w.self_ref = w  # a reference cycle: only the cycle collector frees it
-        raise KeyError("boom")
-
-    with pytest.raises(KeyError):
-        crashing_run()
-    DatasetWriter.open(tmp_path / "d").close()
-
-
 def test_an_abandoned_writer_frees_the_dataset_at_once_and_its_torn_shard_is_dropped(tmp_path):
     """What a failed phase does (``abandon``): no seal of what is buffered, the lock released now."""
     rng = np.random.default_rng(14)

@@ -260,3 +260,26 @@ def test_experiment_that_cannot_be_made_is_a_clear_error(store: str, monkeypatch
     monkeypatch.setattr(MlflowClient, "create_experiment", refuse)
     with pytest.raises(MlflowException, match="ghost"):
         tracking.experiment_id(mlflow, "ghost")
+
+
+def test_an_unreachable_store_is_one_line_from_the_cli_naming_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """A tracking server nobody listens for (loopback port 9, discard): exit 1 and one `gcpi:` line."""
+    from gcpi.platform import cli
+
+    monkeypatch.setenv(tracking.RETRY_ENV, "0.5")
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")  # MLflow's own HTTP retries take minutes
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_TIMEOUT", "2")
+    code = cli.main(["ledger", "--tracking-uri", "http://127.0.0.1:9", "--workdir", str(tmp_path / "w")])
+    said = [line for line in capsys.readouterr().err.splitlines() if line.startswith("gcpi:")]
+    assert code == 1 and len(said) == 1, said
+    assert said[0].startswith("gcpi: tracking store http://127.0.0.1:9 still busy or unreachable: ")
+
+
+def test_the_retry_deadline_must_be_a_finite_number_of_seconds(monkeypatch: pytest.MonkeyPatch) -> None:
+    for raw in ("nan", "inf", "-1", "soon"):
+        monkeypatch.setenv(tracking.RETRY_ENV, raw)
+        with pytest.raises(ValueError, match="is not a finite, non-negative number of seconds"):
+            tracking.retry_seconds()
+    monkeypatch.setenv(tracking.RETRY_ENV, "0")
+    assert tracking.retry_seconds() == 0.0

@@ -37,7 +37,6 @@ before it inspects the directory until :meth:`DatasetWriter.close`; a second wri
 from __future__ import annotations
 
 import contextlib
-import gc
 import hashlib
 import json
 import logging
@@ -53,7 +52,8 @@ from typing import Any, Literal, Self
 
 import numpy as np
 
-from gcpi.ownership import OwnedError, Ownership
+from gcpi._durable import FileCorrupt, fsync_dir, sha256_file
+from gcpi.ownership import Ownership
 
 log = logging.getLogger(__name__)
 
@@ -69,15 +69,10 @@ _MAX_JSON_BYTES = 64 << 20  # a manifest of 10,000 shards is ~10 MB
 _MAX_LOCATION_BYTES = 64 << 10
 
 
-class DatasetCorrupt(ValueError):
+class DatasetCorrupt(FileCorrupt):
     """A dataset file is damaged, inconsistent or not what it should be; ``path`` names it."""
 
-    def __init__(self, path: str | os.PathLike, problem: str) -> None:
-        self.path, self.problem = Path(path), problem
-        super().__init__(f"dataset file {path}: {problem}")
-
-    def __reduce__(self) -> tuple[Any, ...]:  # picklable (Ray ships exceptions between processes)
-        return type(self), (self.path, self.problem)
+    kind = "dataset file"
 
 
 def schema(obs_dim: int, act_dim: int) -> dict[str, tuple[str, tuple[int, ...]]]:
@@ -101,14 +96,6 @@ _DERIVED = ("episode", "step")
 _OPTIONAL_FLAGS = ("escaped", "flipped", "terminated", "truncated")
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _write_json_atomic(path: Path, payload: Mapping[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w") as f:
@@ -116,19 +103,11 @@ def _write_json_atomic(path: Path, payload: Mapping[str, Any]) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def _shard_name(index: int) -> str:
     return f"shard_{index:06d}"
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 22), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _recorded_rows(progress: Path) -> int:
@@ -256,9 +235,9 @@ def _check_digests(files: list[tuple[Path, str]], workers: int = 1) -> None:
     """Hash each ``(path, sha256)`` (on ``workers`` threads); :class:`DatasetCorrupt` names the first mismatch."""
     if workers > 1 and len(files) > 1:
         with ThreadPoolExecutor(min(workers, len(files))) as pool:  # hashlib and reads release the GIL
-            digests = list(pool.map(lambda item: _sha256(item[0]), files))
+            digests = list(pool.map(lambda item: sha256_file(item[0]), files))
     else:
-        digests = [_sha256(path) for path, _ in files]
+        digests = [sha256_file(path) for path, _ in files]
     for (path, expected), digest in zip(files, digests, strict=True):
         if digest != expected:
             raise DatasetCorrupt(path, "checksum mismatch: its content is not what was sealed")
@@ -269,14 +248,7 @@ def _shard_digests(directory: Path, shard: Mapping[str, Any]) -> list[tuple[Path
 
 
 def _own(root: Path) -> Ownership:
-    """The lock on the dataset at ``root``. A writer this process dropped after an exception may hold it
-    until it is collected: collect once before refusing our own pid."""
-    try:
-        return Ownership(root / LOCK, f"dataset {root}")
-    except OwnedError as err:
-        if err.holder.get("pid") != os.getpid():
-            raise
-    gc.collect()
+    """The lock on the dataset at ``root`` (a second writer, in any process, is refused naming the holder)."""
     return Ownership(root / LOCK, f"dataset {root}")
 
 
@@ -366,7 +338,7 @@ class _ShardFiles:
             "first_episode": first_episode,
             "n_episodes": len(lengths),
             "sha256": {**{k: h.hexdigest() for k, h in self.hashes.items()},
-                       "episodes.npy": _sha256(self.directory / "episodes.npy")},
+                       "episodes.npy": sha256_file(self.directory / "episodes.npy")},
         }
         _write_json_atomic(self.directory / "meta.json", meta)  # and fsyncs the shard directory (before its rename)
         return meta
@@ -572,7 +544,7 @@ class DatasetWriter:
         meta = shard.seal(self._current_first_episode)
         final = self.root / shard.directory.name.removesuffix(_PARTIAL)
         os.replace(shard.directory, final)
-        _fsync_dir(self.root)
+        fsync_dir(self.root)
         self._register(final.name, meta)
         self._write_manifest()
 

@@ -256,13 +256,17 @@ def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
     resume: Snapshot | None = None
     saved = ctx.load_checkpoint()
     writer = _open_dataset(root, saved, config, ctx)
-    if saved is not None:
-        buffer = _buffer_from_tail(root, online_cfg.buffer_size, obs_dim, act_dim)
-        restored_aux = _aux_restore(aux, saved["aux"]) if aux is not None else None
-        resume = restore_snapshot(saved["online"], agent, buffer=buffer, aux=restored_aux)
-        coverage = Coverage.from_state(env_cfg.maze, saved["coverage"])
-        flags.load(saved["flags"])
-        history = {k: [float(x) for x in np.atleast_1d(v)] for k, v in saved["history"].items()}
+    try:
+        if saved is not None:
+            buffer = _buffer_from_tail(root, online_cfg.buffer_size, obs_dim, act_dim)
+            restored_aux = _aux_restore(aux, saved["aux"]) if aux is not None else None
+            resume = restore_snapshot(saved["online"], agent, buffer=buffer, aux=restored_aux)
+            coverage = Coverage.from_state(env_cfg.maze, saved["coverage"])
+            flags.load(saved["flags"])
+            history = {k: [float(x) for x in np.atleast_1d(v)] for k, v in saved["history"].items()}
+    except BaseException:
+        writer.abandon()  # as below: the dataset is free at once for the next try
+        raise
 
     clock = {"step": resume.step if resume is not None else 0}  # env steps taken, for the RND warm-up
     latest: dict[str, float] = {}
@@ -335,8 +339,9 @@ def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
         }
         ctx.save_checkpoint(state, snapshot.step)
 
-    envs = make_vector_env([env_cfg.make for _ in range(n)])
+    envs = None
     try:
+        envs = make_vector_env([env_cfg.make for _ in range(n)])
         hooks = Hooks(observe=observe if aux is not None else None,
                       aux_step=motivation.on_batch if aux is not None else None,
                       on_transition=on_transition, on_report=on_report, on_checkpoint=on_checkpoint)
@@ -351,7 +356,8 @@ def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
         writer.abandon()  # the dataset is free at once for a retry (a crash leaves the same torn shard)
         raise
     finally:
-        envs.close()
+        if envs is not None:
+            envs.close()
     return {**result.metrics, **latest}
 
 

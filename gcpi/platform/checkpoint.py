@@ -18,7 +18,6 @@ again, or load them with an older gcpi.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -32,6 +31,8 @@ import flax.serialization
 import jax
 import numpy as np
 
+from gcpi._durable import FileCorrupt, fsync_dir, sha256_file
+
 log = logging.getLogger(__name__)
 
 NPY_MIN_BYTES = 1 << 20
@@ -43,31 +44,10 @@ _FILE_NAME = re.compile(r"state\.msgpack|arrays/\d{1,9}\.npy")
 _MAX_MANIFEST_BYTES = 16 << 20
 
 
-class CheckpointCorrupt(ValueError):
+class CheckpointCorrupt(FileCorrupt):
     """A checkpoint is present but incomplete, damaged or of an older format; ``path`` is the file at fault."""
 
-    def __init__(self, path: Path, problem: str) -> None:
-        self.path, self.problem = Path(path), problem
-        super().__init__(f"checkpoint file {path}: {problem}")
-
-    def __reduce__(self) -> tuple[Any, ...]:  # picklable (Ray ships exceptions between processes)
-        return type(self), (self.path, self.problem)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 22), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    kind = "checkpoint file"
 
 
 def _write_synced(path: Path, write: Callable[[IO[bytes]], object]) -> dict[str, Any]:
@@ -76,7 +56,7 @@ def _write_synced(path: Path, write: Callable[[IO[bytes]], object]) -> dict[str,
         write(f)
         f.flush()
         os.fsync(f.fileno())
-    return {"size": path.stat().st_size, "sha256": _sha256(path)}
+    return {"size": path.stat().st_size, "sha256": sha256_file(path)}
 
 
 def _split(state: Mapping[str, Any]) -> tuple[Any, list[np.ndarray]]:
@@ -120,13 +100,13 @@ def save(directory: str | os.PathLike, state: Mapping[str, Any]) -> Path:
     files["state.msgpack"] = _write_synced(tmp / "state.msgpack", lambda f: f.write(packed))
     manifest = json.dumps({"format": FORMAT, "version": VERSION, "files": files}, indent=1).encode()
     _write_synced(tmp / MANIFEST, lambda f: f.write(manifest))
-    _fsync_dir(tmp / "arrays")
-    _fsync_dir(tmp)
+    fsync_dir(tmp / "arrays")
+    fsync_dir(tmp)
     if final.exists():
         shutil.rmtree(old, ignore_errors=True)
         final.rename(old)
     tmp.rename(final)
-    _fsync_dir(final.parent)  # the renames are durable: from here on the new checkpoint survives a power loss
+    fsync_dir(final.parent)  # the renames are durable: from here on the new checkpoint survives a power loss
     shutil.rmtree(old, ignore_errors=True)
     return final
 
@@ -168,7 +148,7 @@ def _verify(root: Path) -> dict[str, Any]:
         size = path.stat().st_size
         if size != entry["size"]:
             raise CheckpointCorrupt(path, f"holds {size} bytes, the manifest says {entry['size']} (torn write?)")
-        if _sha256(path) != entry["sha256"]:
+        if sha256_file(path) != entry["sha256"]:
             raise CheckpointCorrupt(path, "checksum mismatch: the file changed after it was saved")
     return files
 

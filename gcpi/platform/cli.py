@@ -88,6 +88,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         from gcpi.platform.context import worker_environment
 
         os.environ.update(worker_environment(args.threads))  # before JAX starts its backend
+    from mlflow.exceptions import MlflowException
+
+    from gcpi._durable import FileCorrupt
     from gcpi.ownership import OwnedError
     from gcpi.platform.config import ConfigError
 
@@ -96,7 +99,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print(f"gcpi: {err}", file=sys.stderr)
         return EXIT_CONFIG
-    except OwnedError as err:  # a run, dataset or sweep that another live process owns: nothing touched
+    except MlflowException as err:  # an unknown run id, a store that stayed unreachable
+        print(f"gcpi: {err.message}", file=sys.stderr)
+        return 1
+    # another live process owns the run, dataset or sweep (nothing touched); a damaged file, named
+    except (OwnedError, FileCorrupt) as err:
         print(f"gcpi: {err}", file=sys.stderr)
         return 1
 
@@ -118,8 +125,6 @@ def _dispatch(args: argparse.Namespace) -> int:
         print(cfg.defaults_yaml(args.phase), end="")
         return 0
     if args.command == "run":
-        from mlflow.exceptions import MlflowException
-
         from gcpi.platform.report import print_results
         from gcpi.platform.runner import ResumeError, run_local
 
@@ -127,9 +132,6 @@ def _dispatch(args: argparse.Namespace) -> int:
         workdir = _workdir(args)
         try:
             run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume)
-        except MlflowException as err:  # e.g. --resume with a run id the ledger does not know
-            print(f"gcpi: {err.message}", file=sys.stderr)
-            return 1
         except ResumeError as err:
             print(f"gcpi: {err}", file=sys.stderr)
             return 1

@@ -76,7 +76,7 @@ class MlflowContext:
         """``run:<run_id>/<artifact path>`` is downloaded into the workdir; anything else is a local path."""
         if reference.startswith("run:"):
             run_id, artifact = _run_reference(reference)
-            tracking.retrying(lambda: self._mlflow.get_run(run_id))  # an unknown run fails here, nothing made
+            self._mlflow.get_run(run_id)  # an unknown run fails here, nothing made
             target = self._workdir.root / "resolved" / run_id
             target.mkdir(parents=True, exist_ok=True)
             return Path(self._mlflow.download_artifacts(run_id, artifact, str(target)))
@@ -130,7 +130,10 @@ class LocalContext(MlflowContext):
         checkpoint.save(self._ckpt, {"step": int(step), "state": dict(state)})
 
     def load_checkpoint(self) -> dict[str, Any] | None:
-        return checkpoint.load(self._ckpt)["state"] if checkpoint.exists(self._ckpt) else None
+        try:  # one read: load checks every file's hash (exists() would hash them all again)
+            return checkpoint.load(self._ckpt)["state"]
+        except FileNotFoundError:
+            return None
 
     def progress(self, step: int, total: int, metrics: Mapping[str, float]) -> None:
         super().progress(step, total, metrics)

@@ -42,19 +42,26 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
     experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifact_root)
     if resume_run is None:
         run_id = tracking.start_run(mlflow, experiment, config.name, run_tags(config, "run"))
+    elif not RUN_ID.fullmatch(resume_run):
+        raise ResumeError(f"{resume_run!r} is not a run id")
     else:
         run_id = resume_run
-        check_resumable(mlflow, run_id, config)  # before anything (a dataset, a checkpoint) is touched
     with run_ownership(workdir, run_id):  # a second `--resume` of a live run is refused here
         if resume_run is not None:
+            # Checked while owning the run: a run that finished just before would otherwise pass the
+            # check and be reopened with no checkpoint, emptying its dataset. Nothing is touched before.
+            check_resumable(mlflow, run_id, config)
             _continue(mlflow, run_id, run_tags(config, "run"))
         ctx = LocalContext(workdir, run_id, config.seed, config.name, show_progress=show_progress)
         return run_id, _run_phase(config, ctx)
 
 
 def run_ownership(workdir: Workdir, run_id: str) -> Ownership:
-    """The OS lock that makes this process the one owner of run ``run_id`` (its checkpoint, its dataset)."""
-    return Ownership(workdir.runs / run_id / "owner.lock", f"run {run_id}")
+    """The OS lock that makes this process the one owner of run ``run_id`` (its checkpoint, its dataset).
+
+    It lives in ``locks/``, never deleted: a finished run removes ``runs/<id>/``, and a lock file deleted
+    while held would let the next process lock a new file of the same name beside the live owner."""
+    return Ownership(workdir.root / "locks" / f"run-{run_id}.lock", f"run {run_id}")
 
 
 def run_trial(params: Mapping[str, Any]) -> None:
@@ -70,11 +77,12 @@ def run_trial(params: Mapping[str, Any]) -> None:
     run_id = tracking.find_run(mlflow, spec["experiment_id"], identity)
     tags = run_tags(config, "trial", sweep=spec["sweep"], trial_index=spec["index"], variant=spec["variant"],
                     trial_id=tune.get_context().get_trial_id())
-    if run_id is None:
+    resumed = run_id is not None  # a retry after a crash, or a restored sweep: continue the trial's own run
+    if not resumed:
         run_id = tracking.start_run(mlflow, spec["experiment_id"], config.name, tags, parent_id=spec["parent_run_id"])
-    else:  # a retry after a crash, or a restored sweep: continue the trial's own run
-        _continue(mlflow, run_id, tags)
     with run_ownership(workdir, run_id):
+        if resumed:
+            _continue(mlflow, run_id, tags)
         ctx = TuneContext(workdir, run_id, config.seed, config.name)
         _run_phase(config, ctx)
 
@@ -89,7 +97,7 @@ def check_resumable(mlflow: Any, run_id: str, config: RunConfig) -> None:
     and a changed config would train a run whose params and ``config.yaml`` disagree."""
     if not RUN_ID.fullmatch(run_id):
         raise ResumeError(f"{run_id!r} is not a run id")
-    run = tracking.retrying(lambda: mlflow.get_run(run_id))
+    run = mlflow.get_run(run_id)
     tags, status = run.data.tags, run.info.status
     if tags.get("gcpi.kind") != "run":
         if "gcpi.kind" not in tags:

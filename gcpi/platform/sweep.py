@@ -122,10 +122,7 @@ def _start(sweep: SweepConfig, workdir: Workdir, address: str | None) -> list[di
     from ray import tune
 
     _quiet_tune()
-    cores = os.cpu_count() or 1
-    if not (address or os.environ.get("RAY_ADDRESS")) and sweep.resources.cpu > cores:
-        raise SweepError(f"resources.cpu is {sweep.resources.cpu:g} per trial, but the local Ray has {cores} "
-                         "cores: no trial could ever start (lower it, or join a cluster with --address)")
+    _check_cores(sweep.resources.cpu, address)
     trials = expand_trials(sweep)
     mlflow = tracking.client(workdir.tracking_uri)
     experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root)
@@ -169,6 +166,7 @@ def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> lis
                                                        "starting with a letter or digit)")
     if not workdir.root.is_dir():
         raise SweepError(f"no sweep {name!r} to resume: there is no workdir {workdir.root}")
+    workdir.create()  # warns of a workdir others can write to, before Tune unpickles its state from it
     with sweep_ownership(workdir, name):
         return _restore(name, workdir, address)
 
@@ -185,11 +183,20 @@ def _restore(name: str, workdir: Workdir, address: str | None) -> list[dict[str,
         raise SweepError(f"no sweep {name!r} to resume in {workdir.tracking_uri} with Ray storage {path}")
     tags = mlflow.get_run(parent).data.tags
     resources = json.loads(tags["gcpi.resources"])
+    _check_cores(resources["cpu"], address)
     tracking.reopen(mlflow, parent)
     _init_ray(address, resources["cpu"])
     tuner = tune.Tuner.restore(path, trainable=_trainable(resources["cpu"], resources["gpu"]),
                                resume_unfinished=True, resume_errored=True)
     return _finish(tuner.fit(), mlflow, found.experiment_id, parent, name, workdir)
+
+
+def _check_cores(cpu_per_trial: float, address: str | None) -> None:
+    """Refuse a trial size the local Ray can never schedule (its trials would wait forever)."""
+    cores = os.cpu_count() or 1
+    if not (address or os.environ.get("RAY_ADDRESS")) and cpu_per_trial > cores:
+        raise SweepError(f"resources.cpu is {cpu_per_trial:g} per trial, but the local Ray has {cores} "
+                         "cores: no trial could ever start (lower it, or join a cluster with --address)")
 
 
 def sweep_ownership(workdir: Workdir, name: str) -> Ownership:

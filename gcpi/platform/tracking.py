@@ -72,9 +72,12 @@ def retry_seconds() -> float:
     """How long a tracking call keeps retrying: ``GCPI_TRACKING_RETRY_S`` (seconds), else 120."""
     raw = os.environ.get(RETRY_ENV, "").strip()
     try:
-        return float(raw) if raw else DEFAULT_RETRY_S
+        seconds = float(raw) if raw else DEFAULT_RETRY_S
     except ValueError:
-        raise ValueError(f"{RETRY_ENV}={raw!r} is not a number of seconds") from None
+        seconds = float("nan")
+    if not 0 <= seconds < float("inf"):
+        raise ValueError(f"{RETRY_ENV}={raw!r} is not a finite, non-negative number of seconds")
+    return seconds
 
 
 def is_transient(err: BaseException) -> bool:
@@ -204,12 +207,6 @@ def client(tracking_uri: str) -> RetryingClient:
     """An MLflow client for ``tracking_uri`` that retries transient store errors (a SQLite store is
     created on first use)."""
     return RetryingClient(tracking_uri)
-
-
-def retrying(fn: Callable[[], T], store: str = "(unknown)") -> T:
-    """Call ``fn`` under the same retry policy as ``RetryingClient`` (for a plain ``MlflowClient``;
-    a ``RetryingClient`` already retries each call itself)."""
-    return _retry(fn, store, "a tracking call")
 
 
 def experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None = None) -> str:

@@ -61,7 +61,7 @@ class Workdir:
 
     def create(self) -> Workdir:
         """Make the local directories, the workdir (and a local Ray storage) private to this user (0700);
-        warns if an existing one is group- or world-writable. Why: ``gcpi resume`` unpickles Tune's
+        warns if an existing one is another user's, or group- or world-writable. Why: ``gcpi resume`` unpickles Tune's
         state from the storage and every trial runs compiled code from ``jax-cache/``, so whoever can
         write there can run code as the next user of the workdir."""
         roots = [self.root] + ([Path(self.storage)] if "://" not in self.storage else [])
@@ -89,7 +89,12 @@ def _private_dir(path: Path) -> None:
         with contextlib.suppress(FileExistsError):  # made concurrently by another trial
             path.mkdir(mode=0o700)
         return
-    mode = path.stat().st_mode
+    info = path.stat()
+    if info.st_uid != os.getuid():
+        warnings.warn(f"{path} belongs to uid {info.st_uid}, not to you: its owner can run code in your runs "
+                      "(Tune's pickled state, jax-cache/); use a workdir of your own unless you trust them",
+                      UnsafeWorkdirWarning, stacklevel=3)
+    mode = info.st_mode
     if mode & (stat.S_IWGRP | stat.S_IWOTH):
         warnings.warn(f"{path} is writable by other users (mode {stat.filemode(mode)}): anyone who can write "
                       "there can run code in your runs (Tune's pickled state, jax-cache/); chmod 700 it "
