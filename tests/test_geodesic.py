@@ -1,0 +1,195 @@
+"""Geodesic distances through the maze (exact, against hand-enumerated paths and the 8-connected grid),
+the states at grid points, and the scores: geodesic score, leakage and wall ratio."""
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.stats import spearmanr
+
+from gcpi.analysis.geodesic import (
+    Geodesic,
+    MazeGrid,
+    NearestStates,
+    _binned_median,
+    geodesic_distance,
+    geodesic_score,
+    leakage,
+    representation_metrics,
+    wall_ratio,
+    xy_distance,
+)
+from gcpi.envs.layouts import Layout
+
+AROUND_THE_BLOCK = 2 * np.hypot(6, 2) + 4  # (0,0) -> corner (6,2) -> corner (6,6) -> (0,8)
+
+
+@pytest.fixture(scope="module")
+def umaze() -> Geodesic:
+    return Geodesic("umaze")
+
+
+@pytest.fixture(scope="module")
+def states() -> np.ndarray:
+    """A PointMaze-like dataset: positions jittered round every 0.25-bin centre, 2 velocity dims."""
+    rng = np.random.default_rng(0)
+    xy = MazeGrid("umaze", 0.25).points
+    return np.concatenate([xy + rng.uniform(-0.1, 0.1, xy.shape), rng.normal(size=(len(xy), 2))], axis=1)
+
+
+def test_umaze_distances_go_round_the_block(umaze):
+    d = umaze.distances([(0, 0)], [(0, 8), (8, 0), (8, 8), (4, 0)])[0]
+    assert d[0] == pytest.approx(AROUND_THE_BLOCK, rel=1e-9)
+    assert d[0] == pytest.approx(16.6, rel=0.02)  # not the straight-line 8, nor 24 along the cell centres
+    assert d[1] == 8.0 and d[3] == 4.0
+    assert d[2] == pytest.approx(np.hypot(6, 2) + np.hypot(2, 6))  # (0,0) -> (6,2) -> (8,8)
+    assert d[0] / d[1] == pytest.approx(2.08, abs=0.01)
+    assert np.isnan(umaze.distances([(0, 0)], [(4, 4)])).all()  # inside the block
+
+
+def test_visibility_grazes_faces_but_not_seams_or_pinches(umaze):
+    a = np.array([(6, 2), (2, 0), (0, 0), (-1, 1.9), (0, 0)], dtype=float)
+    b = np.array([(6, 6), (2, 8), (0, 8), (7, 1.9), (9, 3)], dtype=float)
+    # along the block's right face; along the seam between its two cells; through it; under it;
+    # through its corner (6,2) exactly, grazing
+    np.testing.assert_array_equal(~umaze.blocked(a, b), [True, False, False, True, True])
+    medium = Geodesic("medium")
+    g = Layout.get("medium").grid
+    corners = itertools.product(range(g.shape[0] - 1), range(g.shape[1] - 1))
+    pinch = [(r, c) for r, c in corners if g[r, c] == g[r + 1, c + 1] != g[r + 1, c] == g[r, c + 1]]
+    assert len(pinch) == 2, "medium has two diagonal pinches"
+    for r, c in pinch:
+        p = Layout.get("medium").cell_centre(r, c) + 2.0  # the touching corner
+        step = np.array([1.0, 1.0]) if g[r, c] == 0 else np.array([1.0, -1.0])  # between the free cells
+        assert medium.blocked([p - step], [p + step])[0]
+        assert not medium.blocked([p - step], [p - step / 2])[0]
+
+
+def _blocked_by_sampling(layout: Layout, a: np.ndarray, b: np.ndarray, n: int = 8000) -> np.ndarray:
+    t = np.linspace(0, 1, n)[None, :, None]
+    return ~layout.is_free(a[:, None] + t * (b - a)[:, None]).all(axis=1)
+
+
+def test_exact_distance_matches_hand_enumerated_paths(umaze):
+    """Random free points: visibility by dense sampling, paths via the block's corners (6,2), (6,6)."""
+    rng = np.random.default_rng(1)
+    layout = Layout.get("umaze")
+    pts = rng.uniform(-2, 10, (4000, 2))
+    pts = pts[layout.is_free(pts)][:400]
+    a, b = pts[:200], pts[200:]
+    u, v = np.array([6.0, 2.0]), np.array([6.0, 6.0])
+    sees = lambda p, q: ~_blocked_by_sampling(layout, p, np.broadcast_to(q, p.shape))
+    norm = lambda x: np.linalg.norm(x, axis=-1)
+    inf = np.inf
+    direct = np.where(sees(a, b), norm(a - b), inf)
+    via_u = np.where(sees(a, u) & sees(b, u), norm(a - u) + norm(b - u), inf)
+    via_v = np.where(sees(a, v) & sees(b, v), norm(a - v) + norm(b - v), inf)
+    via_uv = np.minimum(np.where(sees(a, u) & sees(b, v), norm(a - u) + 4 + norm(b - v), inf),
+                        np.where(sees(a, v) & sees(b, u), norm(a - v) + 4 + norm(b - u), inf))
+    expected = np.minimum.reduce([direct, via_u, via_v, via_uv])
+    got = np.diagonal(umaze.distances(a, b))
+    np.testing.assert_allclose(got, expected, rtol=1e-9)
+    np.testing.assert_array_equal(~umaze.blocked(a, b), sees(a, b))
+    assert (expected > norm(a - b) + 1).mean() > 0.1  # many pairs really go round the block
+
+
+@pytest.mark.parametrize("maze", ["umaze", "medium", "large"])
+def test_exact_field_is_below_the_grid_and_within_its_octile_error(maze):
+    geo = Geodesic(maze)
+    source = [(0.3, 0.2)]
+    for resolution, bound in ((0.5, 1.12), (0.25, 1.14)):
+        exact, grid = geo.field(source, resolution), geo.grid_field(source, resolution)
+        free = MazeGrid(maze, resolution).free
+        np.testing.assert_array_equal(np.isfinite(exact[0]), free)  # every free bin reachable, walls NaN
+        e, g = exact[0][free], grid[0][free]
+        assert np.all(g >= e - 1e-9)  # a grid path is a path: never shorter than the shortest
+        assert np.all(g[e > 4] <= bound * e[e > 4])  # the 8-direction error, bounded (module doc)
+
+
+def test_grid_error_measured_on_the_umaze(umaze):
+    """The figures of the module doc: 8-connected grid vs exact from (0,0) to the bin nearest (0,8)."""
+    for resolution, grid_d, exact_d in ((0.5, 18.72, 16.81), (0.25, 18.19, 16.73), (0.1, 17.87, 16.68)):
+        cells = MazeGrid("umaze", resolution)
+        iy, ix = np.argmin(abs(cells.y - 8)), np.argmin(abs(cells.x))
+        assert umaze.grid_field([(0, 0)], resolution)[0, iy, ix] == pytest.approx(grid_d, abs=0.01)
+        assert umaze.field([(0, 0)], resolution)[0, iy, ix] == pytest.approx(exact_d, abs=0.01)
+
+
+def test_maze_grid_tiles_the_inner_area():
+    grid = MazeGrid("umaze", 0.5)
+    assert grid.extent == (-2.0, 10.0, -2.0, 10.0)
+    assert grid.xy.shape == (24, 24, 2) and grid.free.sum() == 7 * 64
+    with pytest.raises(ValueError, match="whole bins"):
+        MazeGrid("umaze", 0.3)
+
+
+def test_nearest_states_takes_the_other_dims_from_the_nearest_in_xy(states):
+    near = NearestStates(states)
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-2, 10, (50, 2))
+    got = near.at(xy)
+    nearest = np.argmin(np.linalg.norm(states[None, :, :2] - xy[:, None], axis=-1), axis=1)
+    np.testing.assert_array_equal(got[:, :2], xy)
+    np.testing.assert_array_equal(got[:, 2:], states[nearest, 2:])
+
+
+def test_binned_median_matches_numpy():
+    rng = np.random.default_rng(3)
+    k, v = rng.integers(0, 6, 500), rng.normal(size=500)
+    k[k == 4] = 3  # an empty bin
+    median, count = _binned_median(k, v, 7)
+    for b in range(7):
+        assert count[b] == np.sum(k == b)
+        if count[b]:
+            assert median[b] == np.median(v[k == b])
+        else:
+            assert np.isnan(median[b])
+
+
+def test_the_geodesic_itself_scores_perfectly(states, umaze):
+    m = representation_metrics(geodesic_distance("umaze", umaze), states)
+    assert m["geodesic_score"] == pytest.approx(1.0)
+    assert all(m[f"geodesic_score/{r}"] == pytest.approx(1.0) for r in ("0_0", "8_0", "8_4", "0_8"))
+    assert m["leakage"] == 0.0 and m["leakage_pairs"] > 1000
+    assert m["wall_ratio"] == pytest.approx(AROUND_THE_BLOCK / 8)
+
+
+def test_raw_xy_leaks_behind_the_wall(states):
+    m = representation_metrics(xy_distance, states)
+    assert m["wall_ratio"] == 1.0
+    assert m["geodesic_score/0_0"] < m["geodesic_score/8_0"] - 0.2  # (0,0) and (0,8) look through the block
+    assert m["geodesic_score/0_8"] < m["geodesic_score/8_0"] - 0.2
+    assert 0.6 < m["geodesic_score/0_0"] < 0.8 and m["geodesic_score/8_0"] > 0.95  # the issue's 0.71 / 0.85
+    assert m["leakage"] > 0.2
+
+
+def test_scores_are_rank_invariant_and_spearman(states, umaze):
+    squared = lambda a, b: xy_distance(a, b) ** 2
+    plain, sq = geodesic_score(xy_distance, states), geodesic_score(squared, states)
+    assert plain == pytest.approx(sq)
+    assert leakage(xy_distance, states) == leakage(squared, states)
+    assert wall_ratio(squared, states) == 1.0
+    # the per-reference score is scipy's Spearman of the two distance rows over the free bin centres
+    near, pts = NearestStates(states), MazeGrid("umaze", 0.5).points
+    rep = xy_distance(near.at([(0, 8)]), near.at(pts))[0]
+    geo = umaze.distances([(0, 8)], pts)[0]
+    assert plain["geodesic_score/0_8"] == pytest.approx(spearmanr(rep, geo).statistic)
+
+
+def test_leakage_counts_shortcuts_through_walls(states, umaze):
+    """The geodesic with every wall-crossing pair halved leaks almost always; unchanged it never does."""
+    geo = geodesic_distance("umaze", umaze)
+
+    def shortcut(a, b):
+        d = geo(a, b)
+        return np.where(umaze.visible(a[:, :2], b[:, :2]), d, d / 2)
+
+    assert leakage(shortcut, states)["leakage"] > 0.9
+    assert leakage(geo, states)["leakage"] == 0.0
+
+
+def test_a_constant_representation_scores_zero(states):
+    flat = lambda a, b: np.ones((len(a), len(b)))
+    assert geodesic_score(flat, states)["geodesic_score"] == 0.0
+    with pytest.raises(ValueError, match="shape"):
+        geodesic_score(lambda a, b: np.ones(len(b)), states)
