@@ -8,6 +8,7 @@ import pytest
 from scipy.stats import spearmanr
 
 from gcpi.analysis.geodesic import (
+    REFERENCES,
     Geodesic,
     MazeGrid,
     NearestStates,
@@ -19,6 +20,7 @@ from gcpi.analysis.geodesic import (
     wall_ratio,
     xy_distance,
 )
+from gcpi.analysis.heatmaps import distance_heatmaps, heatmap_fields, normalise, plot_heatmaps
 from gcpi.envs.layouts import Layout
 
 AROUND_THE_BLOCK = 2 * np.hypot(6, 2) + 4  # (0,0) -> corner (6,2) -> corner (6,6) -> (0,8)
@@ -193,3 +195,53 @@ def test_a_constant_representation_scores_zero(states):
     assert geodesic_score(flat, states)["geodesic_score"] == 0.0
     with pytest.raises(ValueError, match="shape"):
         geodesic_score(lambda a, b: np.ones(len(b)), states)
+
+
+# -- heatmaps ---------------------------------------------------------------------------------------
+
+
+def test_normalise_scales_the_free_maximum_to_exactly_ten():
+    rng = np.random.default_rng(4)
+    free = MazeGrid("umaze", 0.5).free
+    d = rng.uniform(0, 3, (2, *free.shape))
+    d[0][~free] = 1e3  # a huge value inside a wall sets no scale
+    out = normalise(d, free)
+    assert out.shape == d.shape
+    assert np.isnan(out[:, ~free]).all() and np.isfinite(out[:, free]).all()
+    for k in range(2):
+        assert np.max(out[k][free]) == 10.0  # exactly, each map on its own
+        np.testing.assert_allclose(out[k][free], d[k][free] * 10 / d[k][free].max(), rtol=1e-12)
+    zeros = normalise(np.zeros(free.shape), free)
+    assert (zeros[free] == 0).all() and np.isnan(zeros[~free]).all()
+
+
+def test_heatmap_fields_vary_xy_only_and_match_the_geodesic(umaze):
+    goal = np.array([0.0, 0.0, 0.7, -0.3])
+    seen = []
+
+    def geo(a, b):
+        seen.append((a, b))
+        return umaze.distances(a[:, :2], b[:, :2])
+
+    fields, grid = heatmap_fields(geo, goal)
+    (ref_states, states), = seen
+    assert (states[:, 2:] == goal[2:]).all() and (ref_states[:, 2:] == goal[2:]).all()
+    np.testing.assert_array_equal(ref_states[:, :2], np.array(REFERENCES))
+    assert fields.shape == (4, 24, 24)
+    expected = umaze.field(REFERENCES, 0.5)
+    expected = expected / np.nanmax(expected, axis=(1, 2), keepdims=True) * 10
+    np.testing.assert_allclose(fields, expected, rtol=1e-12)  # NaN where the other is NaN
+    far = np.unravel_index(np.nanargmax(fields[0]), fields[0].shape)
+    assert grid.xy[far][0] < 0 and grid.xy[far][1] > 6  # from (0,0) the farthest bin is at the U's far end
+
+
+def test_distance_heatmaps_draw_one_figure(tmp_path):
+    from matplotlib._pylab_helpers import Gcf
+
+    path, fields = distance_heatmaps(xy_distance, np.zeros(4), tmp_path / "maps" / "heat.png", title="x, y")
+    assert path.stat().st_size > 10_000 and path.read_bytes()[:4] == b"\x89PNG"
+    assert fields.shape == (4, 24, 24) and np.nanmax(fields) == 10.0
+    grid = MazeGrid("umaze", 0.5)
+    annotated = plot_heatmaps(fields[:3], grid, tmp_path / "a.png", REFERENCES[:3], annotate=True)
+    assert annotated.stat().st_size > path.stat().st_size
+    assert not Gcf.get_all_fig_managers()  # no pyplot state left behind
