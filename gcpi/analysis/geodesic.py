@@ -49,8 +49,8 @@ representation sees states the dataset makes plausible there.
   at least ``min_pairs`` free-line pairs (the count is reported). Comparing with the bin below, not the
   pair's own bin, makes any increasing function of the geodesic distance score exactly 0 (in its own bin
   a wall pair would sit below the median about half the time by chance); a representation has to
-  shorten a pair by about half a bin or more to leak. Invariant to any increasing transform of the
-  distance (squared or not).
+  shorten a pair by roughly a bin (0.5 to 1.5 bins) to leak. Invariant to any increasing transform of
+  the distance (squared or not); a constant distance leaks nothing (and scores 0 above).
 * wall ratio: ``d((0,0) -> (0,8)) / d((0,0) -> (8,0))`` for the distance as given (pass the Euclidean
   distance in z-space, not its square, to compare with the geodesic 2.08; raw x, y gives 1.0).
 
@@ -203,14 +203,14 @@ class Geodesic:
         legs = self._legs(x)  # (N, W)
         return np.min(legs[:, :, None] + self.corner_distance[None, :, :], axis=1)  # (N, W, W) -> (N, W)
 
-    def field(self, sources: np.ndarray, resolution: float = 0.25) -> np.ndarray:
+    def field(self, sources: np.ndarray | Sequence = REFERENCES, resolution: float = 0.25) -> np.ndarray:
         """(K, ny, nx) exact geodesic distance from each source over a :class:`MazeGrid`; NaN in walls."""
         grid = MazeGrid(self.maze, resolution)
         out = np.full((len(_points(sources)), *grid.free.shape), np.nan)
         out[:, grid.free] = self.distances(sources, grid.points)
         return out
 
-    def grid_field(self, sources: np.ndarray, resolution: float = 0.25) -> np.ndarray:
+    def grid_field(self, sources: np.ndarray | Sequence = REFERENCES, resolution: float = 0.25) -> np.ndarray:
         """(K, ny, nx) distance on the 8-connected grid of bin centres (``sqrt 2`` diagonals, Dijkstra)
         from each source's nearest free bin plus the straight step to it; NaN in walls. For checks only:
         up to +8.2% off the true distance at any resolution (module doc)."""
@@ -266,7 +266,7 @@ def _reflex_corners(layout: Layout) -> np.ndarray:
     g = layout.grid
     walls = g[:-1, :-1] + g[:-1, 1:] + g[1:, :-1] + g[1:, 1:]  # corner (r, c) = top-right of cell (r, c)
     rc = np.argwhere(walls == 1)
-    return np.stack([layout.cell_centre(r, c).astype(np.float64) + CELL / 2 for r, c in rc]).reshape(-1, 2)
+    return np.array([layout.cell_centre(r, c) + CELL / 2 for r, c in rc], dtype=np.float64).reshape(-1, 2)
 
 
 def _segments_hit(p: np.ndarray, q: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -410,7 +410,8 @@ def wall_ratio(
     near = states if isinstance(states, NearestStates) else NearestStates(states)
     s = near.at(_points(points))
     d = np.asarray(distance(s[:1], s[1:]), dtype=np.float64).reshape(-1)  # (2,)
-    return float(d[0] / d[1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(d[0] / d[1])  # NaN for a collapsed (all-zero) distance
 
 
 def representation_metrics(
