@@ -207,3 +207,8 @@ def test_learned_distance_orders_a_corridor_by_steps_to_goal(tmp_path) -> None:
     np.testing.assert_allclose(d0[1:], optimal[1:], rtol=0.2)
     z = np.asarray(ex.encode(state, jnp.asarray(CORRIDOR)))
     assert z.shape == (n, cfg.latent_dim)
+    exported = ex.encoder_state_dict(state)  # phi_1 with its input statistics, as the encoder stores f
+    x = (CORRIDOR - exported["mean"]) / exported["std"]
+    by_hand = _np_mlp(jax.tree_util.tree_map(lambda p: p[None], exported["net"]), 0, x)
+    np.testing.assert_allclose(by_hand, z, rtol=1e-4, atol=1e-5)
+    assert not exported["tanh"]

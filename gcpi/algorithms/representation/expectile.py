@@ -37,6 +37,8 @@ Deviations from the authors' code, and why:
   family for the whole project; ``hidden`` defaults to HILP's 3x512, ``latent_dim`` to its 32.
 * Optional input normalisation ``(s - mean) / std`` with fixed dataset statistics given to ``init``
   (identity by default, as HILP): the maze state's dimensions differ in scale by orders of magnitude.
+  :func:`encoder_state_dict` exports ``phi_1`` with these statistics in the format of the represent
+  phase's encoder, so the goal phase rebuilds ``f`` without this config.
 * Trajectory goals are ``s_{t+k}``, ``k >= 1``, up to and including the episode's final state (the
   ``next_obs`` of its last row); the authors' goals stop at the last row's ``obs`` and turn into the
   current state there. The skill policy HILP trains on top of ``phi`` is not part of this learner.
@@ -46,7 +48,7 @@ from __future__ import annotations
 
 import dataclasses
 from functools import partial
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -60,6 +62,8 @@ from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
 N_VALUES = 2
 """The double V of the authors' code: two ``phi`` networks (and two targets)."""
 _MIN_SQUARED = 1e-6  # the floor under ||phi(s) - phi(g)||^2 in the authors' code
+MIN_STD = 1e-8
+"""A dataset std below this is replaced by 1 (a constant dimension), the rule of ``representation.encoder``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,7 +128,7 @@ def _init_params(key: jax.Array, obs_dim: int, config: ExpectileConfig) -> dict:
 def init(key: jax.Array, obs_dim: int, config: ExpectileConfig | None = None,
          obs_mean: np.ndarray | None = None, obs_std: np.ndarray | None = None) -> ExpectileState:
     """Fresh networks for ``obs_dim`` states; inputs are normalised by ``(s - obs_mean) / obs_std``
-    (identity where ``None``). Targets start equal to the online networks."""
+    (identity where ``None``; a std below ``MIN_STD`` counts as 1). Targets start equal to the online networks."""
     config = config or ExpectileConfig()
     params = _init_params(key, obs_dim, config)
     mean = jnp.zeros(obs_dim) if obs_mean is None else jnp.asarray(obs_mean, jnp.float32).reshape(obs_dim)
@@ -134,7 +138,7 @@ def init(key: jax.Array, obs_dim: int, config: ExpectileConfig | None = None,
         target_params=jax.tree_util.tree_map(jnp.copy, params),
         opt_state=_optimiser(config).init(params),
         obs_mean=mean,
-        obs_std=jnp.maximum(std, 1e-6),
+        obs_std=jnp.where(std < MIN_STD, 1.0, std),
         step=jnp.zeros((), jnp.int32),
         config=config,
     )
@@ -223,6 +227,13 @@ def distance(state: ExpectileState, obs: jax.Array, goal: jax.Array) -> jax.Arra
     n = obs.shape[0]
     phi = _phi(state, state.params, jnp.concatenate([obs, goal]))  # (2, 2B, Z)
     return -jnp.mean(metric_value(phi[:, :n], phi[:, n:]), axis=0)
+
+
+def encoder_state_dict(state: ExpectileState) -> dict[str, Any]:
+    """``phi_1`` in the represent phase's encoder format (``representation.encoder.to_state_dict``:
+    ``net`` = the ``MLP``'s ``Dense_i`` params, ``mean``, ``std``, ``tanh`` = False), as numpy arrays."""
+    return {"net": jax.tree_util.tree_map(lambda p: np.asarray(p[0]), state.params),
+            "mean": np.asarray(state.obs_mean), "std": np.asarray(state.obs_std), "tanh": np.asarray(False)}
 
 
 # -- the host-side sampler --------------------------------------------------------------------------

@@ -155,7 +155,9 @@ class GaussianMixtureArrays:
         """``log N(x | mu_k, Sigma_k)`` of every state and component: ``(n, K)``."""
         d, mu, u = self.n_features, self.means, self.precisions_cholesky
         if self.covariance_type == "full":
-            y = np.einsum("nd,kde->nke", x, u) - np.einsum("kd,kde->ke", mu, u)  # (n, K, D): (x - mu_k)^T U_k
+            k = self.n_components
+            xu = (x @ u.transpose(1, 0, 2).reshape(d, k * d)).reshape(len(x), k, d)  # (n, K, D): one BLAS matmul
+            y = xu - np.einsum("kd,kde->ke", mu, u)  # (n, K, D): (x - mu_k)^T U_k
             mahalanobis = np.sum(y**2, axis=-1)  # (n, K)
             log_det = np.sum(np.log(np.diagonal(u, axis1=1, axis2=2)), axis=-1)  # (K,)
         elif self.covariance_type == "tied":
