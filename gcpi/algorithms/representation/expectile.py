@@ -25,12 +25,16 @@ numbered: the paper's numbering was not checked against its PDF.)
 * Adam; the targets track the online networks by Polyak averaging *of the parameters before the
   step*, as in the authors' ``update`` (``tqc.py`` averages the parameters after it).
 
-**The discount is the horizon.** ``-V`` flattens out beyond ``1 / (1 - gamma)`` steps (100 at HILP's
-0.99) and the geometric goals rarely lie farther than that, so states more than ~``1 / (1 - gamma)``
-steps apart all look equally far. Issue 13's probe saw exactly this: at 0.99 the distance did not bend
-around the U-maze's wall (ratio 0.97), whose paths run hundreds of steps. Choose ``discount`` so that
-``1 / (1 - gamma)`` exceeds the longest shortest path, in env steps, that the distance must order
-(e.g. 0.999 for paths up to ~1000 steps; the thesis' episodes are 1000 steps).
+**Horizon and training length.** ``-V`` flattens out beyond ~``1 / (1 - gamma)`` steps (its slope per
+step is ``gamma^k``: 0.37 at k = 100 for HILP's 0.99, 0.05 at k = 300), and geometric goals rarely lie
+farther, so the order of states farther apart drowns in the fit's error. Choose ``discount`` so that
+``1 / (1 - gamma)`` exceeds the longest shortest path, in env steps, that the distance must order (e.g.
+0.999 for paths up to ~1000 steps; the thesis' episodes are 1000 steps). And TD carries a distance
+about one step per target time constant ``1 / polyak``, so a k-step distance needs roughly
+``k / polyak`` updates or more. Measured on a 60-cell random-walk chain (discount 0.99, 64x64
+networks, batch 256): after 6000 updates the order of the states beyond 20 steps has Spearman 0.12 at
+HILP's polyak 0.005 and 1.00 at 0.05; at 0.005 it reaches 1.00 after 20000 updates. Issue 13's probe
+(0.99: no bend around the U-maze's wall, ratio 0.97) may have met either limit.
 
 Deviations from the authors' code, and why:
 * Networks are ``tqc.MLP`` (ReLU, no LayerNorm) instead of GELU + LayerNorm layers: one network
@@ -78,7 +82,9 @@ class ExpectileConfig:
         0.99, "discount gamma: -V saturates past ~1/(1-gamma) steps, so pick 1/(1-gamma) above the "
         "longest path (in env steps) the distance must order; also the geometric goal offsets' gamma",
         gt=0.0, lt=1.0)
-    polyak: float = option(0.005, "target-network averaging rate", gt=0.0, le=1.0)
+    polyak: float = option(
+        0.005, "target-network averaging rate; a k-step distance needs roughly k / polyak updates",
+        gt=0.0, le=1.0)
     learning_rate: float = option(3e-4, "Adam step size", gt=0.0, le=1.0)
     batch_size: int = option(1024, "transitions per update", ge=1, le=65_536)
     p_trajgoal: float = option(0.625, "share of goals from the same episode's future", ge=0.0, le=1.0)

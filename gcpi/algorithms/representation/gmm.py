@@ -157,8 +157,8 @@ class GaussianMixtureArrays:
         if self.covariance_type == "full":
             k = self.n_components
             xu = (x @ u.transpose(1, 0, 2).reshape(d, k * d)).reshape(len(x), k, d)  # (n, K, D): one BLAS matmul
-            y = xu - np.einsum("kd,kde->ke", mu, u)  # (n, K, D): (x - mu_k)^T U_k
-            mahalanobis = np.sum(y**2, axis=-1)  # (n, K)
+            xu -= np.einsum("kd,kde->ke", mu, u)  # (n, K, D): (x - mu_k)^T U_k, in place
+            mahalanobis = np.einsum("nkd,nkd->nk", xu, xu)  # (n, K), no temporary of squares
             log_det = np.sum(np.log(np.diagonal(u, axis1=1, axis2=2)), axis=-1)  # (K,)
         elif self.covariance_type == "tied":
             y, m = x @ u, mu @ u  # (n, D), (K, D)
