@@ -7,8 +7,11 @@ model that scores how likely a state is to be part of the dataset.
 * Grid points are ranked by the Bayesian Information Criterion on the states they were fitted to
   (lower is better): ``BIC = -2 log L + p log N`` with ``p`` the free parameters. The thesis' best was
   500 components, full covariances (54 h on its hardware; diag was nearly as good in 17 h).
-* :func:`fit_one` fits one grid point, so a sweep can make each grid point its own trial;
-  :func:`fit_grid` fits them all here and ranks them.
+* :func:`fit_one` fits one grid point, so a sweep can make each grid point its own trial (give every
+  trial of one grid the same seed: the seed picks the subsample, and BICs compare only on the same
+  states); :func:`fit_grid` fits them all here and ranks them.
+* Cost: sklearn's EM keeps an ``(N, K)`` float64 responsibility matrix, 4 GB at the thesis' 1M states
+  and 500 components, on top of the states themselves; size a trial's memory for it.
 * A fitted model is kept as plain arrays (:class:`GaussianMixtureArrays`: weights, means, covariances,
   Cholesky factors of the precisions, the covariance type), stored as ``.npz`` or JSON, never pickled,
   and rebuilt on load: :meth:`GaussianMixtureArrays.log_likelihood` scores states in numpy (the
@@ -202,7 +205,8 @@ def subsample(states: np.ndarray, max_samples: int, seed: int) -> np.ndarray:
 
 def fit_one(states: np.ndarray, n_components: int, covariance_type: str, seed: int,
             config: GMMConfig | None = None) -> GMMFit:
-    """Fit one grid point to ``states`` (subsampled to ``config.max_samples``) and score its BIC."""
+    """Fit one grid point to ``states`` (subsampled to ``config.max_samples`` by ``seed``, which also
+    seeds EM's initialisation) and score its BIC on that subsample."""
     config = config or GMMConfig()
     if covariance_type not in COVARIANCE_TYPES:
         raise ValueError(f"unknown covariance type {covariance_type!r}; expected {COVARIANCE_TYPES}")
