@@ -11,6 +11,8 @@ from scipy.stats import spearmanr
 from gcpi.algorithms.representation import encoder, inverse_dynamics, simclr
 from gcpi.algorithms.representation import temporal_distance as td
 
+nt_xent = jax.jit(simclr.nt_xent, static_argnames="similarity")
+
 
 def np_mlp(params, x):
     """ReLU MLP forward pass from a flax ``Dense_i`` params dict, in float64."""
@@ -90,7 +92,7 @@ def test_nt_xent_matches_numpy(similarity, tau):
     rng = np.random.default_rng(2)
     u_a, u_p = rng.normal(size=(6, 5)), rng.normal(size=(6, 5))
     u_p[:3] = u_a[:3] + 0.1 * rng.normal(size=(3, 5))  # some near positives: accuracy between 0 and 1
-    loss, m = simclr.nt_xent(jnp.asarray(u_a, jnp.float32), jnp.asarray(u_p, jnp.float32), tau, similarity)
+    loss, m = nt_xent(jnp.asarray(u_a, jnp.float32), jnp.asarray(u_p, jnp.float32), tau, similarity)
     ref = np_nt_xent(u_a, u_p, tau, similarity)
     np.testing.assert_allclose(float(loss), ref[0], rtol=1e-5)
     np.testing.assert_allclose([float(m["positive_similarity"]), float(m["negative_similarity"])], ref[1:3],
@@ -105,26 +107,27 @@ def test_nt_xent_with_repeated_states_matches_numpy_and_has_finite_gradients(sim
     u_a[3] = u_a[1]  # the same state twice among the anchors
     u_p[2] = u_a[2]  # a positive identical to its anchor
     u_p[4] = u_a[0]  # a positive identical to another pair's anchor
-    loss, m = simclr.nt_xent(jnp.asarray(u_a, jnp.float32), jnp.asarray(u_p, jnp.float32), 0.2, similarity)
+    loss, m = nt_xent(jnp.asarray(u_a, jnp.float32), jnp.asarray(u_p, jnp.float32), 0.2, similarity)
     ref = np_nt_xent(u_a, u_p, 0.2, similarity)
     np.testing.assert_allclose(float(loss), ref[0], rtol=1e-5)
     np.testing.assert_allclose([float(m["positive_similarity"]), float(m["negative_similarity"])], ref[1:3],
                                rtol=1e-5, atol=1e-6)
-    grads = jax.grad(lambda a, p: simclr.nt_xent(a, p, 0.2, similarity)[0], argnums=(0, 1))(
+    grads = jax.jit(jax.grad(lambda a, p: simclr.nt_xent(a, p, 0.2, similarity)[0], argnums=(0, 1)))(
         jnp.asarray(u_a, jnp.float32), jnp.asarray(u_p, jnp.float32))
     assert all(np.isfinite(np.asarray(g)).all() for g in grads)
 
 
 @pytest.mark.parametrize("similarity", ["cosine", "euclidean"])
-def test_simclr_update_reports_nt_xent_of_the_projected_batch(similarity):
-    """The whole path: normalisation, encoder, head, then NT-Xent, against numpy."""
+def test_simclr_metrics_are_nt_xent_of_the_projected_batch(similarity):
+    """The whole path of ``update``'s loss (``metrics`` shares it): normalisation, encoder, head, then
+    NT-Xent, against numpy."""
     rng = np.random.default_rng(4)
     config = simclr.SimCLRConfig(similarity=similarity, temperature=0.3, projection_hidden=(32,), projection_dim=8)
     state = simclr.init(jax.random.PRNGKey(1), np.array([0.5, -1.0, 2.0]), np.array([1.0, 2.0, 0.5]), config,
                         encoder.EncoderConfig(hidden=(32, 32), z_dim=6, tanh=True))
     batch = {"anchor": rng.normal(size=(8, 3)).astype(np.float32), "positive": rng.normal(size=(8, 3)).astype(np.float32)}
     batch["positive"][5] = batch["anchor"][2]  # a repeated state
-    _, m = simclr.update(state, batch)
+    m = simclr.metrics(state, batch)
     head = lambda s: np_mlp(state.head_params, np_encode(state.encoder, s, tanh=True))
     ref = np_nt_xent(head(batch["anchor"]), head(batch["positive"]), 0.3, similarity)
     np.testing.assert_allclose(float(m["simclr_loss"]), ref[0], rtol=1e-4)
@@ -142,12 +145,12 @@ def line_pairs(rng, n, step=5e-5):
 
 
 def test_simclr_learns_to_put_each_positive_nearest_on_a_line():
-    config = simclr.SimCLRConfig(temperature=0.1, learning_rate=1e-3, batch_size=256)
+    config = simclr.SimCLRConfig(temperature=0.1, learning_rate=1e-3, batch_size=128)
     state = simclr.init(jax.random.PRNGKey(0), np.zeros(3), np.full(3, 0.5), config)
     held_out = line_pairs(np.random.default_rng(99), 256)
     before = float(simclr.metrics(state, held_out)["simclr_accuracy"])
     rng = np.random.default_rng(0)
-    for _ in range(150):
+    for _ in range(80):
         state, _ = simclr.update(state, line_pairs(rng, config.batch_size))
     after = simclr.metrics(state, held_out)
     assert before < 0.1  # a random encoder's cosine puts most positives behind other states
@@ -246,7 +249,7 @@ def test_temporal_distance_learns_squared_distances_ranked_like_the_steps_around
     z = lambda s: np.asarray(encoder.encode(s.encoder, jnp.asarray(held_out)))
     raw, before = spearman_to_steps(held_out), spearman_to_steps(z(state))
     rng = np.random.default_rng(0)
-    for _ in range(200):
+    for _ in range(150):
         state, _ = td.update(state, td.episode_batch(rng, walk(rng), config.n_states))
     after = spearman_to_steps(z(state))
     assert raw < 0.5 and before < 0.9  # the arms are close in x,y: raw distance ranks pairs badly
@@ -263,14 +266,14 @@ def test_negatives_are_pushed_to_the_negative_distance():
     for use_negatives in (False, True):
         state = td.init(jax.random.PRNGKey(0), np.array([4.0, 0.5]), np.array([3.0, 0.5]), config)
         rng = np.random.default_rng(0)
-        for _ in range(300):
+        for _ in range(150):
             negatives = gap(rng) if use_negatives else None
             state, _ = td.update(state, td.episode_batch(rng, walk(rng), config.n_states, negatives))
         probe = td.episode_batch(np.random.default_rng(98), walk(np.random.default_rng(98)), 200,
                                  gap(np.random.default_rng(97)))
         z, z_neg = np_encode(state.encoder, probe["obs"]), np_encode(state.encoder, probe["negatives"])
         results[use_negatives] = np.median(((z[:, None] - z_neg[None]) ** 2).sum(-1))
-    assert results[False] < 60 and results[True] > 150, results
+    assert results[False] < 60 and results[True] > 200, results  # 300 is the target
 
 
 # -- inverse dynamics -----------------------------------------------------------------------------
@@ -299,9 +302,10 @@ def linear_system(rng, n, a_matrix, b_matrix):
 def test_inverse_dynamics_recovers_the_actions_of_a_linear_system():
     rng = np.random.default_rng(9)
     a_matrix, b_matrix = np.eye(4) + 0.3 * rng.normal(size=(4, 4)), rng.normal(size=(4, 2))
-    state = inverse_dynamics.init(jax.random.PRNGKey(0), np.zeros(4), np.ones(4), 2)
+    config = inverse_dynamics.InverseDynamicsConfig(learning_rate=1e-3)
+    state = inverse_dynamics.init(jax.random.PRNGKey(0), np.zeros(4), np.ones(4), 2, config)
     held_out = linear_system(np.random.default_rng(99), 512, a_matrix, b_matrix)
-    for _ in range(400):
+    for _ in range(150):
         state, _ = inverse_dynamics.update(state, linear_system(rng, 256, a_matrix, b_matrix))
     _, m = inverse_dynamics.update(state, held_out)  # the metric is the loss before the step
     assert float(m["inverse_loss"]) < 0.01  # predicting the mean action would score 1/3
@@ -339,11 +343,11 @@ def test_updates_are_deterministic_for_a_seed():
 
 def test_vmapped_seeds_give_the_states_of_separate_runs():
     pairs = line_pairs(np.random.default_rng(11), 16)
-    small = encoder.EncoderConfig(hidden=(16,), z_dim=4)
+    small = encoder.EncoderConfig(hidden=(16, 16), z_dim=4)  # as in the determinism test: one compile
     make = lambda k: simclr.init(k, np.zeros(3), np.ones(3), None, small)
-    keys = jax.random.split(jax.random.PRNGKey(0), 3)
-    states = jax.vmap(make)(keys)
-    step = jax.vmap(simclr.update, in_axes=(0, None))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    states = jax.jit(jax.vmap(make))(keys)
+    step = jax.jit(jax.vmap(simclr.update, in_axes=(0, None)))
     for _ in range(2):
         states, _ = step(states, pairs)
     for s, key in enumerate(keys):
@@ -359,7 +363,9 @@ def test_simclr_memory_at_batch_8192_is_what_the_docstring_says(similarity, matr
     """XLA's temporaries for one update at N = 8192 (compiled, not run): about 2 (cosine) or 4
     (Euclidean) 2N x 2N float32 matrices, as ``simclr``'s docstring states."""
     n = 8192
-    state = simclr.init(jax.random.PRNGKey(0), np.zeros(29), np.ones(29), simclr.SimCLRConfig(similarity=similarity))
+    config = simclr.SimCLRConfig(similarity=similarity, projection_hidden=(8,), projection_dim=8)
+    state = simclr.init(jax.random.PRNGKey(0), np.zeros(29), np.ones(29), config,
+                        encoder.EncoderConfig(hidden=(8,), z_dim=8))
     shape = jax.ShapeDtypeStruct((n, 29), jnp.float32)
     analysis = simclr.update.lower(state, {"anchor": shape, "positive": shape}).compile().memory_analysis()
     matrix = 16 * n * n

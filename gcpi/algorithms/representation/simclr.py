@@ -14,7 +14,10 @@
   ``sim`` is the cosine similarity (eq. 2.12; ``u`` scaled to unit norm with the norm floored at
   ``1e-12``, as ``tf.math.l2_normalize``) or, with ``similarity="euclidean"`` (the thesis' variant,
   5.2.1), the negative Euclidean distance ``-||u_i - u_k||`` (its gradient is taken as 0 where two
-  states coincide, so repeated states in a batch stay finite).
+  states coincide, so repeated states in a batch stay finite). Nothing bounds ``u`` under the
+  Euclidean similarity: on a toy line (states in [-1, 1], Adam 1e-3) the negatives' distances grew
+  from about 4 to 5e6 within 200 updates, the thesis' ever-growing representations (figure 4.6);
+  ``tanh`` on the encoder bounds ``h`` but not the head's output.
 * Adam (step size 3e-4, the thesis' everywhere) on encoder and head together.
 * Metrics: ``loss``; ``positive_similarity`` (mean ``sim(u_i, u_p(i))``) and ``negative_similarity``
   (mean ``sim`` over every pair that is neither ``(i, i)`` nor ``(i, p(i))``), in ``sim``'s units before
@@ -140,13 +143,13 @@ def nt_xent(
     positive = sim[rows, partner]  # (2N,): sim(u_i, u_p(i))
     losses = jax.nn.logsumexp(logits, axis=1) - positive / temperature  # (2N,): l_i of eq. 2.13
     negative_mask = ~self_mask & (rows[None, :] != partner[:, None])  # (2N, 2N)
-    metrics = {
+    out = {
         "loss": jnp.mean(losses),  # eq. 2.14
         "positive_similarity": jnp.mean(positive),
         "negative_similarity": jnp.sum(jnp.where(negative_mask, sim, 0.0)) / jnp.sum(negative_mask),
         "accuracy": jnp.mean(jnp.argmax(logits, axis=1) == partner),
     }
-    return metrics["loss"], metrics
+    return out["loss"], out
 
 
 def _loss(
@@ -164,13 +167,13 @@ def _loss(
 def update(state: SimCLRState, batch: dict[str, jax.Array]) -> tuple[SimCLRState, dict[str, jax.Array]]:
     """One Adam step on NT-Xent of ``batch["anchor"]``, ``batch["positive"]`` (each ``(N, obs_dim)``)."""
     params = (state.encoder.net, state.head_params)
-    grads, metrics = jax.grad(_loss, has_aux=True)(params, state, batch["anchor"], batch["positive"])
+    grads, m = jax.grad(_loss, has_aux=True)(params, state, batch["anchor"], batch["positive"])
     updates, opt_state = _optimiser(state.config).update(grads, state.opt_state, params)
     net, head_params = optax.apply_updates(params, updates)
     new_state = state.replace(
         encoder=state.encoder.replace(net=net), head_params=head_params, opt_state=opt_state, step=state.step + 1
     )
-    return new_state, {f"simclr_{k}": v for k, v in metrics.items()}
+    return new_state, {f"simclr_{k}": v for k, v in m.items()}
 
 
 @jax.jit

@@ -22,7 +22,7 @@
   negatives to the mean over positives (equal halves); ``w`` can emulate that (``w = L / 2M``).
 * Episodes of different lengths: a batch has a fixed number of rows ``n_states`` (one compile); the
   sampler (:func:`episode_indices`) takes every state of an episode no longer than that, padding the
-  rest (``valid = False``: no term), and an even subset (sorted, uniform without replacement) of a
+  rest (``valid = False``: no term), and a random subset (uniform without replacement, sorted) of a
   longer one. The thesis' episodes are all 1000 steps with ``n_states = 1000``: every state, no padding.
 * Adam (3e-4) on the encoder; no projection head (the loss is on ``z`` itself).
 """
