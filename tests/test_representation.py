@@ -10,6 +10,7 @@ from scipy.stats import spearmanr
 
 from gcpi.algorithms.representation import encoder, inverse_dynamics, simclr
 from gcpi.algorithms.representation import temporal_distance as td
+from gcpi.data import Dataset, DatasetWriter
 
 nt_xent = jax.jit(simclr.nt_xent, static_argnames="similarity")
 
@@ -304,11 +305,46 @@ def test_inverse_dynamics_recovers_the_actions_of_a_linear_system():
     a_matrix, b_matrix = np.eye(4) + 0.3 * rng.normal(size=(4, 4)), rng.normal(size=(4, 2))
     config = inverse_dynamics.InverseDynamicsConfig(learning_rate=1e-3)
     state = inverse_dynamics.init(jax.random.PRNGKey(0), np.zeros(4), np.ones(4), 2, config)
-    held_out = linear_system(np.random.default_rng(99), 512, a_matrix, b_matrix)
+    held_out = linear_system(np.random.default_rng(99), 128, a_matrix, b_matrix)
     for _ in range(150):
-        state, _ = inverse_dynamics.update(state, linear_system(rng, 256, a_matrix, b_matrix))
-    _, m = inverse_dynamics.update(state, held_out)  # the metric is the loss before the step
+        state, _ = inverse_dynamics.update(state, linear_system(rng, 128, a_matrix, b_matrix))
+    _, m = inverse_dynamics.update(state, held_out)  # the metric is the loss before the step (one compile)
     assert float(m["inverse_loss"]) < 0.01  # predicting the mean action would score 1/3
+
+
+# -- fed by the dataset store ------------------------------------------------------------------------
+
+
+def test_the_learners_train_on_batches_drawn_by_the_dataset_store(tmp_path):
+    """The store's samplers feed the learners as they are: ``sample_pairs`` -> SimCLR, one episode ->
+    temporal distance (its ``time`` is the stored step), ``sample_transitions`` -> inverse dynamics."""
+    rng = np.random.default_rng(12)
+    with DatasetWriter(tmp_path / "d", 2, 1, shard_size=64) as writer:
+        for length in (40, 25, 60):
+            states = walk(rng, length + 1)
+            writer.add_episode({
+                "obs": states[:-1], "next_obs": states[1:], "action": rng.uniform(-1, 1, (length, 1)).astype(np.float32),
+                "reward": np.zeros(length, np.float32), "terminated": np.zeros(length, bool)})
+    data = Dataset(tmp_path / "d")
+    obs = data.gather("obs", np.arange(len(data)))
+    mean, std = obs.mean(axis=0), obs.std(axis=0)
+    small = encoder.EncoderConfig(hidden=(16, 16), z_dim=4)
+    learners = [
+        (simclr.init(jax.random.PRNGKey(0), mean, std, None, small), simclr.update,
+         lambda: data.sample_pairs(rng, 16, max_k=3)),
+        (td.init(jax.random.PRNGKey(0), mean, std, None, small), td.update,
+         lambda: td.episode_batch(rng, next(data.sample_episodes(rng, 1))["obs"], 50, negatives=data.sample_states(rng, 3))),
+        (inverse_dynamics.init(jax.random.PRNGKey(0), mean, std, 1, None, small), inverse_dynamics.update,
+         lambda: data.sample_transitions(rng, 16)),
+    ]
+    for state, update, draw in learners:
+        for _ in range(3):
+            state, metrics = update(state, draw())
+        assert int(state.step) == 3 and all(np.isfinite(float(v)) for v in metrics.values()), metrics
+    episode = data.episode(2)
+    batch = td.episode_batch(rng, episode["obs"], 50)  # 60 states: a subset of 50, at their stored steps
+    np.testing.assert_array_equal(batch["obs"], episode["obs"][batch["time"]])
+    np.testing.assert_array_equal(batch["time"], episode["step"][batch["time"]])
 
 
 # -- determinism, seeds and memory ----------------------------------------------------------------
