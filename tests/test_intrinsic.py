@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from np_reference import np_mlp
 
 from gcpi.algorithms.intrinsic import combined_reward, e3b, normalizer, noveld, rnd
 
@@ -19,16 +20,6 @@ def np_stream_moments(x):
     mean = n * m / total
     var = (EPS_COUNT * 1.0 + n * v + m**2 * EPS_COUNT * n / total) / total
     return mean, var
-
-
-def np_mlp(params, x):
-    """ReLU MLP forward pass from a flax ``Dense_i`` params dict, in float64."""
-    layers = sorted(params, key=lambda name: int(name.split("_")[1]))
-    for i, name in enumerate(layers):
-        x = x @ np.asarray(params[name]["kernel"], np.float64) + np.asarray(params[name]["bias"], np.float64)
-        if i < len(layers) - 1:
-            x = np.maximum(x, 0.0)
-    return x
 
 
 # -- normalizer ---------------------------------------------------------------------------------

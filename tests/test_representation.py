@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from np_reference import np_mlp
 from scipy.stats import spearmanr
 
 from gcpi.algorithms.representation import encoder, inverse_dynamics, simclr
@@ -13,16 +14,6 @@ from gcpi.algorithms.representation import temporal_distance as td
 from gcpi.data import Dataset, DatasetWriter
 
 nt_xent = jax.jit(simclr.nt_xent, static_argnames="similarity")
-
-
-def np_mlp(params, x):
-    """ReLU MLP forward pass from a flax ``Dense_i`` params dict, in float64."""
-    layers = sorted(params, key=lambda name: int(name.split("_")[1]))
-    for i, name in enumerate(layers):
-        x = x @ np.asarray(params[name]["kernel"], np.float64) + np.asarray(params[name]["bias"], np.float64)
-        if i < len(layers) - 1:
-            x = np.maximum(x, 0.0)
-    return x
 
 
 def np_encode(enc, obs, tanh=False):

@@ -15,6 +15,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter
 
+from gcpi.analysis.maps import save_figure
+
 Series = Sequence[tuple[int, float]]
 
 
@@ -71,7 +73,4 @@ def plot_goal_distances(
     fig.supylabel("distance to goal")
     if title:
         fig.suptitle(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, format="png")
-    return path
+    return save_figure(fig, path)

@@ -23,7 +23,7 @@ from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
 from gcpi.analysis.geodesic import REFERENCES, Distance, MazeGrid
-from gcpi.analysis.maps import WALL_COLOUR
+from gcpi.analysis.maps import WALL_COLOUR, save_figure
 
 HEATMAP_CMAP = "viridis"  # dark = near the reference, light = far
 SCALE = 10.0  # the thesis' normalised maximum
@@ -103,10 +103,7 @@ def plot_heatmaps(
         fig.colorbar(image, ax=list(axes[:n]), shrink=0.8, label="normalised distance (max 10)")
     if title:
         fig.suptitle(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, format="png")
-    return path
+    return save_figure(fig, path)
 
 
 def distance_heatmaps(

@@ -54,7 +54,8 @@ def _map_axes(coverage: Coverage, title: str) -> tuple[Figure, Axes]:
     return fig, ax
 
 
-def _save(fig: Figure, path: str | Path) -> Path:
+def save_figure(fig: Figure, path: str | Path) -> Path:
+    """Write ``fig`` as a PNG at ``path`` (its directory made if missing); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100, format="png")
@@ -81,7 +82,7 @@ def plot_visitation(coverage: Coverage, path: str | Path, title: str = "") -> Pa
                 "episode of first visit")
     bar.locator = MaxNLocator(integer=True)
     bar.update_ticks()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_density(coverage: Coverage, path: str | Path, title: str = "") -> Path:
@@ -91,7 +92,7 @@ def plot_density(coverage: Coverage, path: str | Path, title: str = "") -> Path:
     vmax = int(counts.max()) if counts.size else 0
     _bins(fig, ax, coverage, np.ma.masked_where(counts <= 0, counts), DENSITY_CMAP, LogNorm(1, max(vmax, 10)),
           "visits")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def coverage_curve(
@@ -125,4 +126,4 @@ def coverage_curve(
     ax.legend([a, b], [a.get_label(), b.get_label()], loc="lower right")
     if title:
         ax.set_title(title, fontsize="medium")
-    return _save(fig, path)
+    return save_figure(fig, path)
