@@ -209,12 +209,25 @@ def test_a_run_has_only_its_phase_sections(tmp_path):
 
 
 def test_phase_is_validated_first(tmp_path):
-    path = write(tmp_path, "run.yaml", "seed: 0\nphase: represent\n")
+    path = write(tmp_path, "run.yaml", "seed: 0\nphase: nonesuch\n")
     err = error_of(load_run, path)
     assert (err.line, err.key) == (2, "phase")
-    assert err.message == f"unknown phase 'represent' (expected one of: {', '.join(PHASES)})"
+    assert err.message == f"unknown phase 'nonesuch' (expected one of: {', '.join(PHASES)})"
     err = error_of(load_run, write(tmp_path, "list.yaml", "phase: [explore]\n"))
     assert (err.line, err.key) == (1, "phase")
+
+
+def test_a_required_key_left_out_is_an_error_at_its_section(tmp_path):
+    err = error_of(load_run, write(tmp_path, "r.yaml", "phase: represent\ndata:\n  verify: false\n"))
+    assert (err.line, err.key) == (2, "data.dataset")
+    assert err.message.startswith("required key missing: run:<explore run id>/dataset")
+    cfg = load_run(write(tmp_path, "ok.yaml", "phase: represent\n"), ["data.dataset=run:abc/dataset"])
+    assert cfg.phase_config().data.dataset == "run:abc/dataset"
+    sweep = {"name": "s", "seeds": [0], "experiment": {"phase": "represent"}}
+    err = error_of(load_sweep, write(tmp_path, "s.yaml", yaml.safe_dump(sweep)))
+    assert err.key == "experiment.data.dataset"
+    sweep["search"] = {"data.dataset": {"grid": ["/a", "/b"]}}  # a sweep may search it instead
+    assert len(expand_trials(load_sweep(write(tmp_path, "s2.yaml", yaml.safe_dump(sweep))))) == 2
 
 
 def test_params_are_only_the_phase_sections(tmp_path):
@@ -422,11 +435,17 @@ def test_defaults_yaml_documents_and_round_trips(tmp_path):
     for phase in PHASES:
         text = defaults_yaml(phase)
         assert from_dict(yaml.safe_load(text)) == experiment_model(phase)()
-        assert load_run(write(tmp_path, "defaults.yaml", text)) == experiment_model(phase)()
+        required = PHASES[phase].required  # the defaults file runs once they are given
+        loaded = load_run(write(tmp_path, "defaults.yaml", text), [f"{s}.{k}=/given" for s, k in required])
+        expected = experiment_model(phase)().model_dump()
+        for section, key in required:
+            expected[section][key] = "/given"
+        assert loaded.model_dump() == expected
         lines = text.splitlines()
-        assert f"  batch_size: {TQCConfig().batch_size}  # replay batch per update (>= 1; <= 65536)" in lines
-        assert ("  hidden: [256, 256]  # hidden layer widths of the actor and of each critic"
-                " (each >= 1; each <= 8192; at most 16 items)") in lines
+        if "tqc" in experiment_model(phase).model_fields:
+            assert f"  batch_size: {TQCConfig().batch_size}  # replay batch per update (>= 1; <= 65536)" in lines
+            assert ("  hidden: [256, 256]  # hidden layer widths of the actor and of each critic"
+                    " (each >= 1; each <= 8192; at most 16 items)") in lines
         assert all("  # " in line for line in lines[1:])
         assert f"phase: {phase}  # the phase to run: {' | '.join(PHASES)}" in lines
         assert "eval_every" not in text  # the evaluation cadence is evaluation.every
@@ -509,6 +528,6 @@ def test_gcpi_defaults_prints_one_phase_or_all_and_refuses_an_unknown_one(capsys
     assert main(["defaults"]) == 0
     assert [d["phase"] for d in yaml.safe_load_all(capsys.readouterr().out)] == [
         DEFAULT_PHASE, *(p for p in PHASES if p != DEFAULT_PHASE)]
-    assert main(["defaults", "represent"]) == EXIT_CONFIG
+    assert main(["defaults", "nonesuch"]) == EXIT_CONFIG
     assert capsys.readouterr().err == (
-        f"gcpi: defaults: unknown phase 'represent' (expected one of: {', '.join(PHASES)})\n")
+        f"gcpi: defaults: unknown phase 'nonesuch' (expected one of: {', '.join(PHASES)})\n")

@@ -8,7 +8,7 @@ import pytest
 
 from gcpi.analysis.retention import RetentionConfig, probe, split
 
-SMALL = RetentionConfig(hidden=(64, 64), epochs=40, batch_size=128, learning_rate=3e-3, eval_every=10)
+SMALL = RetentionConfig(hidden=(64, 64), epochs=40, batch_size=128, learning_rate=3e-3, curve_every=10)
 
 
 @pytest.fixture(scope="module")

@@ -296,7 +296,7 @@ def test_every_int_and_tuple_field_of_a_phase_declares_its_bounds() -> None:
                 args = typing.get_args(hint)
                 if hint is int and not {"le", "lt"} & set(f.metadata):
                     missing.append(f"{name}: {section.name}.{f.name} (no le / lt)")
-                unbounded = "max_length" not in f.metadata or (args[0] is int and not {"le", "lt"} & set(f.metadata))
+                unbounded = "max_length" not in f.metadata or (bool(args) and args[0] is int and not {"le", "lt"} & set(f.metadata))
                 if typing.get_origin(hint) is tuple and args[-1] is Ellipsis and unbounded:
                     missing.append(f"{name}: {section.name}.{f.name} (no max_length or element bound)")
     assert not missing, missing

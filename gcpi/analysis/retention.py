@@ -22,6 +22,7 @@ Pure JAX train step (``update``), no I/O; the phase logs ``RetentionResult.final
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Literal
 
 import jax
@@ -47,7 +48,7 @@ class RetentionConfig:
     test_fraction: float = option(0.2, "share of states (or of groups) held out for the test split",
                                   gt=0.0, lt=1.0)
     max_states: int = option(1_000_000, "at most this many states, a seeded subsample", ge=2, le=MAX_STEPS)
-    eval_every: int = option(1, "epochs between evaluations of both splits (the curves)", ge=1, le=100_000)
+    curve_every: int = option(1, "epochs between the points of the curves (both splits evaluated)", ge=1, le=100_000)
     xy_dims: tuple[int, ...] = option((0, 1), "the state's x and y dimensions", ge=0, le=4096,
                                       max_length=2)
     matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
@@ -206,7 +207,7 @@ def probe(
     curves: dict[str, list[float]] = {"epoch": []}
     for epoch in range(1, config.epochs + 1):
         state, _ = train_epoch(state, jax.random.fold_in(key, epoch), z_tr, s_tr)
-        if epoch % config.eval_every == 0 or epoch == config.epochs:
+        if epoch % config.curve_every == 0 or epoch == config.epochs:
             curves["epoch"].append(epoch)
             for name, (zz, ss) in (("train", (z_tr, s_tr)), ("test", (z[test], s[test]))):
                 for metric, value in evaluate(state, zz, ss).items():
@@ -214,3 +215,35 @@ def probe(
     arrays = {k: np.asarray(v) for k, v in curves.items()}
     final = {f"retention/{k}": float(v[-1]) for k, v in arrays.items() if k != "epoch"}
     return RetentionResult(state, arrays, final)
+
+
+def plot_curves(curves: dict[str, np.ndarray], path: str | Path, title: str = "") -> Path:
+    """The probe's curves as in thesis figures 5.22-5.23: MSE, |error| of x and of y against epochs,
+    train and test, one panel each (log scale); saves a PNG and returns its path."""
+    from matplotlib.figure import Figure
+
+    from gcpi.analysis.maps import save_figure
+
+    panels = (("mse", "MSE over all dimensions"), ("abs_x", "mean |error| of x"), ("abs_y", "mean |error| of y"))
+    fig = Figure(figsize=(12, 3.4 + 0.3 * bool(title)), layout="constrained")
+    for ax, (metric, label) in zip(fig.subplots(1, 3), panels, strict=True):
+        for split_name, style in (("train", "-"), ("test", "--")):
+            values = curves.get(f"{split_name}_{metric}")
+            if values is not None and len(values):
+                ax.plot(curves["epoch"], values, style, label=split_name)
+        ax.set_title(label, fontsize="medium")
+        ax.set_xlabel("epoch")
+        ax.set_yscale("log")
+        ax.legend()
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, path)
+
+
+def write_curves_csv(curves: dict[str, np.ndarray], path: str | Path) -> Path:
+    """The probe's curves as CSV, one row per evaluated epoch (columns as in ``RetentionResult.curves``)."""
+    path = Path(path)
+    names = ["epoch", *sorted(k for k in curves if k != "epoch")]
+    rows = np.column_stack([np.asarray(curves[k], np.float64) for k in names])
+    np.savetxt(path, rows, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+    return path

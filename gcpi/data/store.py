@@ -727,18 +727,22 @@ class Dataset:
 
         ``s_{t+k}`` is ``next_obs`` of row ``t + k - 1``, so the episode's last state counts too.
         """
+        index = rng.integers(0, len(self), size=batch_size)
+        positive, k, episode = self.pair_rows(rng, index, max_k)
+        return {"anchor": self.gather("obs", index), "positive": self.gather("next_obs", positive), "k": k,
+                "episode": episode}
+
+    def pair_rows(self, rng: np.random.Generator, index: np.ndarray, max_k: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For anchors at rows ``index``: the rows whose ``next_obs`` is ``s_{t+k}``, ``k`` and the episodes
+        (``k`` uniform in 1..min(max_k, steps left), as :meth:`sample_pairs`)."""
         if max_k < 1:
             raise ValueError("max_k must be >= 1")
-        index = rng.integers(0, len(self), size=batch_size)
+        index = np.asarray(index, np.int64)
         episode = self.episode_of(index)
         left = self.episode_starts[episode] + self.episode_lengths[episode] - index  # states after s_t
-        k = 1 + np.floor(rng.random(batch_size) * np.minimum(left, max_k)).astype(np.int64)
-        return {
-            "anchor": self.gather("obs", index),
-            "positive": self.gather("next_obs", index + k - 1),
-            "k": k,
-            "episode": episode,
-        }
+        k = 1 + np.floor(rng.random(len(index)) * np.minimum(left, max_k)).astype(np.int64)
+        return index + k - 1, k, episode
 
     def sample_states(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
         """States drawn uniformly from the dataset, e.g. as training goals."""

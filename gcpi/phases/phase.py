@@ -46,6 +46,10 @@ class Phase:
     columns: tuple[Column, ...]  # the results table's metric columns, in order
     headline: tuple[Column, ...]  # exact metric names: Tune's progress table, the ledger's table and CSV
     description: str = ""
+    # tags the platform puts on a run of this config (``gcpi.<name>``), e.g. privileged inputs
+    tags: Callable[[Any], Mapping[str, str]] | None = None
+    # (section, key) an experiment must set: their defaults (empty) only stand for "not given"
+    required: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
         if not dataclasses.is_dataclass(self.config):

@@ -43,7 +43,7 @@ from gcpi.platform.yaml_source import (
 )
 
 __all__ = [
-    "ConfigError", "RunConfig", "Search", "SweepConfig", "TrialSpec", "defaults_yaml", "expand_trials",
+    "ConfigError", "RunConfig", "Search", "SweepConfig", "TrialSpec", "check_required", "defaults_yaml", "expand_trials",
     "experiment_model", "flatten", "from_dict", "load_run", "load_sweep", "section_model", "to_yaml",
     "variant_label",
 ]
@@ -53,7 +53,18 @@ def load_run(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> Run
     """The experiment file at ``path`` with ``--set`` overrides applied, validated."""
     data, lines, file = read_mapping(path)
     src = Source(file, lines, overrides=apply_overrides(data, [(t, *parse_override(t)) for t in overrides]))
-    return validate_experiment(data, src)
+    config = validate_experiment(data, src)
+    check_required(config, src)
+    return config
+
+
+def check_required(config: RunConfig, src: Source, searched: Sequence[str] = ()) -> None:
+    """The keys the phase requires are set (not their empty defaults), unless a sweep searches them."""
+    for section, key in PHASES[config.phase].required:
+        if f"{section}.{key}" in searched or getattr(getattr(config, section), key):
+            continue
+        field = type(getattr(config, section)).model_fields[key]
+        raise src.error((section, key), f"required key missing: {field.description or key}")
 
 
 def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> SweepConfig:
@@ -82,6 +93,7 @@ def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> S
         exp_src = Source(exp_file, exp_lines)
     exp_src.overrides = apply_overrides(exp_data, inner)
     experiment = validate_experiment(exp_data, exp_src)
+    check_required(experiment, exp_src, searched=list(sweep.search))
     for key in sweep.search:  # a key outside the phase's sections would launch identical trials
         if problem := search_key_problem(key, type(experiment)):
             raise src.error(("search", key), problem)

@@ -21,8 +21,10 @@ from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
 def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
     """The tags every gcpi run carries (DESIGN.md, MLflow layout)."""
+    phase = PHASES[config.phase]
+    own = phase.tags(config.phase_config()) if phase.tags is not None else {}
     return {"gcpi.kind": kind, "gcpi.phase": config.phase, "gcpi.seed": str(config.seed),
-            "gcpi.pid": str(os.getpid()), **{f"gcpi.{k}": str(v) for k, v in extra.items()}}
+            "gcpi.pid": str(os.getpid()), **{f"gcpi.{k}": str(v) for k, v in {**own, **extra}.items()}}
 
 
 def trial_identity(sweep: str, index: int, parent_run_id: str) -> dict[str, str]:

@@ -272,18 +272,33 @@ def sample_batch(source: EpisodeSource, rng: np.random.Generator, batch_size: in
     hindsight goals; rows ``index`` (e.g. an epoch's permutation) or uniform ones."""
     if index is None:
         index = rng.integers(0, len(source), size=batch_size)
+    rows = goal_rows(source, rng, index, config)
+    # one gather per field: goal rows from next_obs (episode goals) and from obs (random, current)
+    return assemble_goals({"obs": source.gather("obs", rows["index"]),
+                           "next_obs": source.gather("next_obs", rows["index"]),
+                           "goal_next_obs": source.gather("next_obs", rows["future"]),
+                           "goal_obs": source.gather("obs", rows["from_obs"])}, rows["episode_goal"], rows["reached"])
+
+
+def goal_rows(source: EpisodeSource, rng: np.random.Generator, index: np.ndarray,
+              config: ExpectileConfig) -> dict[str, np.ndarray]:
+    """The rows :func:`sample_batch` gathers for transitions at ``index``: ``future`` (whose ``next_obs``
+    is the episode goal), ``from_obs`` (whose ``obs`` is a random or the current goal), which goal each
+    row takes (``episode_goal``) and ``reached``."""
     index = np.asarray(index, np.int64)
     episode = np.searchsorted(source.episode_starts, index, side="right") - 1
     left = source.episode_starts[episode] + source.episode_lengths[episode] - index  # states after s_t
     future = index + goal_offsets(rng, left, config) - 1  # the row whose next_obs is s_{t+k}
     random_row = rng.integers(0, len(source), size=len(index))
     kind = rng.choice(3, size=len(index), p=[config.p_trajgoal, config.p_randomgoal, config.p_currgoal])
-    # one gather per field: goal rows from next_obs (episode goals) and from obs (random, current)
     from_obs = np.where(kind == 1, random_row, index)
-    goal = np.where((kind == 0)[:, None], source.gather("next_obs", future), source.gather("obs", from_obs))
-    return {
-        "obs": source.gather("obs", index),
-        "next_obs": source.gather("next_obs", index),
-        "goal": goal.astype(np.float32),
-        "reached": (kind != 0) & (from_obs == index),
-    }
+    return {"index": index, "future": future, "from_obs": from_obs, "episode_goal": kind == 0,
+            "reached": (kind != 0) & (from_obs == index)}
+
+
+def assemble_goals(gathered: dict[str, np.ndarray], episode_goal: np.ndarray, reached: np.ndarray
+                   ) -> dict[str, np.ndarray]:
+    """A batch from the gathered rows of :func:`goal_rows` (any leading axes): obs, next_obs, goal, reached."""
+    goal = np.where(episode_goal[..., None], gathered["goal_next_obs"], gathered["goal_obs"])
+    return {"obs": gathered["obs"], "next_obs": gathered["next_obs"], "goal": goal.astype(np.float32),
+            "reached": reached}

@@ -30,6 +30,7 @@ class InverseDynamicsConfig:
 
     head_hidden: tuple[int, ...] = widths((256,), "hidden widths of the head g([z_t, z_t+1]) -> a_t")
     learning_rate: float = option(3e-4, "Adam step size of encoder and head", gt=0.0, le=1.0)
+    batch_size: int = option(512, "transitions per update (the thesis' batch everywhere)", ge=1, le=65_536)
     matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
         "float32", "precision of the networks' matrix products; float32 = as on a CPU")
 

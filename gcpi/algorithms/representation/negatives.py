@@ -57,16 +57,22 @@ def cheated_negatives(rng: np.random.Generator, n: int, states: Any, layout: Lay
                       include_border: bool = False) -> np.ndarray:
     """PRIVILEGED (reads the layout): ``n`` states with x, y uniform over the blocked cells' area and
     the other dimensions of random dataset states: ``(n, D)``."""
+    out = _draw_states(rng, n, states).copy()
+    out[:, :2] = blocked_xy(rng, n, layout, include_border, out.dtype)
+    return out
+
+
+def blocked_xy(rng: np.random.Generator, n: int, layout: Layout, include_border: bool = False,
+               dtype: Any = np.float32) -> np.ndarray:
+    """PRIVILEGED: ``n`` x, y positions uniform over the blocked cells' area: ``(n, 2)`` in ``dtype``."""
     cells = blocked_cells(layout, include_border)
     if len(cells) == 0:
         raise ValueError(f"maze {layout.name!r} has no blocked cells to sample (include_border={include_border})")
-    out = _draw_states(rng, n, states).copy()
     pick = cells[rng.integers(0, len(cells), size=n)]  # (n, 2) equal-area cells, uniform
     centre = CELL * (pick[:, ::-1] - np.array(START[::-1]))  # (n, 2): the cells' centres, x, y (D4RL frame)
     xy = centre + CELL * (rng.random((n, 2)) - 0.5)  # uniform in [centre - 2, centre + 2)
-    top = np.nextafter((centre + CELL / 2).astype(out.dtype), -np.inf)  # stay inside the half-open cell
-    out[:, :2] = np.clip(xy.astype(out.dtype), (centre - CELL / 2).astype(out.dtype), top)
-    return out
+    top = np.nextafter((centre + CELL / 2).astype(dtype), -np.inf)  # stay inside the half-open cell
+    return np.clip(xy.astype(dtype), (centre - CELL / 2).astype(dtype), top)
 
 
 def dataset_negatives(rng: np.random.Generator, n: int, states: Any) -> np.ndarray:
