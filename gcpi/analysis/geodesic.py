@@ -33,7 +33,9 @@ is the default and the grid only its check.
 **Scores.** A representation enters as ``distance(ref_states (K, D), states (M, D)) -> (K, M)``: any
 distance between full states (e.g. ``||f(a) - f(b)||`` for an encoder ``f``). The x, y grid points get
 their other dimensions from the dataset state nearest in x, y (:class:`NearestStates`), so the
-representation sees states the dataset makes plausible there.
+representation sees states the dataset makes plausible there; :func:`representation_metrics` averages
+each distance over the ``NEIGHBOURS`` (8) nearest states, since on the point maze one state's velocity
+alone moved the wall ratio of a temporal distance from 1.4 (zero velocity, its heatmap) to 1.0.
 
 * geodesic score: the Spearman rank correlation, over the free bin centres of a grid (0.5 units by
   default), between the representation distance and the geodesic distance from each reference position
@@ -79,6 +81,9 @@ REFERENCES: tuple[tuple[float, float], ...] = ((0.0, 0.0), (8.0, 0.0), (8.0, 4.0
 
 WALL_RATIO_POINTS = ((0.0, 0.0), (0.0, 8.0), (8.0, 0.0))
 """(start, far, near) of the U-maze wall ratio: d(start -> far) / d(start -> near)."""
+
+NEIGHBOURS = 8
+"""Dataset states per point that :func:`representation_metrics` averages a distance over."""
 
 _SEAM = 1e-6  # widening of a wall box towards a wall neighbour / half-size of a pinch blocker
 _EPS_T = 1e-9  # segment parameter tolerance: touching a wall within this is grazing, not crossing
@@ -291,22 +296,41 @@ def _segments_hit(p: np.ndarray, q: np.ndarray, boxes: np.ndarray) -> np.ndarray
 
 
 class NearestStates:
-    """Dataset states to evaluate a representation at x, y points: the state nearest in x, y, moved there."""
+    """Dataset states to evaluate a representation at x, y points: the ``k`` states nearest in x, y, moved there.
 
-    def __init__(self, states: np.ndarray, xy_dims: tuple[int, int] = (0, 1)):
+    With ``k > 1`` a representation distance between two points is the mean over ``j`` of the distance
+    between their ``j``-th nearest states (:meth:`distances`): a point mass' velocity, say, differs
+    from one state to the next, and one state per point makes a score that noise.
+    """
+
+    def __init__(self, states: np.ndarray, xy_dims: tuple[int, int] = (0, 1), k: int = 1):
         self.states = np.asarray(states)
         if self.states.ndim != 2 or len(self.states) == 0:
             raise ValueError(f"states must be a non-empty (N, D) array, got shape {self.states.shape}")
-        self.xy_dims = list(xy_dims)
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        self.xy_dims, self.k = list(xy_dims), min(k, len(self.states))
         self.tree = cKDTree(self.states[:, self.xy_dims])
 
-    def at(self, xy: np.ndarray) -> np.ndarray:
-        """(M, D) for points ``xy`` (M, 2): each the dataset state nearest in x, y with its x, y replaced."""
+    def at(self, xy: np.ndarray, j: int = 0) -> np.ndarray:
+        """(M, D) for points ``xy`` (M, 2): each the ``j``-th dataset state nearest in x, y (0 = the
+        nearest), its x, y replaced by the point's."""
         xy = _points(xy)
-        _, index = self.tree.query(xy)
-        out = self.states[index].copy()
+        _, index = self.tree.query(xy, k=[j + 1])
+        out = self.states[index[:, 0]].copy()
         out[:, self.xy_dims] = xy
         return out
+
+    def distances(self, distance: Distance, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(A, B) representation distances between points ``a`` and ``b``, the mean over the ``k`` samples."""
+        a, b = _points(a), _points(b)
+        total = np.zeros((len(a), len(b)))
+        for j in range(self.k):
+            d = np.asarray(distance(self.at(a, j), self.at(b, j)), dtype=np.float64)
+            if d.shape != total.shape:
+                raise ValueError(f"distance returned shape {d.shape}, expected {total.shape} (K refs, M states)")
+            total += d
+        return total / self.k
 
 
 def xy_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -340,9 +364,7 @@ def geodesic_score(
     near = states if isinstance(states, NearestStates) else NearestStates(states)
     refs, pts = _points(references), MazeGrid(maze, resolution).points
     geo = (geodesic or Geodesic(maze)).distances(refs, pts)  # (K, M)
-    rep = np.asarray(distance(near.at(refs), near.at(pts)), dtype=np.float64)  # (K, M)
-    if rep.shape != geo.shape:
-        raise ValueError(f"distance returned shape {rep.shape}, expected {geo.shape} (K refs, M states)")
+    rep = near.distances(distance, refs, pts)  # (K, M)
     rho = np.array([_spearman(r, g) for r, g in zip(rep, geo, strict=True)])
     out = {f"geodesic_score/{name}": float(v) for name, v in zip(_names(refs), rho, strict=True)}
     return {"geodesic_score": float(rho.mean()), **out}
@@ -370,8 +392,7 @@ def leakage(
     near = states if isinstance(states, NearestStates) else NearestStates(states)
     geo_model = geodesic or Geodesic(maze)
     pts = MazeGrid(maze, resolution).points  # (P, 2)
-    s = near.at(pts)
-    rep = np.asarray(distance(s, s), dtype=np.float64)  # (P, P)
+    rep = near.distances(distance, pts, pts)  # (P, P)
     i, j = np.triu_indices(len(pts), 1)
     g = geo_model.distances(pts, pts)[i, j]  # (n_pairs,)
     r = rep[i, j]
@@ -408,8 +429,8 @@ def wall_ratio(
 ) -> float:
     """``d(start -> far) / d(start -> near)`` for ``points = (start, far, near)``; U-maze: (0,0), (0,8), (8,0)."""
     near = states if isinstance(states, NearestStates) else NearestStates(states)
-    s = near.at(_points(points))
-    d = np.asarray(distance(s[:1], s[1:]), dtype=np.float64).reshape(-1)  # (2,)
+    xy = _points(points)
+    d = near.distances(distance, xy[:1], xy[1:]).reshape(-1)  # (2,)
     with np.errstate(divide="ignore", invalid="ignore"):
         return float(d[0] / d[1])  # NaN for a collapsed (all-zero) distance
 
@@ -419,9 +440,11 @@ def representation_metrics(
     states: np.ndarray,
     maze: str = "umaze",
     references: Sequence[Sequence[float]] = REFERENCES,
+    neighbours: int = NEIGHBOURS,
 ) -> dict[str, float]:
-    """Geodesic score (per reference and mean), leakage and, on the U-maze, the wall ratio, in one dict."""
-    near, geo = NearestStates(states), Geodesic(maze)
+    """Geodesic score (per reference and mean), leakage and, on the U-maze, the wall ratio, in one dict;
+    each distance the mean over the ``neighbours`` nearest dataset states of its two points."""
+    near, geo = NearestStates(states, k=neighbours), Geodesic(maze)
     out = geodesic_score(distance, near, maze, references, geodesic=geo)
     out.update(leakage(distance, near, maze, geodesic=geo))
     if maze == "umaze":

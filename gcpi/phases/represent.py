@@ -262,10 +262,11 @@ def _per_seed(values: list[dict[str, float]], seeds: list[int]) -> dict[str, flo
 
 
 class Evaluator:
-    """Scores and heatmaps of each seed's encoder on the dataset states of one seeded subsample."""
+    """Scores and heatmaps of each seed's encoder on one fixed subsample of the dataset's states (the
+    same for every run and seed on the dataset, so their scores compare)."""
 
-    def __init__(self, ds: Dataset, env: EnvConfig, eval_states: int, seed: int, title: str) -> None:
-        self.states = ds.gather("obs", sample_rows(len(ds), eval_states, seed, 2))
+    def __init__(self, ds: Dataset, env: EnvConfig, eval_states: int, title: str) -> None:
+        self.states = ds.gather("obs", sample_rows(len(ds), eval_states, 0, 2))
         self.maze, self.title = env.maze, title
         self.goal_pose = env.goal_state(0.0, 0.0)  # the standing goal pose; the maps vary x, y
 
@@ -317,7 +318,7 @@ def run(config: RepresentSections, ctx: RunContext) -> dict[str, float]:
         states = flax.serialization.from_state_dict(states, saved["learner"])
         update = int(saved["update"])
     total = cfg.epochs * learner.updates_per_epoch
-    evaluator = Evaluator(ds, env, config.data.eval_states, ctx.seed, f"{ctx.name} ({cfg.method})")
+    evaluator = Evaluator(ds, env, config.data.eval_states, f"{ctx.name} ({cfg.method})")
     baseline = evaluator.xy_scores()
     if update == 0:
         ctx.report(baseline, 0)
