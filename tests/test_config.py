@@ -493,10 +493,32 @@ def test_section_model_mirrors_a_dataclass():
 SWEEPS = sorted((Path(__file__).parents[1] / "sweeps").rglob("*.yaml"))
 
 
+def required_overrides(path: Path) -> list[str]:
+    """``--set`` overrides for the keys a shipped sweep leaves to its user (a represent sweep's dataset)."""
+    phase = yaml.safe_load(path.read_text())["experiment"].get("phase", DEFAULT_PHASE)
+    return [f"experiment.{s}.{k}=run:given/dataset" for s, k in PHASES[phase].required]
+
+
 @pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.relative_to(p.parents[1]).as_posix())
 def test_every_shipped_sweep_loads_and_expands(path):
-    trials = expand_trials(load_sweep(path))
+    trials = expand_trials(load_sweep(path, required_overrides(path)))
     assert trials and all(t.config.phase in PHASES for t in trials)
+
+
+def test_the_thesis_representation_sweeps_are_its_ablations_negatives_and_gmm_grid():
+    sweeps = Path(__file__).parents[1] / "sweeps" / "thesis"
+    load = lambda name: expand_trials(load_sweep(sweeps / name, required_overrides(sweeps / name)))
+    simclr = {(t.config.simclr.temperature, t.config.simclr.batch_size, t.config.simclr.max_k) for t in load(
+        "simclr_ablation.yaml")}
+    assert simclr == {(0.1, 512, 1), (0.01, 512, 1), (1.0, 512, 1), (1.5, 512, 1), (0.1, 16384, 1), (0.1, 512, 4)}
+    negatives = load("temporal_negatives.yaml")
+    assert sorted(t.config.represent.negatives for t in negatives) == sorted(
+        ["none", "cheated", "random", "uniform", "gmm"])
+    assert {t.config.represent.seeds for t in negatives} == {3}
+    grid = load("gmm_grid.yaml")
+    assert len(grid) == 12 and {t.seed for t in grid} == {0}  # one seed: every BIC on the same subsample
+    assert {(t.config.gmm.n_components, t.config.gmm.covariance_types) for t in grid} == {
+        ((k,), (c,)) for k in (100, 300, 500) for c in ("full", "spherical", "diag", "tied")}
 
 
 def test_the_thesis_exploration_sweep_is_four_methods_by_three_seeds_of_10m_antmaze_steps():

@@ -13,14 +13,18 @@ import numpy as np
 import pytest
 
 from gcpi.algorithms.representation import encoder as encoder_lib
-from gcpi.algorithms.representation.gmm import GaussianMixtureArrays
+from gcpi.algorithms.representation.encoder import EncoderConfig
+from gcpi.algorithms.representation.expectile import ExpectileConfig
+from gcpi.algorithms.representation.gmm import GaussianMixtureArrays, GMMConfig
+from gcpi.algorithms.representation.inverse_dynamics import InverseDynamicsConfig
+from gcpi.algorithms.representation.simclr import SimCLRConfig
+from gcpi.algorithms.representation.temporal_distance import TemporalDistanceConfig
+from gcpi.analysis.retention import RetentionConfig
 from gcpi.data import Dataset, DatasetWriter
 from gcpi.data.artifacts import EncoderCorrupt, GMMCorrupt, load_encoder, load_gmm, save_encoder, save_gmm
 from gcpi.phases import PHASES, represent
 from gcpi.phases import represent_learners as rl
 from gcpi.phases.context import MemoryContext
-from gcpi.platform.config import from_dict
-from gcpi.platform.runner import run_tags
 
 POINT_ENV = {"agent": "point", "maze": "umaze", "max_episode_steps": 60}
 CORNERS = np.array([(0.0, 0.0), (8.0, 0.0), (8.0, 8.0), (0.0, 8.0)])
@@ -52,24 +56,26 @@ def dataset(tmp_path_factory) -> Dataset:
     return write_dataset(tmp_path_factory.mktemp("ds") / "ds")
 
 
-SMALL = {"encoder": {"hidden": [32, 32], "z_dim": 8},
-         "simclr": {"batch_size": 64, "projection_hidden": [32], "projection_dim": 16},
-         "temporal_distance": {"n_states": 40}, "inverse_dynamics": {"batch_size": 64, "head_hidden": [32]},
-         "expectile": {"hidden": [32, 32], "latent_dim": 8, "batch_size": 64},
-         "retention": {"hidden": [32], "epochs": 2, "max_states": 400},
-         "gmm": {"n_components": [2], "covariance_types": ["diag"], "max_iter": 20, "max_samples": 500}}
+SMALL = {"encoder": EncoderConfig(hidden=(32, 32), z_dim=8),
+         "simclr": SimCLRConfig(batch_size=64, projection_hidden=(32,), projection_dim=16),
+         "temporal_distance": TemporalDistanceConfig(n_states=40),
+         "inverse_dynamics": InverseDynamicsConfig(batch_size=64, head_hidden=(32,)),
+         "expectile": ExpectileConfig(hidden=(32, 32), latent_dim=8, batch_size=64),
+         "retention": RetentionConfig(hidden=(32,), epochs=2, max_states=400),
+         "gmm": GMMConfig(n_components=(2,), covariance_types=("diag",), max_iter=20, max_samples=500)}
 
 
-def config(root, **represent_keys):
-    data = {"phase": "represent", "data": {"dataset": str(root), "eval_states": 500},
-            "represent": {"epochs": 2, "report_every": 5, "checkpoint_every": 0, "updates_per_dispatch": 4,
-                          **represent_keys}, **SMALL}
-    return from_dict(data)
+def config(root, gmm: GMMConfig | None = None, **represent_keys) -> represent.RepresentSections:
+    """A small represent experiment on the dataset at ``root`` (``represent`` keys as given)."""
+    keys = {"epochs": 2, "report_every": 5, "checkpoint_every": 0, "updates_per_dispatch": 4, **represent_keys}
+    return represent.RepresentSections(
+        data=represent.DataConfig(dataset=str(root), eval_states=500), represent=represent.RepresentConfig(**keys),
+        **{**SMALL, **({"gmm": gmm} if gmm else {})})
 
 
 def run(cfg, seed: int = 0, ctx=None):
     ctx = ctx or MemoryContext(seed=seed)
-    return represent.run(cfg.phase_config(), ctx), ctx
+    return represent.run(cfg, ctx), ctx
 
 
 def encoder_of(ctx, target: str = "encoder"):
@@ -104,7 +110,7 @@ def test_an_epoch_takes_every_unit_once_and_the_next_epoch_reshuffles():
 
 @pytest.mark.parametrize("method", ["simclr", "temporal_distance", "expectile"])
 def test_a_batch_depends_on_its_seed_and_update_alone(dataset, method):
-    cfg = config(dataset.root, method=method).phase_config()
+    cfg = config(dataset.root, method=method)
     learner = represent.make_learner(cfg, dataset, rl.dataset_stats(dataset), None)
     order = rl.EpochOrder(learner.units, learner.batch_units)
     whole = rl.chunk_batches(learner, dataset, order, [3, 4], 2, 4)  # seeds 3, 4; updates 2..5
@@ -217,8 +223,7 @@ def test_every_learner_and_negative_kind_trains_and_leaves_an_encoder(dataset, m
     params, manifest = encoder_of(ctx)
     assert manifest["learner"]["method"] == method and manifest["learner"]["negatives"] == negatives
     assert encoder_lib.architecture(params)["z_dim"] == 8
-    tags = run_tags(cfg, "run")
-    assert (tags.get("gcpi.privileged") == "true") == (negatives == "cheated")
+    assert (represent.run_tags(cfg).get("privileged") == "true") == (negatives == "cheated")
 
 
 def test_negatives_are_refused_for_a_learner_that_takes_none(dataset):
@@ -228,7 +233,7 @@ def test_negatives_are_refused_for_a_learner_that_takes_none(dataset):
 
 
 def test_cheated_negatives_sit_in_the_walls_and_gmm_ones_are_the_least_likely(dataset):
-    cfg = config(dataset.root, negatives="cheated").phase_config()
+    cfg = config(dataset.root, negatives="cheated")
     stats = rl.dataset_stats(dataset)
     layout = represent.Layout.get("umaze")
     source, _ = represent._negative_source(cfg, MemoryContext(), dataset, stats, layout, None)
@@ -237,7 +242,7 @@ def test_cheated_negatives_sit_in_the_walls_and_gmm_ones_are_the_least_likely(da
     xy = batch["negatives"][..., :2].reshape(-1, 2)
     assert batch["negatives"].shape == (1, 3, 50, 4)
     assert not np.any(layout.is_free(xy))  # every negative's x, y is inside the block
-    gmm_cfg = config(dataset.root, negatives="gmm").phase_config()
+    gmm_cfg = config(dataset.root, negatives="gmm")
     source, kept = represent._negative_source(gmm_cfg, MemoryContext(), dataset, stats, layout, None)
     model = GaussianMixtureArrays.from_arrays(kept["gmm_best"])
     candidates = np.random.default_rng(0).uniform(source.box.low, source.box.high, (5000, 4))
@@ -263,9 +268,8 @@ def blobs(n: int = 3, per: int = 200, seed: int = 0) -> list[dict[str, np.ndarra
 
 def test_the_gmm_method_fits_the_grid_keeps_the_best_by_bic_and_resumes_without_refitting(tmp_path, monkeypatch):
     ds = write_dataset(tmp_path / "blobs", episodes=blobs())
-    data = {"phase": "represent", "data": {"dataset": str(ds.root)}, "represent": {"method": "gmm"},
-            "gmm": {"n_components": [1, 3, 5], "covariance_types": ["diag", "spherical"], "max_iter": 50}}
-    cfg = from_dict(data).phase_config()
+    grid = GMMConfig(n_components=(1, 3, 5), covariance_types=("diag", "spherical"), max_iter=50)
+    cfg = config(ds.root, gmm=grid, method="gmm")
     ctx = MemoryContext()
     fitted = []
     real = represent.gmm_lib.fit_one
@@ -282,9 +286,8 @@ def test_the_gmm_method_fits_the_grid_keeps_the_best_by_bic_and_resumes_without_
     again = represent.run(cfg, ctx)  # every grid point is in the last checkpoint: nothing is fitted again
     assert fitted == [] and again["gmm/bic"] == metrics["gmm/bic"]
     # a temporal distance with gmm negatives reads that GMM by reference
-    td = from_dict({**data, "represent": {"negatives": "gmm", "gmm_model": str(ctx.workdir / "artifacts" / "gmm"),
-                                          "epochs": 1, "probe_retention": False}, **{k: SMALL[k] for k in (
-                                              "encoder", "temporal_distance")}}).phase_config()
+    td = config(ds.root, negatives="gmm", gmm_model=str(ctx.workdir / "artifacts" / "gmm"), epochs=1,
+                probe_retention=False)
     assert np.isfinite(represent.run(td, MemoryContext())["temporal_negative_error"])
     assert fitted == []
 

@@ -12,6 +12,8 @@ from test_sweep import client, gcpi, runs_of, write
 from gcpi.algorithms.representation import encoder
 from gcpi.data import Dataset
 from gcpi.data.artifacts import load_encoder
+from gcpi.platform.config import from_dict
+from gcpi.platform.runner import run_tags
 
 EXPLORE = {
     "phase": "explore", "name": "explore-small",
@@ -73,3 +75,13 @@ def test_gcpi_run_of_represent_on_an_explore_runs_dataset_leaves_scores_plots_an
     ds = Dataset(workdir / "datasets" / explore_id)
     z = np.asarray(encoder.encode(params, ds.gather("obs", np.arange(10))))
     assert z.shape == (10, 8) and np.all(np.isfinite(z))
+
+
+def test_a_run_with_cheated_negatives_is_tagged_privileged_and_others_are_not():
+    def tags(negatives: str) -> dict[str, str]:
+        config = from_dict({"phase": "represent", "data": {"dataset": "/d"}, "represent": {"negatives": negatives}})
+        return run_tags(config, "run")
+
+    assert tags("cheated")["gcpi.privileged"] == "true"
+    assert all("gcpi.privileged" not in tags(n) for n in ("none", "random", "uniform", "gmm"))
+    assert "gcpi.privileged" not in run_tags(from_dict({"phase": "explore"}), "run")

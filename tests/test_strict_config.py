@@ -16,8 +16,9 @@ import typing
 from pathlib import Path
 
 import pytest
+import yaml
 
-from gcpi.phases import PHASES
+from gcpi.phases import DEFAULT_PHASE, PHASES
 from gcpi.platform import cli
 from gcpi.platform.config import ConfigError, expand_trials, load_run, load_sweep, to_yaml
 from gcpi.platform.yaml_source import MAX_FILE_BYTES
@@ -279,7 +280,9 @@ def test_moderate_aliases_nesting_and_size_still_load(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("path", sorted(SWEEPS.rglob("*.yaml")), ids=lambda p: p.relative_to(SWEEPS).as_posix())
 def test_every_shipped_sweep_still_loads(path: Path) -> None:
-    trials = expand_trials(load_sweep(path))
+    phase = yaml.safe_load(path.read_text())["experiment"].get("phase", DEFAULT_PHASE)
+    given = [f"experiment.{s}.{k}=run:given/dataset" for s, k in PHASES[phase].required]  # left to the user
+    trials = expand_trials(load_sweep(path, given))
     assert trials and all(t.config.phase in PHASES for t in trials)
 
 

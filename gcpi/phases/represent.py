@@ -91,7 +91,8 @@ class RepresentConfig:
     negatives_widen: float = option(0.1, "uniform and gmm negatives: the box widened by this share of each range",
                                     ge=0.0, le=10.0)
     gmm_model: str = option(
-        "", "gmm negatives: run:<id>/gmm of a GMM run, or empty to fit the gmm section's grid here", max_length=4096)
+        "", "gmm negatives (read for those only): run:<id>/gmm of a GMM run, or empty to fit the gmm section's "
+        "grid here", max_length=4096)
     epochs: int = option(10, "passes over the dataset (thesis: 100 to 300)", ge=1, le=100_000)
     seeds: int = option(1, "seeds trained together in one vmap: seed, seed + 1, ...", ge=1, le=64)
     updates_per_dispatch: int = option(16, "K updates per host gather and device dispatch", ge=1, le=10_000)
@@ -120,8 +121,6 @@ class RepresentSections:
         if cfg.negatives != "none" and cfg.method != "temporal_distance":
             raise ConfigKeyError(("represent", "negatives"),
                                  f"negatives are for method temporal_distance, not {cfg.method}")
-        if cfg.gmm_model and cfg.negatives != "gmm":
-            raise ConfigKeyError(("represent", "gmm_model"), "a GMM model is read for negatives: gmm only")
 
 
 def run_tags(config: RepresentSections) -> dict[str, str]:
