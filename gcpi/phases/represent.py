@@ -14,7 +14,8 @@ temporal distance), for ``epochs`` epochs. ``represent.seeds`` seeds ``seed, see
 resumed run continues exactly where its checkpoint left it.
 
 Reported, at the update count as the step: the learner's losses (``simclr_*``, ``temporal_*``,
-``inverse_loss``, ``expectile_loss``...), ``steps_per_s`` (updates) and ``samples_per_s``; every
+``inverse_loss``, ``expectile_loss``...), ``steps_per_s`` (updates) and ``samples_per_s`` (states
+encoded, all seeds), ``epoch``; every
 ``evaluate_every`` updates and at the end, the scores of :func:`gcpi.analysis.geodesic.representation_metrics`
 for the plain Euclidean distance ``||f(a) - f(b)||`` (``geodesic_score`` and per reference, ``leakage``,
 ``wall_ratio`` on the U-maze), with grid states taking their other dimensions from the dataset state
@@ -164,8 +165,8 @@ def sample_rows(n: int, size: int, seed: int, stream: int) -> np.ndarray:
 # -- the GMM --------------------------------------------------------------------------------------
 
 
-def _fit_gmm(config: RepresentSections, ctx: RunContext, ds: Dataset,
-             saved: dict[str, Any] | None) -> tuple[gmm_lib.GMMFit, dict[str, float]]:
+def _fit_gmm(config: RepresentSections, ctx: RunContext, ds: Dataset, saved: dict[str, Any] | None,
+             show_progress: bool = True) -> tuple[gmm_lib.GMMFit, dict[str, float]]:
     """Fit every grid point (checkpointed after each) on one seeded subsample; the best by BIC first."""
     cfg = config.gmm
     states = ds.gather("obs", sample_rows(len(ds), cfg.max_samples, ctx.seed, 3)).astype(np.float64)
@@ -181,7 +182,8 @@ def _fit_gmm(config: RepresentSections, ctx: RunContext, ds: Dataset,
                          "n_components": k, "covariance_type": cov, "arrays": arrays}
             ctx.report({f"gmm/bic/{key}": fit.bic, f"gmm/converged/{key}": float(fit.converged)}, i + 1)
             ctx.save_checkpoint({"fits": done}, i + 1)
-        ctx.progress(i + 1, len(grid), {})
+        if show_progress:  # (not before training: a progress bar keeps its first total)
+            ctx.progress(i + 1, len(grid), {})
         entry = done[key]
         model = GaussianMixtureArrays.from_arrays({"covariance_type": entry["covariance_type"], **entry["arrays"]})
         fits.append(gmm_lib.GMMFit(int(entry["n_components"]), str(entry["covariance_type"]), float(entry["bic"]),
@@ -221,7 +223,7 @@ def _negative_source(config: RepresentSections, ctx: RunContext, ds: Dataset, st
         elif cfg.gmm_model:
             model, _ = load_gmm(ctx.resolve(cfg.gmm_model))
         else:  # ``saved`` may hold the grid points fitted before a crash
-            model = _fit_gmm(config, ctx, ds, saved)[0].model
+            model = _fit_gmm(config, ctx, ds, saved, show_progress=False)[0].model
         arrays = model.to_arrays()
         kept = {"gmm_best": {**arrays, "covariance_type": model.covariance_type}}
         if model.n_features != ds.obs_dim:
@@ -351,7 +353,7 @@ def run(config: RepresentSections, ctx: RunContext) -> dict[str, float]:
             losses = _drain(pending, seeds)
             elapsed = max(time.monotonic() - clock, 1e-9)
             rate = (update - since) / elapsed
-            losses |= {"steps_per_s": rate, "samples_per_s": rate * learner.batch_units * len(seeds),
+            losses |= {"steps_per_s": rate, "samples_per_s": rate * learner.samples * len(seeds),
                        "epoch": update / learner.updates_per_epoch}
             ctx.progress(update, total, losses)
             ctx.report(losses, update)

@@ -55,6 +55,7 @@ class Learner:
     units: int  # what an epoch passes once: transitions, or episodes
     batch_units: int  # units per update
     plan: Callable[[np.random.Generator, np.ndarray], Plan]  # (rng, this update's units) -> the rows
+    samples: int  # states one update of one seed encodes (its throughput unit)
     assemble: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] = lambda batch: batch
 
     @property
@@ -208,7 +209,7 @@ def simclr_learner(ds: Dataset, stats: Stats, config: simclr.SimCLRConfig,
 
     return Learner(init=lambda key: simclr.init(key, stats.mean, stats.std, config, encoder_config),
                    update=simclr.update, encoder=lambda state: state.encoder, units=len(ds),
-                   batch_units=config.batch_size, plan=plan)
+                   batch_units=config.batch_size, plan=plan, samples=2 * config.batch_size)
 
 
 def inverse_dynamics_learner(ds: Dataset, stats: Stats, config: inverse_dynamics.InverseDynamicsConfig,
@@ -221,7 +222,7 @@ def inverse_dynamics_learner(ds: Dataset, stats: Stats, config: inverse_dynamics
     return Learner(init=lambda key: inverse_dynamics.init(key, stats.mean, stats.std, ds.act_dim, config,
                                                           encoder_config),
                    update=inverse_dynamics.update, encoder=lambda state: state.encoder, units=len(ds),
-                   batch_units=config.batch_size, plan=plan)
+                   batch_units=config.batch_size, plan=plan, samples=2 * config.batch_size)
 
 
 def expectile_learner(ds: Dataset, stats: Stats, config: expectile.ExpectileConfig) -> Learner:
@@ -239,7 +240,8 @@ def expectile_learner(ds: Dataset, stats: Stats, config: expectile.ExpectileConf
     return Learner(init=lambda key: expectile.init(key, ds.obs_dim, config, stats.mean, stats.std),
                    update=expectile.update,
                    encoder=lambda state: encoder.from_state_dict(expectile.encoder_state_dict(state)),
-                   units=len(ds), batch_units=config.batch_size, plan=plan, assemble=assemble)
+                   units=len(ds), batch_units=config.batch_size, plan=plan, assemble=assemble,
+                   samples=3 * config.batch_size)
 
 
 def temporal_distance_learner(ds: Dataset, stats: Stats, config: td.TemporalDistanceConfig,
@@ -260,7 +262,8 @@ def temporal_distance_learner(ds: Dataset, stats: Stats, config: td.TemporalDist
 
     return Learner(init=lambda key: td.init(key, stats.mean, stats.std, config, encoder_config),
                    update=td.update, encoder=lambda state: state.encoder, units=ds.n_episodes, batch_units=1,
-                   plan=plan, assemble=_with_cheated_xy)
+                   plan=plan, assemble=_with_cheated_xy,
+                   samples=config.n_states + (negative_source.n if negative_source else 0))
 
 
 def encode_fn(params: EncoderParams) -> Callable[[np.ndarray], np.ndarray]:
