@@ -44,6 +44,7 @@ import jax
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from gcpi._durable import sha256_file
 from gcpi._fields import MAX_STEPS, ConfigKeyError, option, section
 from gcpi.algorithms.representation import gmm as gmm_lib
 from gcpi.algorithms.representation import negatives
@@ -54,7 +55,7 @@ from gcpi.algorithms.representation.inverse_dynamics import InverseDynamicsConfi
 from gcpi.algorithms.representation.simclr import SimCLRConfig
 from gcpi.algorithms.representation.temporal_distance import TemporalDistanceConfig
 from gcpi.analysis import retention
-from gcpi.analysis.geodesic import representation_metrics, xy_distance
+from gcpi.analysis.geodesic import Distance, representation_metrics, xy_distance
 from gcpi.analysis.heatmaps import distance_heatmaps
 from gcpi.analysis.retention import RetentionConfig
 from gcpi.data.artifacts import load_gmm, save_encoder, save_gmm
@@ -147,8 +148,6 @@ def open_dataset(config: DataConfig, ctx: RunContext) -> tuple[Dataset, EnvConfi
 
 def dataset_record(config: DataConfig, ds: Dataset) -> dict[str, Any]:
     """What an artifact records of the dataset it was made from."""
-    from gcpi._durable import sha256_file
-
     run = ds.manifest.get("run") or {}
     return {"reference": config.dataset, "path": str(ds.root), "run_id": run.get("run_id"),
             "n_transitions": len(ds), "n_episodes": ds.n_episodes,
@@ -213,9 +212,8 @@ def _negative_source(config: RepresentSections, ctx: RunContext, ds: Dataset, st
     cfg = config.represent
     if cfg.negatives == "none":
         return None, {}
-    widen = cfg.negatives_widen
-    box = negatives.Box(stats.low - widen * (stats.high - stats.low), stats.high + widen * (stats.high - stats.low))
-    box = negatives.Box(box.low.astype(np.float32), box.high.astype(np.float32))
+    box = negatives.widen_bounds(stats.low, stats.high, cfg.negatives_widen)
+    box = negatives.Box(box.low.astype(np.float32), box.high.astype(np.float32))  # the states' dtype
     model, kept = None, {}
     if cfg.negatives == "gmm":
         if saved is not None and "gmm_best" in saved:
@@ -248,7 +246,7 @@ def make_learner(config: RepresentSections, ds: Dataset, stats: rl.Stats,
 # -- evaluation -------------------------------------------------------------------------------------
 
 
-def representation_distance(params: EncoderParams):
+def representation_distance(params: EncoderParams) -> Distance:
     """The plain Euclidean distance ``||f(a) - f(b)||`` between states, ``(K, M)``: what the scores read."""
     f = rl.encode_fn(params)
     return lambda a, b: cdist(f(a), f(b))

@@ -90,7 +90,11 @@ class Box:
 
 def widened_box(states: np.ndarray, widen: float = 0.1) -> Box:
     """The states' per-dimension ``[min, max]`` widened by ``widen`` of the range on each side."""
-    low, high = np.min(states, axis=0), np.max(states, axis=0)  # (D,)
+    return widen_bounds(np.min(states, axis=0), np.max(states, axis=0), widen)
+
+
+def widen_bounds(low: np.ndarray, high: np.ndarray, widen: float = 0.1) -> Box:
+    """``[low, high]`` (D,) widened by ``widen`` of the range on each side (e.g. a dataset's min and max)."""
     margin = widen * (high - low)
     return Box(low - margin, high + margin)
 
