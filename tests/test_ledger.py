@@ -13,6 +13,7 @@ from mlflow import MlflowClient
 from mlflow.entities import Metric
 
 from gcpi.analysis.curves import goal_title, mean_std_over_seeds, plot_goal_distances
+from gcpi.phases import PHASES
 from gcpi.platform import ledger
 
 T0 = 1_700_000_000_000  # ms; every run's start time is fixed so that the order is known
@@ -136,8 +137,12 @@ def test_formats(store):
     lines = list(csv.reader(io.StringIO(ledger.format_rows(rows, "csv"))))
     assert lines[0] == list(ledger.CSV_COLUMNS) and len(lines) == 5
     # every phase's headline metrics, each once, in registry order
-    assert lines[0][-4:] == ["eval/success", "eval/final_distance", "explore/coverage", "explore/cells_reached"]
-    assert lines[4][4] == "0" and lines[4][-4:] == ["1.0", "3.0", "", ""] and lines[1][-4:] == ["", "", "", ""]
+    headline = list(dict.fromkeys(c.metric for phase in PHASES.values() for c in phase.headline))
+    assert lines[0][-len(headline):] == headline
+    assert headline[:4] == ["eval/success", "eval/final_distance", "explore/coverage", "explore/cells_reached"]
+    column = {name: i for i, name in enumerate(lines[0])}
+    assert lines[4][4] == "0" and [lines[4][column[m]] for m in headline] == ["1.0", "3.0"] + [""] * (len(headline) - 2)
+    assert all(lines[1][column[m]] == "" for m in headline)
 
     table = ledger.format_rows(rows, "table")
     assert all(r["run_id"][:8] in table for r in rows)
