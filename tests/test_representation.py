@@ -13,7 +13,7 @@ from gcpi.algorithms.representation import encoder, inverse_dynamics, simclr
 from gcpi.algorithms.representation import temporal_distance as td
 from gcpi.data import Dataset, DatasetWriter
 
-nt_xent = jax.jit(simclr.nt_xent, static_argnames="similarity")
+nt_xent = jax.jit(simclr.nt_xent, static_argnames=("temperature", "similarity", "with_accuracy"))
 
 
 def np_encode(enc, obs, tanh=False):
@@ -79,7 +79,7 @@ def test_squared_distances_match_numpy_far_from_the_origin():
 
 
 @pytest.mark.parametrize("similarity", ["cosine", "euclidean"])
-@pytest.mark.parametrize("tau", [0.05, 0.5, 1.5])
+@pytest.mark.parametrize("tau", [0.01, 0.05, 0.5, 1.5])  # 0.01: the row-max shift
 def test_nt_xent_matches_numpy(similarity, tau):
     rng = np.random.default_rng(2)
     u_a, u_p = rng.normal(size=(6, 5)), rng.normal(size=(6, 5))

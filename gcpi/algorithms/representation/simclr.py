@@ -21,8 +21,8 @@
 * Adam (step size 3e-4, the thesis' everywhere) on encoder and head together.
 * Metrics: ``loss``; ``positive_similarity`` (mean ``sim(u_i, u_p(i))``) and ``negative_similarity``
   (mean ``sim`` over every pair that is neither ``(i, i)`` nor ``(i, p(i))``), in ``sim``'s units before
-  the division by ``tau``; ``accuracy``, the share of the ``2N`` states whose most similar other state
-  is their partner.
+  the division by ``tau``; from :func:`metrics` only (it costs a pass over the matrix), ``accuracy``,
+  the share of the ``2N`` states whose most similar other state is their partner.
 
 Cost. The ``2N x 2N`` similarity matrix is ``16 N^2`` bytes in float32: 16 MiB at N = 1024, 1 GiB at
 8192, 4 GiB at 16384 (the thesis' largest batch, 16382), and the backward pass needs more of its size.
@@ -58,6 +58,8 @@ MAX_BATCH = 16_384
 """The largest batch of positive pairs: the thesis' 16382, rounded up (the 2N x 2N matrix is 4 GiB)."""
 
 Similarity = Literal["cosine", "euclidean"]
+
+_CONSTANT_SHIFT_MIN_TAU = 0.025  # exp(-2 / tau) stays a normal float32 (> 1.2e-38) from here up
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,36 +132,59 @@ def similarities(u: jax.Array, similarity: Similarity) -> jax.Array:
     return -_safe_sqrt(encoder.squared_distances(u, u))  # (M, M)
 
 
+def _row_logsumexp(logits: jax.Array, temperature: float, similarity: Similarity) -> jax.Array:
+    """``log sum_k exp(logits_ik)`` of each row ``(M, M) -> (M,)``.
+
+    A cosine logit is at most ``1 / tau``, so that constant can replace the row maximum as the shift:
+    one fused pass over the matrix instead of two (measured at N = 8192 on this CPU: a row max of the
+    16384 x 16384 matrix takes about as long as the exp-and-sum itself). The smallest term is then
+    ``exp(-2 / tau)``, a normal float32 down to tau = 0.025; below it (and for the unbounded Euclidean
+    similarity) the row maximum is the shift, as in ``jax.nn.logsumexp``."""
+    if similarity == "cosine" and temperature >= _CONSTANT_SHIFT_MIN_TAU:
+        top = 1.0 / temperature
+        return top + jnp.log(jnp.sum(jnp.exp(logits - top), axis=1))
+    return jax.nn.logsumexp(logits, axis=1)
+
+
 def nt_xent(
-    u_anchor: jax.Array, u_positive: jax.Array, temperature: float, similarity: Similarity = "cosine"
+    u_anchor: jax.Array, u_positive: jax.Array, temperature: float, similarity: Similarity = "cosine",
+    with_accuracy: bool = True,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """NT-Xent (eq. 2.14) of ``N`` positive pairs of projections ``(N, d)`` each, and its metrics."""
+    """NT-Xent (eq. 2.14) of ``N`` positive pairs of projections ``(N, d)`` each, and its metrics
+    (``accuracy`` only ``with_accuracy``: its row argmax is one more pass over the ``2N x 2N`` matrix)."""
     n = u_anchor.shape[0]
+    m = 2 * n
     sim = similarities(jnp.concatenate([u_anchor, u_positive]), similarity)  # (2N, 2N)
-    rows = jnp.arange(2 * n)
-    partner = (rows + n) % (2 * n)  # (2N,): p(i)
+    rows = jnp.arange(m)
+    partner = (rows + n) % m  # (2N,): p(i)
     self_mask = rows[:, None] == rows[None, :]  # (2N, 2N): k == i
     logits = jnp.where(self_mask, -jnp.inf, sim / temperature)  # (2N, 2N), 1[k != i] of eq. 2.13
     positive = sim[rows, partner]  # (2N,): sim(u_i, u_p(i))
-    losses = jax.nn.logsumexp(logits, axis=1) - positive / temperature  # (2N,): l_i of eq. 2.13
-    negative_mask = ~self_mask & (rows[None, :] != partner[:, None])  # (2N, 2N)
+    losses = _row_logsumexp(logits, temperature, similarity) - positive / temperature  # (2N,): l_i of eq. 2.13
+    if similarity == "cosine":  # the whole minus the diagonal and the partners: no masked pass
+        negative_sum = jnp.sum(sim) - jnp.trace(sim) - jnp.sum(positive)
+    else:  # (here the masked sum keeps one 2N x 2N temporary fewer alive: 4 instead of 5, measured)
+        negative_mask = ~self_mask & (rows[None, :] != partner[:, None])  # (2N, 2N)
+        negative_sum = jnp.sum(jnp.where(negative_mask, sim, 0.0))
     out = {
         "loss": jnp.mean(losses),  # eq. 2.14
         "positive_similarity": jnp.mean(positive),
-        "negative_similarity": jnp.sum(jnp.where(negative_mask, sim, 0.0)) / jnp.sum(negative_mask),
-        "accuracy": jnp.mean(jnp.argmax(logits, axis=1) == partner),
+        "negative_similarity": jax.lax.stop_gradient(negative_sum) / (m * (m - 2)),
     }
+    if with_accuracy:
+        out["accuracy"] = jnp.mean(jnp.argmax(logits, axis=1) == partner)
     return out["loss"], out
 
 
 def _loss(
-    params: tuple[dict, dict], state: SimCLRState, anchor: jax.Array, positive: jax.Array
+    params: tuple[dict, dict], state: SimCLRState, anchor: jax.Array, positive: jax.Array,
+    with_accuracy: bool = False,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     enc = state.encoder.replace(net=params[0])
     head = _head(state.config)
     u_anchor = head.apply({"params": params[1]}, encoder.encode(enc, anchor))  # (N, projection_dim)
     u_positive = head.apply({"params": params[1]}, encoder.encode(enc, positive))  # (N, projection_dim)
-    return nt_xent(u_anchor, u_positive, state.config.temperature, state.config.similarity)
+    return nt_xent(u_anchor, u_positive, state.config.temperature, state.config.similarity, with_accuracy)
 
 
 @jax.jit
@@ -179,6 +204,6 @@ def update(state: SimCLRState, batch: dict[str, jax.Array]) -> tuple[SimCLRState
 @jax.jit
 @pinned_precision
 def metrics(state: SimCLRState, batch: dict[str, jax.Array]) -> dict[str, jax.Array]:
-    """The metrics of ``update`` on a batch, without a step (e.g. on held-out pairs)."""
-    _, m = _loss((state.encoder.net, state.head_params), state, batch["anchor"], batch["positive"])
+    """The metrics of ``update`` and the ``accuracy`` on a batch, without a step (e.g. on held-out pairs)."""
+    _, m = _loss((state.encoder.net, state.head_params), state, batch["anchor"], batch["positive"], True)
     return {f"simclr_{k}": v for k, v in m.items()}
