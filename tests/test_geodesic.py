@@ -154,6 +154,7 @@ def test_the_geodesic_itself_scores_perfectly(states, umaze):
     assert all(m[f"geodesic_score/{r}"] == pytest.approx(1.0) for r in ("0_0", "8_0", "8_4", "0_8"))
     assert m["leakage"] == 0.0 and m["leakage_pairs"] > 1000
     assert m["wall_ratio"] == pytest.approx(AROUND_THE_BLOCK / 8)
+    assert m["wall_ratio_squared"] == pytest.approx((AROUND_THE_BLOCK / 8) ** 2)  # the reward's: 4.33
 
 
 def test_raw_xy_leaks_behind_the_wall(states):

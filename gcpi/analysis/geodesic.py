@@ -54,7 +54,9 @@ alone moved the wall ratio of a temporal distance from 1.4 (zero velocity, its h
   shorten a pair by roughly a bin (0.5 to 1.5 bins) to leak. Invariant to any increasing transform of
   the distance (squared or not); a constant distance leaks nothing (and scores 0 above).
 * wall ratio: ``d((0,0) -> (0,8)) / d((0,0) -> (8,0))`` for the distance as given (pass the Euclidean
-  distance in z-space, not its square, to compare with the geodesic 2.08; raw x, y gives 1.0).
+  distance in z-space, not its square, to compare with the geodesic 2.08; raw x, y gives 1.0);
+  :func:`representation_metrics` also gives ``wall_ratio_squared``, that of the squared distance (the
+  goal phase's reward ``-||f(s) - f(g)||^2``, and what eq. 2.15 fits to steps; the geodesic's is 4.33).
 
 numpy/scipy only, no I/O; everything is vectorised (segment tests in chunks of ``_CHUNK`` pairs).
 """
@@ -449,4 +451,6 @@ def representation_metrics(
     out.update(leakage(distance, near, maze, geodesic=geo))
     if maze == "umaze":
         out["wall_ratio"] = wall_ratio(distance, near)
+        # the squared distance: the goal phase's reward, and what the temporal distance fits to steps
+        out["wall_ratio_squared"] = wall_ratio(lambda a, b: np.square(distance(a, b)), near)
     return out

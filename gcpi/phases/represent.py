@@ -18,7 +18,7 @@ Reported, at the update count as the step: the learner's losses (``simclr_*``, `
 encoded, all seeds), ``epoch``; every
 ``evaluate_every`` updates and at the end, the scores of :func:`gcpi.analysis.geodesic.representation_metrics`
 for the plain Euclidean distance ``||f(a) - f(b)||`` (``geodesic_score`` and per reference, ``leakage``,
-``wall_ratio`` on the U-maze), with grid states taking their other dimensions from the dataset state
+``wall_ratio`` on the U-maze, and ``wall_ratio_squared`` of the squared distance the goal phase rewards), with grid states taking their other dimensions from the dataset state
 nearest in x, y; the same scores of raw x, y once as ``xy/...`` (the bar to beat); and the heatmaps of
 figures 5.7-5.17 (other dimensions from the standing goal pose) under ``plots/``. At the end the
 information-retention probe (5.2.3) gives ``retention/...`` with its curves under ``retention/``.
@@ -409,7 +409,7 @@ PHASE = Phase(
     columns=(Column("geodesic_score", "geodesic", ".3f"),
              Column("geodesic_score/*", lambda m: m.split("/")[-1].replace("_", ","), ".3f"),
              Column("leakage", "leakage", ".3f"), Column("wall_ratio", "wall ratio", ".2f"),
-             Column("xy/geodesic_score", "x,y geodesic", ".3f"),
+             Column("wall_ratio_squared", "wall ratio d^2", ".2f"), Column("xy/geodesic_score", "x,y geodesic", ".3f"),
              Column("retention/test_mse", "retention mse", ".4f"), Column("gmm/bic", "GMM BIC", ".4g")),
     headline=(Column("geodesic_score", "geodesic", ".3f"), Column("leakage", "leakage", ".3f"),
               Column("wall_ratio", "wall ratio", ".2f")),
