@@ -14,14 +14,15 @@ temporal distance), for ``epochs`` epochs. ``represent.seeds`` seeds ``seed, see
 resumed run continues exactly where its checkpoint left it.
 
 Reported, at the update count as the step: the learner's losses (``simclr_*``, ``temporal_*``,
-``inverse_loss``, ``expectile_loss``...), ``steps_per_s`` (updates) and ``samples_per_s`` (states
-encoded, all seeds), ``epoch``; every
-``evaluate_every`` updates and at the end, the scores of :func:`gcpi.analysis.geodesic.representation_metrics`
-for the plain Euclidean distance ``||f(a) - f(b)||`` (``geodesic_score`` and per reference, ``leakage``,
-``wall_ratio`` on the U-maze, and ``wall_ratio_squared`` of the squared distance the goal phase rewards), with grid states taking their other dimensions from the dataset state
-nearest in x, y; the same scores of raw x, y once as ``xy/...`` (the bar to beat); and the heatmaps of
-figures 5.7-5.17 (other dimensions from the standing goal pose) under ``plots/``. At the end the
-information-retention probe (5.2.3) gives ``retention/...`` with its curves under ``retention/``.
+``inverse_loss``, ``expectile_loss``...), ``steps_per_s`` (updates), ``samples_per_s`` (states encoded,
+all seeds) and ``epoch``. Every ``evaluate_every`` updates and at the end, the scores of
+:func:`gcpi.analysis.geodesic.representation_metrics` for the plain Euclidean distance
+``||f(a) - f(b)||``: ``geodesic_score`` (mean and per reference), ``leakage``, and on the U-maze
+``wall_ratio`` and ``wall_ratio_squared`` (of the squared distance the goal phase rewards), each
+distance the mean over the dataset states nearest the two points; the same scores of raw x, y once as
+``xy/...`` (the bar to beat); and the heatmaps of figures 5.7-5.17 (other dimensions from the standing
+goal pose) under ``plots/``. At the end the information-retention probe (5.2.3) gives
+``retention/...`` with its curves under ``retention/``.
 With several seeds every metric is the mean over seeds and ``seed_<s>/<metric>`` each seed's.
 
 Output: ``encoder/`` (:mod:`gcpi.data.artifacts`: parameters, architecture, normalisation, the dataset
