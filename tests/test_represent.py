@@ -337,3 +337,15 @@ def test_a_gmm_artifact_round_trips_without_pickle_and_refuses_damage(tmp_path):
     path.write_bytes(bytes(raw))
     with pytest.raises(GMMCorrupt, match="sha256 differs"):
         load_gmm(directory)
+
+
+def test_the_scores_read_no_state_that_escaped_or_turned_over(tmp_path):
+    rng = np.random.default_rng(1)
+    episodes = [corridor_episode(rng, 60) for _ in range(4)]
+    episodes[1]["flipped"] = np.ones(60, bool)  # a whole episode on its back
+    episodes[2]["escaped"] = np.arange(60) < 30
+    ds = write_dataset(tmp_path / "flags", episodes=episodes)
+    rows = represent.plausible_rows(ds, 10_000)
+    assert len(rows) == 240 - 60 - 30
+    assert not ds.gather("flipped", rows).any() and not ds.gather("escaped", rows).any()
+    assert len(represent.plausible_rows(ds, 50)) == 50

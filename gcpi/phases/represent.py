@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Literal
 
@@ -162,6 +163,19 @@ def sample_rows(n: int, size: int, seed: int, stream: int) -> np.ndarray:
     return np.sort(np.random.default_rng([seed, stream]).choice(n, size=size, replace=False))
 
 
+def plausible_rows(ds: Dataset, size: int) -> np.ndarray:
+    """A fixed subsample of rows whose states are ones an agent holds in the maze: not escaped through a
+    wall, not turned over (a random ant spent 11% of 300k steps on its back, all in one episode; such
+    states at grid points would judge the representation on poses no goal has). All rows if none is."""
+    every = np.arange(len(ds))
+    bad = np.zeros(len(ds), bool)
+    for flag in ("escaped", "flipped"):
+        if flag in ds.fields:
+            bad |= ds.gather(flag, every).astype(bool)
+    good = every[~bad] if not bad.all() else every
+    return good[sample_rows(len(good), size, 0, 2)]
+
+
 # -- the GMM --------------------------------------------------------------------------------------
 
 
@@ -266,7 +280,7 @@ class Evaluator:
     same for every run and seed on the dataset, so their scores compare)."""
 
     def __init__(self, ds: Dataset, env: EnvConfig, eval_states: int, title: str) -> None:
-        self.states = ds.gather("obs", sample_rows(len(ds), eval_states, 0, 2))
+        self.states = ds.gather("obs", plausible_rows(ds, eval_states))
         self.maze, self.title = env.maze, title
         self.goal_pose = env.goal_state(0.0, 0.0)  # the standing goal pose; the maps vary x, y
 
@@ -312,6 +326,11 @@ def run(config: RepresentSections, ctx: RunContext) -> dict[str, float]:
     saved = ctx.load_checkpoint()
     source, kept = _negative_source(config, ctx, ds, stats, Layout.get(env.maze), saved)
     learner = make_learner(config, ds, stats, source)
+    longest = int(ds.episode_lengths.max())
+    if source is not None and config.temporal_distance.negative_distance < longest:
+        warnings.warn(f"temporal_distance.negative_distance {config.temporal_distance.negative_distance:g} is "
+                      f"below the longest episode ({longest} steps): negatives sit closer than some pairs of "
+                      "one episode (the thesis: 1000 for 1000-step episodes)", stacklevel=2)
     states = jax.vmap(learner.init)(jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds]))
     update = 0
     if saved is not None and "learner" in saved:

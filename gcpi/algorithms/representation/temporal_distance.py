@@ -54,7 +54,8 @@ class TemporalDistanceConfig:
     n_states: int = option(
         1000, "states per batch, all from one episode (thesis: the whole 1000-step episode)", ge=2, le=MAX_STATES)
     negative_distance: float = option(
-        1000.0, "target squared distance from every episode state to every negative (thesis: 1000)", gt=0.0)
+        1000.0, "target squared distance from every episode state to every negative (thesis: 1000, its "
+        "episode length; keep it above the longest episode)", gt=0.0)
     negative_weight: float = option(
         1.0, "scale of the negatives' terms (1 = the thesis: each matrix entry one term)", ge=0.0, le=1e6)
     learning_rate: float = option(3e-4, "Adam step size of the encoder", gt=0.0, le=1.0)
