@@ -13,8 +13,9 @@ warmed up (compiled and run once) before its clock starts, ``block_until_ready``
 * for where the time goes, at ``--batch`` (``--no-breakdown`` skips it): the similarity product alone
   (``(2N, d) @ (d, 2N)``), one of its two backward products (``(2N, 2N) @ (2N, d)``), yardsticks over a
   ``2N x 2N`` matrix (``2 x`` into a fresh buffer and in place: memory bandwidth and the cost of fresh
-  pages; a row ``logsumexp`` and a row ``argmax``: the loss's reductions), the NT-Xent loss
-  alone (forward and backward on fixed projections ``u``: similarity, masks, exp, logsumexp, argmax) and
+  pages; a row ``logsumexp`` and a row ``argmax``: the loss's reductions), the NT-Xent loss alone
+  (forward and backward on fixed projections ``u``: similarity, masks, exp, logsumexp; no accuracy, as
+  in ``update``) and
   the networks alone (encoder + head forward and backward on 2N states, a plain sum as the loss).
 
 Everything takes its turn within each of ``--rounds`` rounds (in a rotating order), so the machine's drift
@@ -30,13 +31,17 @@ one, and the output says which. The share of peak is the step's FLOP/s over the 
 samples/s are states (2N per step) and pairs (N per step) per second.
 
 On a CPU (2 AVX-512 cores here, other work beside it: the rounds spread) expect the peak matmul near
-200 GFLOP/s on an idle machine and the update at N = 8192 below the 50% target: its products run at 60-90%
-of peak, but the loss's passes over the ``2N x 2N`` matrix (1 GiB at N = 8192) are no matmuls and cost
-about as much again: the row reductions (logsumexp's max and sum of exp, the accuracy's argmax) run far
-below memory bandwidth on XLA's CPU backend, and each fresh 1 GiB temporary pays its page faults (compare
-the two ``2 x`` rows). At N = 512 the matrix fits in cache and the share is higher. On a GPU (jax[cuda])
-the same script runs unchanged and prints the device; the products then run at cuBLAS float32 rates and
-the passes at HBM bandwidth.
+200-220 GFLOP/s on an idle machine and the update at N = 8192 just below the 50% target (measured idle:
+44% of the medians, 46% per round, 2.4 s per update, 6800 states/s): its products run at 50-80% of
+peak, but the loss's passes over the ``2N x 2N`` matrix (1 GiB at N = 8192) are no matmuls and cost
+about a third of the update: a row reduction (logsumexp's sum of exp) runs far below memory bandwidth
+on XLA's CPU backend (compare its row with the ``2 x`` ones), and each fresh 1 GiB temporary pays its
+page faults. ``simclr`` already spares one such pass (the cosine logits' bound as logsumexp's shift
+instead of a row max) and the accuracy's argmax (in ``simclr.metrics`` only): 1.2x on the update;
+summing the rows by a matrix-vector product instead gained nothing, and a symmetric backward
+(``(G + G^T) n``, one product fewer) lost 4x to the transpose. At N = 512 the matrix fits in cache.
+On a GPU (jax[cuda]) the same script runs unchanged and prints the device; the products then run at
+cuBLAS float32 rates and the passes at HBM bandwidth.
 
     python benchmarks/representation_speed.py
     python benchmarks/representation_speed.py --similarity euclidean --batch 4096 --rounds 7 --steps 5
@@ -178,7 +183,7 @@ def _parts(n: int, similarity: str, seed: int) -> list[Timed]:
     g = jax.random.normal(k_g, (m, m))  # 1 GiB at N = 8192
 
     def loss(x: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
-        return simclr.nt_xent(x[:n], x[n:], HEAD.temperature, similarity)  # metrics kept, as in update
+        return simclr.nt_xent(x[:n], x[n:], HEAD.temperature, similarity, with_accuracy=False)  # as in update
 
     state, _ = _inputs(n, similarity, seed)
     head = MLP(HEAD.projection_hidden, HEAD.projection_dim)
