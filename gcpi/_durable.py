@@ -1,5 +1,5 @@
-"""What the checkpoint and dataset files share: an fsync of a directory, a file's sha256, and the error
-of a damaged file (one line naming it)."""
+"""What the checkpoint, dataset and artifact files share: an fsync of a directory, a file's sha256, the
+check of a file against its manifest entry, and the error of a damaged file (one line naming it)."""
 
 from __future__ import annotations
 
@@ -38,3 +38,14 @@ def sha256_file(path: Path) -> str:
         for chunk in iter(lambda: f.read(1 << 22), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def check_file(path: Path, size: int, sha256: str, error: type[FileCorrupt]) -> None:
+    """``path`` exists with the ``size`` and ``sha256`` its manifest recorded, else ``error`` naming it."""
+    if not path.is_file():
+        raise error(path, "is missing")
+    actual = path.stat().st_size
+    if actual != size:
+        raise error(path, f"holds {actual} bytes, the manifest says {size} (torn write?)")
+    if sha256_file(path) != sha256:
+        raise error(path, "checksum mismatch: the file changed after it was saved")

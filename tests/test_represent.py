@@ -308,7 +308,7 @@ def test_an_encoder_artifact_round_trips_and_refuses_damage(tmp_path):
     flipped = bytearray(raw)
     flipped[len(raw) // 2] ^= 0x01
     (directory / "params.msgpack").write_bytes(bytes(flipped))
-    with pytest.raises(EncoderCorrupt, match="sha256 differs"):
+    with pytest.raises(EncoderCorrupt, match="checksum mismatch"):
         load_encoder(directory)
     (directory / "params.msgpack").write_bytes(raw)
     edited = dict(manifest, normalisation={"mean": [9.0] * 4, "std": manifest["normalisation"]["std"]})
@@ -335,7 +335,7 @@ def test_a_gmm_artifact_round_trips_without_pickle_and_refuses_damage(tmp_path):
     raw = bytearray(path.read_bytes())
     raw[-10] ^= 0xFF
     path.write_bytes(bytes(raw))
-    with pytest.raises(GMMCorrupt, match="sha256 differs"):
+    with pytest.raises(GMMCorrupt, match="checksum mismatch"):
         load_gmm(directory)
 
 

@@ -35,7 +35,7 @@ import flax.serialization
 import jax
 import numpy as np
 
-from gcpi._durable import FileCorrupt, fsync_dir, sha256_file
+from gcpi._durable import FileCorrupt, check_file, fsync_dir, sha256_file
 from gcpi.algorithms.representation import encoder
 from gcpi.algorithms.representation.encoder import EncoderParams
 from gcpi.algorithms.representation.gmm import GaussianMixtureArrays
@@ -114,13 +114,9 @@ def read_manifest(directory: str | os.PathLike, fmt: str = FORMAT,
 def _checked_payload(directory: Path, name: str, manifest: Mapping[str, Any], error: type[FileCorrupt]) -> Path:
     """The payload file ``name``, after its size and sha256 matched the manifest's."""
     path = directory / name
-    if not path.is_file():
-        raise error(path, "missing")
-    size = path.stat().st_size
-    if size != manifest["size"] or size > _MAX_PAYLOAD_BYTES:
-        raise error(path, f"{size} bytes, the manifest says {manifest['size']}")
-    if sha256_file(path) != manifest["sha256"]:
-        raise error(path, "sha256 differs from the manifest's: the file was changed or damaged")
+    if manifest["size"] > _MAX_PAYLOAD_BYTES:
+        raise error(directory / MANIFEST, f"names a {name} of {manifest['size']} bytes: not an artifact of gcpi's")
+    check_file(path, manifest["size"], manifest["sha256"], error)
     return path
 
 

@@ -31,7 +31,7 @@ import flax.serialization
 import jax
 import numpy as np
 
-from gcpi._durable import FileCorrupt, fsync_dir, sha256_file
+from gcpi._durable import FileCorrupt, check_file, fsync_dir, sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -142,14 +142,7 @@ def _verify(root: Path) -> dict[str, Any]:
     """Check every file of the checkpoint at ``root`` against its manifest; returns the manifest's files."""
     files = _read_manifest(root)
     for name, entry in files.items():
-        path = root / name
-        if not path.is_file():
-            raise CheckpointCorrupt(path, "is missing")
-        size = path.stat().st_size
-        if size != entry["size"]:
-            raise CheckpointCorrupt(path, f"holds {size} bytes, the manifest says {entry['size']} (torn write?)")
-        if sha256_file(path) != entry["sha256"]:
-            raise CheckpointCorrupt(path, "checksum mismatch: the file changed after it was saved")
+        check_file(root / name, entry["size"], entry["sha256"], CheckpointCorrupt)
     return files
 
 
