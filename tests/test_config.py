@@ -221,6 +221,10 @@ def test_a_required_key_left_out_is_an_error_at_its_section(tmp_path):
     err = error_of(load_run, write(tmp_path, "r.yaml", "phase: represent\ndata:\n  verify: false\n"))
     assert (err.line, err.key) == (2, "data.dataset")
     assert err.message.startswith("required key missing: run:<explore run id>/dataset")
+    from gcpi.platform.cli import EXIT_CONFIG, main
+
+    assert main(["run", str(tmp_path / "r.yaml"), "--workdir", str(tmp_path / "w")]) == EXIT_CONFIG
+    assert not (tmp_path / "w").exists()  # nothing ran, nothing was made
     cfg = load_run(write(tmp_path, "ok.yaml", "phase: represent\n"), ["data.dataset=run:abc/dataset"])
     assert cfg.phase_config().data.dataset == "run:abc/dataset"
     sweep = {"name": "s", "seeds": [0], "experiment": {"phase": "represent"}}

@@ -44,9 +44,6 @@ def test_gcpi_run_of_represent_on_an_explore_runs_dataset_leaves_scores_plots_an
     (explore_run,) = runs_of(mlflow, "runs")
     explore_id = explore_run.info.run_id
 
-    missing = gcpi("run", str(write(tmp_path / "none.yaml", {"phase": "represent"})), workdir=workdir)
-    assert missing.returncode == 2 and "data.dataset: required key missing" in missing.stderr
-
     path = write(tmp_path / "represent.yaml", represent(f"run:{explore_id}/dataset"))
     result = gcpi("run", str(path), "--no-progress", workdir=workdir)
     assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]

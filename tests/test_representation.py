@@ -381,8 +381,10 @@ def test_vmapped_seeds_give_the_states_of_separate_runs():
         alone = make(key)
         for _ in range(2):
             alone, _ = simclr.update(alone, pairs)
+        # float32 sums in another order under vmap, which Adam's g / sqrt(v) can magnify where a gradient
+        # is near 0: 2e-6 (1% of one 3e-4 step) seen on one weight of 32768
         for a, b in zip(_leaves(alone), _leaves(states)):
-            np.testing.assert_allclose(b[s], a, rtol=2e-5, atol=1e-6)
+            np.testing.assert_allclose(b[s], a, rtol=2e-5, atol=5e-6)
 
 
 @pytest.mark.parametrize(("similarity", "matrices"), [("cosine", 2.2), ("euclidean", 4.2)])
