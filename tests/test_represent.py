@@ -349,3 +349,20 @@ def test_the_scores_read_no_state_that_escaped_or_turned_over(tmp_path):
     assert len(rows) == 240 - 60 - 30
     assert not ds.gather("flipped", rows).any() and not ds.gather("escaped", rows).any()
     assert len(represent.plausible_rows(ds, 50)) == 50
+
+
+def test_a_dataset_with_a_nan_state_and_a_diverging_learner_stop_with_a_clear_error(tmp_path):
+    rng = np.random.default_rng(2)
+    episodes = [corridor_episode(rng, 30) for _ in range(3)]
+    episodes[1]["obs"][7, 2] = np.nan
+    broken = write_dataset(tmp_path / "nan", episodes=episodes)
+    with pytest.raises(ValueError, match=r"non-finite states \(obs dimensions \[2\]\)"):
+        run(config(broken.root))
+    # the loop's metrics: a non-finite loss of any seed stops the run (no NaN encoder is logged as a result)
+    pending = [(4, {"temporal_loss": np.array([1.0, 2.0])}), (4, {"temporal_loss": np.array([1.0, np.nan])})]
+    with pytest.raises(FloatingPointError, match=r"the learner diverged \(seed 8\): temporal_loss not finite"):
+        represent._drain(pending, [7, 8])
+    fine = represent._drain([(4, {"temporal_loss": np.array([1.0, 2.0])}), (2, {"temporal_loss": np.array([4.0, 5.0])})],
+                            [7, 8])
+    assert fine == {"temporal_loss": pytest.approx((2.0 + 3.0) / 2), "seed_7/temporal_loss": 2.0,
+                    "seed_8/temporal_loss": 3.0}

@@ -401,6 +401,10 @@ def _drain(pending: list[tuple[int, dict[str, Any]]], seeds: list[int]) -> dict[
     names = fetched[0].keys()
     per_seed = [{n: float(np.sum(counts * np.array([f[n][i] for f in fetched])) / counts.sum()) for n in names}
                 for i in range(len(seeds))]
+    for seed, values in zip(seeds, per_seed, strict=True):
+        if bad := sorted(n for n, v in values.items() if not np.isfinite(v)):
+            raise FloatingPointError(f"the learner diverged (seed {seed}): {', '.join(bad)} not finite; "
+                                     "a smaller learning rate or, for SimCLR, the cosine similarity or tanh")
     return _per_seed(per_seed, seeds)
 
 

@@ -92,6 +92,9 @@ def dataset_stats(ds: Dataset) -> Stats:
         low, high = np.minimum(low, x.min(axis=0)), np.maximum(high, x.max(axis=0))
     if count == 0:
         raise ValueError(f"dataset {ds.root} holds no transitions")
+    bad = np.flatnonzero(~np.isfinite(mean) | ~np.isfinite(m2))
+    if len(bad):  # one NaN or inf state would make every normalised input, and so every update, NaN
+        raise ValueError(f"dataset {ds.root} holds non-finite states (obs dimensions {bad.tolist()})")
     return Stats(mean, np.sqrt(m2 / count), low, high)
 
 
