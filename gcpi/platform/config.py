@@ -30,6 +30,7 @@ from gcpi.platform.models import (
     section_model,
     validate_experiment,
 )
+from gcpi.platform.pipeline import PipelineConfig, load_pipeline
 from gcpi.platform.yaml_source import (
     ConfigError,
     Source,
@@ -67,14 +68,17 @@ def check_required(config: RunConfig, src: Source, searched: Sequence[str] = ())
         raise src.error((section, key), f"required key missing: {field.description or key}")
 
 
-def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> SweepConfig:
-    """The sweep file at ``path``, its experiment resolved and every trial validated.
+def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> SweepConfig | PipelineConfig:
+    """The sweep file at ``path``, its experiment resolved and every trial validated; a file with a
+    ``pipeline`` key is a chained pipeline (``gcpi.platform.pipeline``).
 
     Overrides address the sweep (``seeds=[0]``, ``search.tqc.gamma={uniform: [0.9, 0.99]}``); those under
     ``experiment.`` address the experiment (``experiment.train.total_steps=500``).
     """
     data, lines, file = read_mapping(path)
     parsed = [(t, *parse_override(t)) for t in overrides]
+    if "pipeline" in data:
+        return load_pipeline(data, lines, file, parsed)
     inner = [(t, p[1:], v) for t, p, v in parsed if p[0] == "experiment" and len(p) > 1]
     outer = [(t, ("search", ".".join(p[1:])) if p[0] == "search" and len(p) > 2 else p, v)
              for t, p, v in parsed if not (p[0] == "experiment" and len(p) > 1)]

@@ -12,6 +12,7 @@ driver settles every trial's MLflow status and puts the thesis-style plot on the
 
 from __future__ import annotations
 
+import functools
 import ipaddress
 import json
 import os
@@ -23,9 +24,10 @@ from typing import Any
 
 from gcpi.ownership import Ownership
 from gcpi.platform import ledger, tracking
-from gcpi.platform.config import ConfigError, SweepConfig, expand_trials, variant_label
+from gcpi.platform.config import ConfigError, SweepConfig, TrialSpec, expand_trials, variant_label
 from gcpi.platform.context import worker_environment
-from gcpi.platform.models import NAME_PATTERN
+from gcpi.platform.models import NAME_PATTERN, Resources
+from gcpi.platform.pipeline import PipelineConfig, StageTrial, expand_pipeline, with_inputs
 from gcpi.platform.runner import run_trial, trial_identity
 from gcpi.platform.workdir import Workdir
 
@@ -85,9 +87,17 @@ def _quiet_tune() -> None:
 
 
 def _trainable(cpu: float, gpu: float) -> Any:
+    """``run_trial`` reserving what each trial's spec asks (a pipeline's stages differ), else ``cpu``/``gpu``."""
     from ray import tune
 
-    return tune.with_resources(run_trial, {"cpu": cpu, "gpu": gpu})
+    return tune.with_resources(run_trial, functools.partial(_trial_resources, default={"cpu": cpu, "gpu": gpu}))
+
+
+def _trial_resources(config: dict[str, Any], default: dict[str, float]) -> Any:
+    from ray.tune import PlacementGroupFactory
+
+    wanted = config.get("trial", {}).get("resources") or default
+    return PlacementGroupFactory([{"CPU": wanted["cpu"], "GPU": wanted["gpu"]}])
 
 
 def _run_config(name: str, workdir: Workdir, max_failures: int, stop: dict[str, float]) -> Any:
@@ -108,7 +118,7 @@ def _parent_run(mlflow: Any, experiment: str, name: str) -> str | None:
     return tracking.find_run(mlflow, experiment, {"gcpi.kind": "sweep", "gcpi.sweep": name})
 
 
-def run_sweep(sweep: SweepConfig, workdir: Workdir, address: str | None = None) -> list[dict[str, Any]]:
+def run_sweep(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str | None = None) -> list[dict[str, Any]]:
     """Run every trial of ``sweep`` on Ray Tune; returns the sweep's ledger rows when it ends.
 
     The driver owns the sweep (``sweep_ownership``) from before it looks for an earlier parent run to
@@ -118,13 +128,16 @@ def run_sweep(sweep: SweepConfig, workdir: Workdir, address: str | None = None) 
         return _start(sweep, workdir, address)
 
 
-def _start(sweep: SweepConfig, workdir: Workdir, address: str | None) -> list[dict[str, Any]]:
+def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str | None) -> list[dict[str, Any]]:
     from ray import tune
 
     _quiet_tune()
-    _check_cores(sweep.resources.cpu, address)
-    trials = expand_trials(sweep)
+    is_pipeline = isinstance(sweep, PipelineConfig)
+    trials = expand_pipeline(sweep) if is_pipeline else expand_trials(sweep)
+    largest = _largest(t.resources if is_pipeline else sweep.resources for t in trials)
+    _check_cores(largest["cpu"], address)
     mlflow = tracking.client(workdir.tracking_uri)
+    external = _external(sweep, trials, mlflow) if is_pipeline else {}
     experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root)
     earlier = _parent_run(mlflow, experiment, sweep.name)
     if earlier is not None:
@@ -132,31 +145,78 @@ def _start(sweep: SweepConfig, workdir: Workdir, address: str | None) -> list[di
             raise SweepError(f"sweep {sweep.name!r} already exists in {workdir.tracking_uri}: "
                              f"`gcpi resume {sweep.name}` continues it, or choose another name")
         tracking.terminate(mlflow, earlier, "FAILED")  # it died before Tune started: nothing to resume
-    phase = sweep.experiment_config.phase
+    phases = sweep.pipeline if is_pipeline else [sweep.experiment_config.phase]
     parent = tracking.start_run(mlflow, experiment, sweep.name, {
-        "gcpi.kind": "sweep", "gcpi.sweep": sweep.name, "gcpi.phase": phase,
-        "gcpi.resources": json.dumps({"cpu": sweep.resources.cpu, "gpu": sweep.resources.gpu}),
-        "gcpi.max_concurrent": str(sweep.max_concurrent),
+        "gcpi.kind": "sweep", "gcpi.sweep": sweep.name, "gcpi.phase": ">".join(phases),
+        "gcpi.resources": json.dumps(largest), "gcpi.max_concurrent": str(sweep.max_concurrent),
+        **({"gcpi.pipeline": json.dumps(phases)} if is_pipeline else {}),
     })
     tracking.log_params(mlflow, parent, {"seeds": json.dumps(sweep.seeds), "trials": str(len(trials)),
-                                         "search": json.dumps({k: v.model_dump(exclude_none=True)
-                                                               for k, v in sweep.search.items()})})
+                                         "search": json.dumps(_searched(sweep))})
     mlflow.log_artifact(parent, sweep.source)
-    payloads = [{
-        "index": t.index, "seed": t.seed, "variant": variant_label(t.variant), "sweep": sweep.name,
-        "config": t.config.model_dump(mode="json"), "experiment_id": experiment, "parent_run_id": parent,
-        "workdir": str(workdir.root), "tracking_uri": workdir.tracking_uri, "storage": workdir.storage,
-    } for t in trials]
+    common = {"sweep": sweep.name, "experiment_id": experiment, "parent_run_id": parent,
+              "workdir": str(workdir.root), "tracking_uri": workdir.tracking_uri, "storage": workdir.storage}
+    payloads = [_payload(t, common, external.get(t.index, {}), sweep.resources if not is_pipeline else None)
+                for t in trials]
 
-    _init_ray(address, sweep.resources.cpu)
-    tuner = tune.Tuner(
-        _trainable(sweep.resources.cpu, sweep.resources.gpu),
-        param_space={"trial": tune.grid_search(payloads)},
-        tune_config=tune.TuneConfig(max_concurrent_trials=sweep.max_concurrent or None,
-                                    trial_name_creator=_trial_name, trial_dirname_creator=_trial_name),
-        run_config=_run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop)),
-    )
+    _init_ray(address, largest["cpu"])
+    trainable = _trainable(largest["cpu"], largest["gpu"])
+    names = {"trial_name_creator": _trial_name, "trial_dirname_creator": _trial_name}
+    if is_pipeline:
+        from gcpi.platform.chains import ChainSearcher
+
+        tune_config = tune.TuneConfig(search_alg=ChainSearcher(payloads), num_samples=len(payloads),
+                                      max_concurrent_trials=sweep.max_concurrent or None, **names)
+        tuner = tune.Tuner(trainable, tune_config=tune_config,
+                           run_config=_run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop)))
+    else:
+        tuner = tune.Tuner(
+            trainable, param_space={"trial": tune.grid_search(payloads)},
+            tune_config=tune.TuneConfig(max_concurrent_trials=sweep.max_concurrent or None, **names),
+            run_config=_run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop)),
+        )
     return _finish(tuner.fit(), mlflow, experiment, parent, sweep.name, workdir)
+
+
+def _largest(resources: Any) -> dict[str, float]:
+    """The largest CPU and GPU counts of any trial (what the local Ray must have, what a restore assumes)."""
+    resources = list(resources)
+    return {"cpu": max(r.cpu for r in resources), "gpu": max(r.gpu for r in resources)}
+
+
+def _searched(sweep: SweepConfig | PipelineConfig) -> dict[str, Any]:
+    """The search dimensions, per stage for a pipeline, as logged on the parent run."""
+    def dims(search: dict) -> dict:
+        return {k: v.model_dump(exclude_none=True) for k, v in search.items()}
+    if isinstance(sweep, PipelineConfig):
+        return {stage: dims(s.search) for stage, s in zip(sweep.pipeline, sweep.stage_sweeps, strict=True) if s.search}
+    return dims(sweep.search)
+
+
+def _external(pipeline: PipelineConfig, trials: list[StageTrial], mlflow: Any) -> dict[int, dict[str, str]]:
+    """The pipeline's ``{run}`` and ``{sweep}`` inputs as references, or a ConfigError at the input's line."""
+    from gcpi.platform.chains import external_references
+
+    try:
+        return external_references(trials, mlflow)
+    except LookupError as err:
+        where, _, message = str(err.args[0]).partition(": ")
+        raise pipeline.error(tuple(where.split(".")), message) from None
+
+
+def _payload(trial: TrialSpec | StageTrial, common: dict[str, Any], external: dict[str, str],
+             resources: Resources | None) -> dict[str, Any]:
+    """What a Tune trial receives: who it is, its config, where it logs, what it reserves."""
+    config = trial.config.model_dump(mode="json")
+    payload = {"index": trial.index, "seed": trial.seed, "variant": variant_label(trial.variant),
+               "config": with_inputs(config, external) if external else config, **common}
+    if isinstance(trial, StageTrial):
+        payload.update(stage=trial.stage, chain=trial.chain, parent=trial.parent, inputs=trial.inputs,
+                       resources={"cpu": trial.resources.cpu, "gpu": trial.resources.gpu},
+                       tags={"stage": trial.stage, "chain": trial.chain})
+    elif resources is not None:
+        payload["resources"] = {"cpu": resources.cpu, "gpu": resources.gpu}
+    return payload
 
 
 def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> list[dict[str, Any]]:
@@ -210,7 +270,8 @@ def _tune_path(workdir: Workdir, name: str) -> str:
 
 def _trial_name(trial: Any) -> str:
     spec = trial.config["trial"]
-    return f"{spec['sweep']}-{spec['index']:03d}-s{spec['seed']}"
+    stage = f"-{spec['stage']}" if spec.get("stage") else ""
+    return f"{spec['sweep']}-{spec['index']:03d}{stage}-s{spec['seed']}"
 
 
 def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir) -> list[dict]:
