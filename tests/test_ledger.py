@@ -77,11 +77,13 @@ def test_rows_newest_first_with_fields(store):
     assert failed == {
         "run_id": store["failed"],
         "sweep": None,
+        "stage": None,
         "phase": "goal",
         "status": "FAILED",
         "seed": None,
         "variant": None,
         "name": "broken",
+        "upstream": {},
         "wall_s": 90.0,
         "step": 0,
         "metrics": {},
@@ -141,12 +143,12 @@ def test_formats(store):
     assert lines[0][-len(headline):] == headline
     assert headline[:4] == ["eval/success", "eval/final_distance", "explore/coverage", "explore/cells_reached"]
     column = {name: i for i, name in enumerate(lines[0])}
-    assert lines[4][4] == "0" and [lines[4][column[m]] for m in headline] == ["1.0", "3.0"] + [""] * (len(headline) - 2)
+    assert lines[4][column["seed"]] == "0" and [lines[4][column[m]] for m in headline] == ["1.0", "3.0"] + [""] * (len(headline) - 2)
     assert all(lines[1][column[m]] == "" for m in headline)
 
     table = ledger.format_rows(rows, "table")
     assert all(r["run_id"][:8] in table for r in rows)
-    for header in ("run", "sweep", "phase", "status", "seed", "variant", "step", "success", "final dist"):
+    for header in ("run", "name", "sweep", "phase", "status", "seed", "variant", "step", "success", "final dist"):
         assert header in table
     assert "1:00:00" in table and "0:01:30" in table
     assert table.strip().splitlines()[-1] == ledger.format_totals(ledger.totals(rows))
@@ -223,3 +225,153 @@ def test_plot_goal_distances_writes_png(store, tmp_path, seeds, goals):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 1000
     with pytest.raises(ValueError):
         plot_goal_distances({}, tmp_path / "empty.png")
+
+
+# -- pruned trials, lineage, the summary by phase, status and sweep ----------------------------------
+
+DATASET_RUN, ENCODER_RUN = "1a2b3c4d" + "0" * 24, "9f8e7d6c" + "1" * 24
+
+
+@pytest.fixture(scope="module")
+def lineage_store(tmp_path_factory):
+    """Sweep ``a``: finished, pruned (KILLED + tag), killed (no tag), pruned tag but FAILED, pruned tag but
+    still RUNNING; sweep ``b``: finished and failed; two single runs of a pipeline with lineage tags."""
+    uri = f"sqlite:///{tmp_path_factory.mktemp('lineage')}/mlflow.db"
+    client = MlflowClient(uri)
+    ids: dict[str, str] = {}
+
+    def make(key, experiment, start, tags, hours, status):
+        run_id = client.create_run(experiment, T0 + start, tags, key).info.run_id
+        _log(client, run_id, 10, {"wall_s": hours * 3600}, T0)
+        if status != "RUNNING":
+            client.set_terminated(run_id, status, T0 + start + 1000)
+        ids[key] = run_id
+
+    a, b, runs = (client.create_experiment(n) for n in ("a", "b", "runs"))
+    trial = {"gcpi.kind": "trial", "gcpi.phase": "explore", "gcpi.seed": "0"}
+    pruned = {"gcpi.pruned": "true"}
+    make("a-done", a, 1, {**trial, "gcpi.sweep": "a"}, 10.0, "FINISHED")
+    make("a-pruned", a, 2, {**trial, "gcpi.sweep": "a", **pruned}, 2.0, "KILLED")
+    make("a-killed", a, 3, {**trial, "gcpi.sweep": "a"}, 1.0, "KILLED")
+    make("a-failed", a, 4, {**trial, "gcpi.sweep": "a", **pruned}, 0.5, "FAILED")
+    make("a-running", a, 5, {**trial, "gcpi.sweep": "a", **pruned}, 0.25, "RUNNING")
+    make("b-done", b, 6, {**trial, "gcpi.sweep": "b", "gcpi.phase": "represent"}, 4.0, "FINISHED")
+    make("b-failed", b, 7, {**trial, "gcpi.sweep": "b", "gcpi.phase": "represent"}, 1.0, "FAILED")
+    make("encoder", runs, 8, {"gcpi.kind": "run", "gcpi.phase": "represent", "gcpi.stage": "encode",
+                              "gcpi.upstream.dataset": DATASET_RUN}, 3.0, "FINISHED")
+    make("policy", runs, 9, {"gcpi.kind": "run", "gcpi.phase": "baseline", "gcpi.stage": "policy",
+                             "gcpi.upstream.encoder": ENCODER_RUN, "gcpi.upstream.dataset": DATASET_RUN},
+         6.0, "FINISHED")
+    return {"uri": uri, **ids}
+
+
+def _by_name(rows):
+    return {r["name"]: r for r in rows}
+
+
+def test_pruned_status_and_lineage_fields(lineage_store):
+    rows = _by_name(ledger.ledger_rows(lineage_store["uri"]))
+    assert {k: r["status"] for k, r in rows.items()} == {
+        "a-done": "FINISHED", "a-pruned": "PRUNED", "a-killed": "KILLED", "a-failed": "FAILED",
+        "a-running": "RUNNING", "b-done": "FINISHED", "b-failed": "FAILED", "encoder": "FINISHED",
+        "policy": "FINISHED"}
+    assert rows["policy"]["upstream"] == {"dataset": DATASET_RUN, "encoder": ENCODER_RUN}
+    assert rows["policy"]["stage"] == "policy" and rows["encoder"]["stage"] == "encode"
+    assert rows["encoder"]["upstream"] == {"dataset": DATASET_RUN}
+    assert rows["a-done"]["upstream"] == {} and rows["a-done"]["stage"] is None
+
+    parsed = {r["name"]: r for r in json.loads(ledger.format_rows(list(rows.values()), "json"))}
+    assert parsed["policy"]["upstream"] == {"dataset": DATASET_RUN, "encoder": ENCODER_RUN}  # full ids
+    assert parsed["a-pruned"]["status"] == "PRUNED" and parsed["encoder"]["stage"] == "encode"
+
+    lines = list(csv.DictReader(io.StringIO(ledger.format_rows(list(rows.values()), "csv"))))
+    by_name = {line["name"]: line for line in lines}
+    assert by_name["policy"]["inputs"] == f"dataset:{DATASET_RUN} encoder:{ENCODER_RUN}"
+    assert by_name["policy"]["stage"] == "policy" and by_name["a-done"]["inputs"] == ""
+    assert by_name["a-pruned"]["status"] == "PRUNED"
+
+    table = ledger.format_rows(list(rows.values()), "table", width=220)
+    header = table.splitlines()[0].split()
+    assert header[:5] == ["run", "name", "sweep", "stage", "inputs"]
+    lines = table.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith(lineage_store["policy"][:8]))
+    assert lines[at].split()[1:5] == ["policy", "-", "policy", "dataset:1a2b3c4d"]  # one input a line, short ids
+    assert lines[at + 1].split() == ["encoder:9f8e7d6c"] and DATASET_RUN not in table
+    # no lineage anywhere: no lineage columns
+    plain = ledger.format_rows([rows["a-done"], rows["b-done"]], "table", width=220)
+    assert plain.splitlines()[0].split()[:4] == ["run", "name", "sweep", "phase"]
+
+
+def test_filters_by_phase_and_status(lineage_store):
+    uri = lineage_store["uri"]
+    assert {r["name"] for r in ledger.ledger_rows(uri, status="PRUNED")} == {"a-pruned"}
+    assert {r["name"] for r in ledger.ledger_rows(uri, status="killed")} == {"a-killed"}
+    assert {r["name"] for r in ledger.ledger_rows(uri, phase="represent")} == {"b-done", "b-failed", "encoder"}
+    assert {r["name"] for r in ledger.ledger_rows(uri, "b", status="FAILED")} == {"b-failed"}
+    assert ledger.ledger_rows(uri, phase="nope") == []
+
+
+def test_summary_by_phase_status_and_sweep_by_hand(lineage_store):
+    result = ledger.summary(ledger.ledger_rows(lineage_store["uri"]))
+    assert result["by_phase"] == [
+        {"phase": "baseline", "status": "FINISHED", "runs": 1},
+        {"phase": "explore", "status": "RUNNING", "runs": 1},
+        {"phase": "explore", "status": "FINISHED", "runs": 1},
+        {"phase": "explore", "status": "PRUNED", "runs": 1},
+        {"phase": "explore", "status": "KILLED", "runs": 1},
+        {"phase": "explore", "status": "FAILED", "runs": 1},
+        {"phase": "represent", "status": "FINISHED", "runs": 2},
+        {"phase": "represent", "status": "FAILED", "runs": 1},
+    ]
+    a_hours, b_hours, single_hours = 10 + 2 + 1 + 0.5 + 0.25, 4 + 1, 3 + 6
+    assert [s["sweep"] for s in result["sweeps"]] == ["a", "b", None]
+    for line, runs, hours in zip(result["sweeps"], (5, 2, 2), (a_hours, b_hours, single_hours), strict=True):
+        assert line["runs"] == runs
+        assert line["total_hours"] == pytest.approx(hours) and line["mean_hours"] == pytest.approx(hours / runs)
+        assert line["total_days"] == pytest.approx(hours / 24)
+    total = a_hours + b_hours + single_hours
+    assert result["total"]["runs"] == 9 and result["total"]["total_hours"] == pytest.approx(total)
+    assert ledger.summary([]) == {"by_phase": [], "sweeps": [], "total": ledger.totals([])}
+
+
+def test_summary_formats(lineage_store):
+    rows = ledger.ledger_rows(lineage_store["uri"])
+    text = ledger.format_rows(rows, "table", width=200)
+    assert text.strip().splitlines()[-1] == "9 runs, 3.08 h mean, 27.75 h total (1.2 days)"
+    summary = text[text.index("runs by phase and status"):].splitlines()
+    assert summary[1].split() == ["phase", "running", "finished", "pruned", "killed", "failed", "all"]
+    assert summary[2].split() == ["baseline", "0", "1", "0", "0", "0", "1"]
+    assert summary[3].split() == ["explore", "1", "1", "1", "1", "1", "5"]
+    assert summary[4].split() == ["represent", "0", "2", "0", "0", "1", "3"]
+    sweeps = text[text.index("compute by sweep"):].splitlines()
+    assert sweeps[1].split() == ["sweep", "runs", "mean", "h", "total", "h"]
+    assert sweeps[2].split() == ["a", "5", "2.75", "13.75"]
+    assert sweeps[3].split() == ["b", "2", "2.50", "5.00"]
+    assert sweeps[4].split() == ["-", "(single", "runs)", "2", "4.50", "9.00"]
+    assert ledger.format_summary(rows, "table").strip().startswith("runs by phase and status")
+
+    parsed = json.loads(ledger.format_summary(rows, "json"))
+    assert parsed == json.loads(json.dumps(ledger.summary(rows)))
+    assert set(parsed) == {"by_phase", "sweeps", "total"}
+    lines = list(csv.reader(io.StringIO(ledger.format_summary(rows, "csv"))))
+    assert lines[0] == ["sweep", "runs", "mean_hours", "total_hours", "total_days"]
+    assert [line[0] for line in lines[1:]] == ["a", "b", "-", "total"]
+    assert float(lines[1][3]) == pytest.approx(13.75) and float(lines[4][3]) == pytest.approx(27.75)
+    assert ledger.format_summary([], "table").strip() == "0 runs, 0.00 h mean, 0.00 h total (0.0 days)"
+
+
+def test_the_ledger_command_filters_and_summarises(lineage_store, tmp_path, capsys):
+    from gcpi.platform import cli
+
+    base = ["ledger", "--tracking-uri", lineage_store["uri"], "--workdir", str(tmp_path / "w")]
+    assert cli.main([*base, "--format", "json", "--status", "pruned"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert isinstance(rows, list) and [r["name"] for r in rows] == ["a-pruned"]
+    assert cli.main([*base, "--format", "json", "--summary", "--phase", "represent"]) == 0
+    parsed = json.loads(capsys.readouterr().out)
+    assert parsed["total"]["runs"] == 3 and [s["sweep"] for s in parsed["sweeps"]] == ["b", None]
+    assert cli.main([*base, "--sweep", "a"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == "5 runs, 2.75 h mean, 13.75 h total (0.6 days)"
+    status = next(a for a in cli._parser()._subparsers._group_actions[0].choices["ledger"]._actions
+                  if a.dest == "status")
+    assert tuple(status.choices) == ledger.STATUSES

@@ -62,9 +62,19 @@ def _parser() -> argparse.ArgumentParser:
     _ray_options(resume)
 
     ledger = sub.add_parser("ledger", help="the runs table and compute totals",
-                            description="Every gcpi run in the ledger with phase, status, seed, key metrics, wall time.")
-    ledger.add_argument("--format", choices=("table", "json", "csv"), default="table")
+                            description="Every gcpi run in the ledger with phase, status, seed, lineage, key metrics "
+                                        "and wall time, then the runs by phase and status and the compute hours "
+                                        "per sweep and in total.")
+    ledger.add_argument("--format", choices=("table", "json", "csv"), default="table",
+                        help="table (default): the runs, then the summary; json: a list of runs; csv: one line a run")
+    ledger.add_argument("--summary", action="store_true",
+                        help="only the summary: runs by phase and status, hours per sweep, totals "
+                             "(json: an object {by_phase, sweeps, total}; csv: one line a sweep, then the total)")
     ledger.add_argument("--sweep", default=None, help="only this sweep's trials")
+    ledger.add_argument("--phase", default=None, help="only runs of this phase")
+    ledger.add_argument("--status", default=None, type=str.upper,
+                        choices=("RUNNING", "SCHEDULED", "FINISHED", "PRUNED", "KILLED", "FAILED"),
+                        help="only runs of this status (PRUNED: stopped early by the sweep's scheduler)")
     _common(ledger)
 
     ui = sub.add_parser("ui", help="the MLflow UI for the workdir's ledger",
@@ -156,8 +166,9 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "ledger":
         from gcpi.platform import ledger
 
-        rows = ledger.ledger_rows(_workdir(args).tracking_uri, sweep=args.sweep)
-        print(ledger.format_rows(rows, args.format))
+        rows = ledger.ledger_rows(_workdir(args).tracking_uri, sweep=args.sweep, phase=args.phase,
+                                  status=args.status)
+        print((ledger.format_summary if args.summary else ledger.format_rows)(rows, args.format).rstrip("\n"))
         return 0
     if args.command == "ui":
         return _ui(_workdir(args), args.host, args.port)

@@ -1,8 +1,14 @@
-"""The MLflow ledger, read side: every gcpi run with its status, seed, compute time and latest metrics.
+"""The MLflow ledger, read side: every gcpi run with its status, seed, lineage, compute time and latest metrics.
 
 Reads any MLflow tracking URI through one ``tracking.client`` (an ``MlflowClient`` that retries while the
 store is busy; never the global mlflow state). The tags and metric names are the platform's MLflow
-conventions (``gcpi.kind``, ``gcpi.sweep``, ``wall_s``, ...).
+conventions (``gcpi.kind``, ``gcpi.sweep``, ``wall_s``, ...), and:
+
+- ``gcpi.pruned = "true"`` on a trial its sweep's scheduler stopped early (MLflow status KILLED, or
+  FINISHED where the sweep settled it so): the ledger's status ``PRUNED``;
+- ``gcpi.upstream.<artifact> = <run id>`` for each artifact a run took from an earlier run (``dataset``,
+  ``encoder``): the row's ``upstream``;
+- ``gcpi.stage``: the pipeline stage a run is, where it is one: the row's ``stage``.
 """
 
 from __future__ import annotations
@@ -24,22 +30,33 @@ from rich.table import Table
 from gcpi.phases import PHASES, Column
 from gcpi.platform import tracking
 
-FIELDS = ("run_id", "sweep", "phase", "status", "seed", "variant", "name", "wall_s", "step", "metrics")
+FIELDS = ("run_id", "sweep", "stage", "phase", "status", "seed", "variant", "name", "upstream", "wall_s", "step",
+          "metrics")
 """The keys of one ledger row, in order (also the keys of every object in the JSON output)."""
+PRUNED = "PRUNED"
+"""The status of a run tagged ``gcpi.pruned = "true"`` that its sweep stopped (MLflow: KILLED)."""
+STATUSES = ("RUNNING", "SCHEDULED", "FINISHED", PRUNED, "KILLED", "FAILED")
+"""Every status a row can have, in the order the summary lists them."""
+UPSTREAM_TAG = "gcpi.upstream."
+"""Prefix of the lineage tags: ``gcpi.upstream.<artifact>`` = the id of the run the artifact came from."""
 HEADLINE: tuple[Column, ...] = tuple({c.metric: c for phase in PHASES.values() for c in phase.headline}.values())
 """Every phase's headline metrics, each once: the columns of the table, and of the CSV after the run's own."""
 CSV_METRICS = tuple(c.metric for c in HEADLINE)
 """The key metrics that get a column of their own in the CSV output."""
-CSV_COLUMNS = ("run_id", "sweep", "phase", "status", "seed", "variant", "wall_s", "step", *CSV_METRICS)
+CSV_COLUMNS = ("run_id", "sweep", "phase", "status", "seed", "variant", "wall_s", "step", "name", "stage", "inputs",
+               *CSV_METRICS)
+"""The CSV header: the run's own columns (``inputs``: ``artifact:<run id>`` each, space-separated), then the
+key metrics."""
 
 _PAGE_SIZE = 1000  # MLflow's default page; results beyond it are fetched with page tokens
 T = TypeVar("T")
 History = list[tuple[int, float]]
 
 
-def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents: bool = False) -> list[dict]:
+def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents: bool = False,
+                phase: str | None = None, status: str | None = None) -> list[dict]:
     """Every gcpi run (kinds ``trial`` and ``run``; ``sweep`` parents on request) in every experiment,
-    optionally only one sweep's, newest first."""
+    optionally only one sweep's, one phase's or those of one status (``PRUNED`` included), newest first."""
     client = tracking.client(tracking_uri)
     experiments = _paged(lambda token: client.search_experiments(max_results=_PAGE_SIZE, page_token=token))
     experiment_ids = [e.experiment_id for e in experiments]
@@ -55,7 +72,9 @@ def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents:
         runs = [r for r in runs if r.data.tags.get("gcpi.sweep") == sweep]
     runs.sort(key=lambda r: (r.info.start_time or 0, r.info.run_id), reverse=True)
     now_ms = time.time() * 1000
-    return [_row(run, now_ms) for run in runs]
+    rows = [_row(run, now_ms) for run in runs]
+    return [r for r in rows if (phase is None or r["phase"] == phase)
+            and (status is None or r["status"] == status.upper())]
 
 
 def totals(rows: Iterable[dict]) -> dict:
@@ -70,6 +89,31 @@ def totals(rows: Iterable[dict]) -> dict:
     }
 
 
+def summary(rows: Iterable[dict]) -> dict:
+    """Counts by phase and status, compute hours per sweep, and the totals (:func:`totals`)::
+
+        {"by_phase": [{"phase": "explore", "status": "FINISHED", "runs": 4}, ...],
+         "sweeps": [{"sweep": "demo", "runs": 2, "mean_hours": ..., "total_hours": ..., "total_days": ...}, ...],
+         "total": {"runs": ..., "mean_hours": ..., "total_hours": ..., "total_days": ...}}
+
+    Phases in order of name (runs without one last, as ``null``), statuses in :data:`STATUSES` order;
+    sweeps by name, the single runs (``"sweep": null``) last. Pruned runs count: they used the compute."""
+    rows = list(rows)
+    counts: dict[tuple[str | None, str], int] = {}
+    for row in rows:
+        counts[row["phase"], row["status"]] = counts.get((row["phase"], row["status"]), 0) + 1
+    order = {s: i for i, s in enumerate(STATUSES)}
+
+    def key(group: tuple[str | None, str]) -> tuple:
+        phase, status = group
+        return phase is None, phase or "", order.get(status, len(order)), status
+
+    by_phase = [{"phase": p, "status": s, "runs": counts[p, s]} for p, s in sorted(counts, key=key)]
+    names = sorted({r["sweep"] for r in rows}, key=lambda n: (n is None, n or ""))
+    sweeps = [{"sweep": n, **totals(r for r in rows if r["sweep"] == n)} for n in names]
+    return {"by_phase": by_phase, "sweeps": sweeps, "total": totals(rows)}
+
+
 def format_totals(summary: dict) -> str:
     """One line: ``371 runs, 12.18 h mean, 4519.00 h total (188.3 days)``."""
     return (
@@ -79,7 +123,8 @@ def format_totals(summary: dict) -> str:
 
 
 def format_rows(rows: list[dict], fmt: Literal["table", "json", "csv"], *, width: int = 160) -> str:
-    """Render ledger rows as a rich table with a totals line, a JSON list of rows, or CSV."""
+    """Render ledger rows as a rich table followed by the summary (:func:`format_summary`), a JSON list
+    of rows (the :data:`FIELDS` of each), or CSV (:data:`CSV_COLUMNS`)."""
     if fmt == "json":
         return json.dumps([_finite({k: row[k] for k in FIELDS}) for row in rows], indent=2, allow_nan=False)
     if fmt == "csv":
@@ -87,13 +132,57 @@ def format_rows(rows: list[dict], fmt: Literal["table", "json", "csv"], *, width
         writer = csv.writer(buffer, lineterminator="\n")
         writer.writerow(CSV_COLUMNS)
         for row in rows:
-            cells = [row[c] for c in CSV_COLUMNS[: -len(CSV_METRICS)]]
+            cells = [_inputs(row["upstream"]) if c == "inputs" else row[c] for c in CSV_COLUMNS[: -len(CSV_METRICS)]]
             cells += [row["metrics"].get(m) for m in CSV_METRICS]
             writer.writerow(["" if c is None else c for c in cells])
         return buffer.getvalue()
     if fmt == "table":
-        return _table(rows, width)
+        return _table(rows, width) + format_summary(rows, "table", width=width)
     raise ValueError(f"unknown ledger format {fmt!r}: expected 'table', 'json' or 'csv'")
+
+
+def format_summary(rows: list[dict], fmt: Literal["table", "json", "csv"], *, width: int = 160) -> str:
+    """Render :func:`summary`: two small tables (runs by phase and status; compute per sweep) and the
+    totals line last; the JSON object; or CSV, one line per sweep and then ``total``
+    (``sweep,runs,mean_hours,total_hours,total_days``)."""
+    result = summary(rows)
+    if fmt == "json":
+        return json.dumps(result, indent=2, allow_nan=False)
+    if fmt == "csv":
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        keys = ("runs", "mean_hours", "total_hours", "total_days")
+        writer.writerow(("sweep", *keys))
+        for line in result["sweeps"]:
+            writer.writerow((line["sweep"] or "-", *(line[k] for k in keys)))
+        writer.writerow(("total", *(result["total"][k] for k in keys)))
+        return buffer.getvalue()
+    if fmt != "table":
+        raise ValueError(f"unknown ledger format {fmt!r}: expected 'table', 'json' or 'csv'")
+    statuses = [s for s in STATUSES if any(c["status"] == s for c in result["by_phase"])]
+    statuses += sorted({c["status"] for c in result["by_phase"]} - set(statuses))
+    phases = Table(box=None, pad_edge=False, title="runs by phase and status", title_justify="left")
+    phases.add_column("phase")
+    for status in (*statuses, "all"):
+        phases.add_column(status.lower(), justify="right")
+    for phase in dict.fromkeys(c["phase"] for c in result["by_phase"]):
+        mine = {c["status"]: c["runs"] for c in result["by_phase"] if c["phase"] == phase}
+        phases.add_row(phase or "-", *(str(mine.get(s, 0)) for s in statuses), str(sum(mine.values())))
+    sweeps = Table(box=None, pad_edge=False, title="compute by sweep", title_justify="left")
+    sweeps.add_column("sweep")
+    for column in ("runs", "mean h", "total h"):
+        sweeps.add_column(column, justify="right")
+    for line in result["sweeps"]:
+        sweeps.add_row(line["sweep"] or "- (single runs)", str(line["runs"]),
+                       f"{line['mean_hours']:.2f}", f"{line['total_hours']:.2f}")
+    console = Console(file=io.StringIO(), width=width, no_color=True, highlight=False, force_terminal=False)
+    if rows:
+        console.print()
+        console.print(phases)
+        console.print()
+        console.print(sweeps)
+    console.print(format_totals(result["total"]))
+    return console.file.getvalue()
 
 
 def metric_histories(
@@ -163,18 +252,29 @@ def _row(run: Run, now_ms: float) -> dict[str, Any]:
         step = int(metrics["env_step"])
     else:
         step = max((int(m.step) for m in run.data.to_proto().metrics), default=0)
+    status = run.info.status
+    if tags.get("gcpi.pruned", "").lower() == "true" and status in ("KILLED", "FINISHED"):
+        status = PRUNED
+    upstream = {k[len(UPSTREAM_TAG):]: v for k, v in sorted(tags.items()) if k.startswith(UPSTREAM_TAG)}
     return {
         "run_id": run.info.run_id,
         "sweep": tags.get("gcpi.sweep"),
+        "stage": tags.get("gcpi.stage"),
         "phase": tags.get("gcpi.phase"),
-        "status": run.info.status,
+        "status": status,
         "seed": _int_or_none(tags.get("gcpi.seed")),
         "variant": tags.get("gcpi.variant"),
         "name": run.info.run_name,
+        "upstream": upstream,
         "wall_s": wall_s,
         "step": step,
         "metrics": metrics,
     }
+
+
+def _inputs(upstream: dict[str, str], short: bool = False) -> str:
+    """``dataset:<run id> encoder:<run id>``, the ids cut to 8 characters if ``short``."""
+    return " ".join(f"{artifact}:{run_id[:8] if short else run_id}" for artifact, run_id in upstream.items())
 
 
 def _int_or_none(value: str | None) -> int | None:
@@ -209,25 +309,30 @@ def _hms(seconds: float) -> str:
 
 
 def _table(rows: list[dict], width: int) -> str:
-    """The rows as a plain-text rich table followed by the totals line."""
+    """The rows as a plain-text rich table; the ``stage`` and ``inputs`` (lineage, short ids) columns, and
+    each headline metric's, only where a row has them."""
+    lineage = [c for c in ("stage", "inputs") if any(r["stage" if c == "stage" else "upstream"] for r in rows)]
+    headline = [c for c in HEADLINE if any(c.metric in r["metrics"] for r in rows)]
     table = Table(box=None, pad_edge=False)
-    for column in ("run", "sweep", "phase", "status", "seed", "variant"):
-        table.add_column(column, overflow="fold")
-    for column in ("step", *(c.title for c in HEADLINE), "wall time"):
+    for column in ("run", "name", "sweep", *lineage, "phase", "status", "seed", "variant"):
+        table.add_column(column, overflow="fold", no_wrap=column in ("run", "inputs", "phase", "status", "seed"))
+    for column in ("step", *(c.title for c in headline), "wall time"):
         table.add_column(column, justify="right", no_wrap=True)
     for row in rows:
+        cells = {"stage": row["stage"] or "-", "inputs": _inputs(row["upstream"], short=True).replace(" ", "\n") or "-"}
         table.add_row(
             row["run_id"][:8],
+            row["name"] or "-",
             row["sweep"] or "-",
+            *(cells[c] for c in lineage),
             row["phase"] or "-",
             row["status"],
             "-" if row["seed"] is None else str(row["seed"]),
             row["variant"] or "-",
             str(row["step"]),
-            *(c.cell(row["metrics"].get(c.metric)) for c in HEADLINE),
+            *(c.cell(row["metrics"].get(c.metric)) for c in headline),
             _hms(row["wall_s"]),
         )
     console = Console(file=io.StringIO(), width=width, no_color=True, highlight=False, force_terminal=False)
     console.print(table)
-    console.print(format_totals(totals(rows)))
     return console.file.getvalue()
