@@ -151,9 +151,12 @@ def test_an_explore_run_records_every_step_in_whole_episodes_with_its_coverage(m
     names = {p.relative_to(ctx.workdir / "artifacts").as_posix() for p in ctx.artifacts}
     assert {"plots/visitation.png", "plots/density.png", "plots/coverage.png",
             "dataset/manifest.json", "dataset/location.json"} <= names
-    # the logged dataset/ artifact (manifest + location.json) opens the data, as a later phase will
-    logged = Dataset(ctx.workdir / "artifacts" / "dataset")
-    assert logged.root == explore.dataset_root(ctx).resolve() and len(logged) == 1200
+    # the logged dataset/ artifact (manifest + location.json) resolves to the data, as a later phase's will
+    logged = Dataset(ctx.resolve(str(ctx.workdir / "artifacts" / "dataset")))
+    assert logged.root == explore.dataset_root(ctx) and len(logged) == 1200
+    (published,) = [d for d in ctx.datasets if d["final"]]  # snapshots with the plots, one final
+    assert published["uri"] == f"datasets/{ctx.run_id}" and published["profile"]["n_transitions"] == 1200
+    assert published["schema"]["obs"] == ("float32", (4,))
     if method != "random":
         assert metrics["intrinsic/e3b_bonus"] > 0 and "train/rnd_loss" in metrics
         assert "final_agent" in ctx.models

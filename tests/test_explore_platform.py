@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from test_sweep import gcpi, history_steps, kill_sweep_when, progress, trial_runs, write
 
+from gcpi._durable import sha256_file
 from gcpi.data import Dataset
 
 TOTAL, REPORT_EVERY, CHECKPOINT_EVERY = 2000, 100, 400
@@ -67,7 +68,9 @@ def test_a_killed_explore_sweep_resumes_its_dataset_and_leaves_manifest_maps_and
     assert {"dataset/manifest.json", "dataset/location.json", "plots/visitation.png", "plots/density.png",
             "plots/coverage.png"} <= listed
     location = json.loads(Path(mlflow.download_artifacts(run_id, "dataset/location.json", str(tmp_path))).read_text())
-    assert location["path"] == str(root.resolve()) and location["n_transitions"] == TOTAL
+    # a URI relative to the workdir (no absolute path), the manifest's sha256 and the counts
+    assert location["uri"] == f"datasets/{run_id}" and location["profile"]["n_transitions"] == TOTAL
+    assert location["sha256"] == sha256_file(root / "manifest.json")
     manifest = json.loads(Path(mlflow.download_artifacts(run_id, "dataset/manifest.json", str(tmp_path))).read_text())
     assert manifest["n_transitions"] == TOTAL
 

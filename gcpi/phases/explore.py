@@ -5,8 +5,11 @@ The agent sees the state only and is rewarded by RND, NovelD, E3B or NovelD+E3B
 actions, no learner). ``train.learning_starts`` random steps come first (at least ``rnd.warmup_steps``
 for the RND methods: they warm up the observation statistics). Every transition goes into the run's
 dataset (:mod:`gcpi.data.store`) at ``<workdir>/datasets/<run id>``, with episode ids, x, y (in
-``obs``), escape and flip flags; the manifest and a ``location.json`` are logged under the run's
-``dataset/`` artifacts, so a later phase opens ``Dataset(ctx.resolve("run:<id>/dataset"))``.
+``obs``), escape and flip flags. ``ctx.log_dataset`` publishes it (a snapshot with every plot, the
+final one at the end): the run's ``dataset/`` artifact holds the manifest and a ``location.json``
+(the data's URI relative to the workdir and its storage, the manifest's sha256, the counts), the
+platform uploads it to a remote storage and logs it as the run's MLflow dataset (schema, counts), so
+a later phase opens ``Dataset(ctx.resolve("run:<id>/dataset"))`` on any node, or after the workdir moved.
 
 Reported over env steps: ``explore/coverage`` (fraction of the maze's free area visited on a
 ``resolution``-unit x, y grid), ``explore/cells_reached``, ``explore/escapes`` / ``explore/flips``
@@ -31,7 +34,6 @@ step once.)
 from __future__ import annotations
 
 import dataclasses
-import json
 import tempfile
 from pathlib import Path
 from typing import Any, Literal
@@ -49,7 +51,7 @@ from gcpi.algorithms.intrinsic.rnd import RNDConfig
 from gcpi.algorithms.tqc import TQCConfig
 from gcpi.analysis.coverage import Coverage
 from gcpi.analysis.maps import coverage_curve, plot_density, plot_visitation
-from gcpi.data.store import LOCATION, Dataset, DatasetWriter
+from gcpi.data.store import Dataset, DatasetWriter, schema
 from gcpi.envs import ACT_DIM, OBS_DIM, EnvConfig
 from gcpi.envs.layouts import CELL, Layout
 from gcpi.envs.maze import is_flipped
@@ -301,13 +303,11 @@ def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
             for name in ("visitation.png", "density.png", "coverage.png"):
                 ctx.log_artifact(Path(tmp) / name, "plots")
 
-    def log_dataset() -> None:
-        ctx.log_artifact(root / "manifest.json", "dataset")
-        with tempfile.TemporaryDirectory(prefix="gcpi-dataset-") as tmp:
-            location = Path(tmp) / LOCATION
-            location.write_text(json.dumps({"path": str(root.resolve()), "run_id": ctx.run_id,
-                                            "n_transitions": writer.n_transitions}, indent=1))
-            ctx.log_artifact(location, "dataset")
+    def log_dataset(final: bool = False) -> None:
+        manifest = writer.manifest  # the sealed part, as manifest.json on disk says
+        ctx.log_dataset(root, "dataset", schema=schema(obs_dim, act_dim), final=final,
+                        profile={"n_transitions": manifest["n_transitions"], "n_episodes": manifest["n_episodes"],
+                                 "n_shards": len(manifest["shards"]), "obs_dim": obs_dim, "act_dim": act_dim})
 
     plots = Schedule(start=clock["step"], plot=cfg.plot_every)
 
@@ -349,7 +349,7 @@ def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
                             checkpoint_buffer=False)
         writer.close()  # episodes still running at the end are written as they are
         log_plots(result.step)
-        log_dataset()
+        log_dataset(final=True)
         if cfg.method != "random":
             ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
     except BaseException:
@@ -370,4 +370,6 @@ PHASE = Phase(
              Column("intrinsic/reward", "intrinsic r", ".3f"), Column("dataset/transitions", "transitions", ".0f")),
     headline=(Column("explore/coverage", "coverage", ".3f"), Column("explore/cells_reached", "cells", ".0f")),
     description="intrinsically motivated TQC records the exploration dataset (thesis 5.1)",
+    label=("explore.method",),
+    outputs=("dataset",),
 )

@@ -5,10 +5,22 @@ Both log to MLflow through ``tracking``. Reports carry the env step as the MLflo
 re-reports the steps between its checkpoint and its crash; the context drops metrics at steps
 already logged, so a run's metric history has no gap and no duplicate (the values kept for those
 steps are the first attempt's).
+
+Data and lineage (``gcpi.platform.storage``, ``gcpi._published``). ``log_dataset`` publishes a
+directory the run wrote under ``<workdir>/datasets/<run id>``: a pointer artifact (the manifest and a
+location record with a URI relative to the workdir and the storage), an upload to a remote storage, and
+an MLflow dataset input of context ``produced``. ``resolve("run:<id>/<artifact>")`` downloads the
+artifact, turns a location record into the local data directory (the workdir's, the cached or a freshly
+downloaded copy, each checked against the manifest's sha256), and records lineage on the consuming run:
+the tag ``gcpi.upstream.<first path component>`` = the upstream run id, and the upstream's MLflow dataset
+(the producer's own entity, or one made from the artifact) as an input of context ``training``, once per
+reference. Artifact URIs the embedded store recorded under a workdir since moved are read and written
+under the current one.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -18,7 +30,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from gcpi.platform import checkpoint, tracking
+from mlflow.entities import DatasetInput, InputTag
+
+from gcpi import _published
+from gcpi._durable import sha256_file
+from gcpi.platform import checkpoint, storage, tracking
 from gcpi.platform.config import RunConfig, flatten, to_yaml
 from gcpi.platform.workdir import Workdir
 
@@ -34,6 +50,8 @@ class MlflowContext:
         previous = self._mlflow.get_run(run_id).data.metrics.get("wall_s", 0.0)
         self._wall_base, self._started = float(previous), time.monotonic()
         self.latest: dict[str, float] = {}
+        self._lineage: set[str] = set()  # references whose lineage this run logged
+        self._artifact_uris: dict[str, str | None] = {}
         self.total_steps = 0  # the phase's step budget, as its last progress call said
 
     # -- metrics ----------------------------------------------------------------------------------
@@ -55,10 +73,51 @@ class MlflowContext:
     # -- artifacts ---------------------------------------------------------------------------------
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         path = Path(path)
-        if path.is_dir():
+        moved = self._moved_artifacts(self.run_id)
+        if moved is not None:  # the embedded store's URI names a workdir since moved: write under this one
+            from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+            repo = get_artifact_repository(moved)
+            if path.is_dir():
+                repo.log_artifacts(str(path), artifact_path or path.name)
+            else:
+                repo.log_artifact(str(path), artifact_path)
+        elif path.is_dir():
             self._mlflow.log_artifacts(self.run_id, str(path), artifact_path or path.name)
         else:
             self._mlflow.log_artifact(self.run_id, str(path), artifact_path)
+
+    def _moved_artifacts(self, run_id: str) -> str | None:
+        """This workdir's artifact URI for ``run_id`` where the store recorded one in a moved workdir."""
+        if run_id not in self._artifact_uris:
+            recorded = self._mlflow.get_run(run_id).info.artifact_uri
+            self._artifact_uris[run_id] = storage.artifact_uri(self._workdir, recorded)
+        return self._artifact_uris[run_id]
+
+    def _download(self, run_id: str, artifact: str, target: Path) -> Path:
+        moved = self._moved_artifacts(run_id)
+        if moved is None:
+            return Path(self._mlflow.download_artifacts(run_id, artifact, str(target)))
+        from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+        return Path(get_artifact_repository(moved).download_artifacts(artifact, str(target)))
+
+    def log_dataset(self, path: str | Path, name: str = "dataset", *,
+                    schema: Mapping[str, tuple[str, tuple[int, ...]]] | None = None,
+                    profile: Mapping[str, Any] | None = None, final: bool = True) -> None:
+        """Publish ``path`` (``<workdir>/datasets/<run id>``, holding a ``manifest.json``): see the protocol."""
+        path = Path(path)
+        uri = _published.relative_uri(self.workdir, path, self.run_id)
+        sha = sha256_file(path / _published.MANIFEST)
+        remote = storage.is_remote(self._workdir.storage)
+        source = storage.upload(self._workdir.storage, uri, path) if final and remote else path.resolve().as_uri()
+        with tempfile.TemporaryDirectory(prefix="gcpi-publish-") as tmp:
+            pointer = _published.write_pointer(Path(tmp) / name, name=name, run_id=self.run_id, uri=uri,
+                                               sha256=sha, source=path, profile=profile)
+            self.log_artifact(pointer, name)
+        if final:
+            entity = storage.dataset_entity(name, sha, source, schema, profile)
+            self._mlflow.log_inputs(self.run_id, [DatasetInput(entity, [InputTag(_CONTEXT, storage.PRODUCED)])])
 
     def log_model(self, state: Mapping[str, Any], name: str) -> None:
         with tempfile.TemporaryDirectory(prefix="gcpi-model-") as tmp:
@@ -73,23 +132,65 @@ class MlflowContext:
             self.log_artifact(path)
 
     def resolve(self, reference: str) -> Path:
-        """``run:<run_id>/<artifact path>`` is downloaded into the workdir; anything else is a local path."""
+        """``run:<run_id>/<artifact path>`` is downloaded into ``<workdir>/resolved/<run_id>``; a location
+        record there becomes the local data directory (see the protocol) and the lineage is logged. Anything
+        else is a local path (a location record in it resolved the same way, without lineage)."""
         if reference.startswith("run:"):
             run_id, artifact = _run_reference(reference)
-            self._mlflow.get_run(run_id)  # an unknown run fails here, nothing made
+            upstream = self._mlflow.get_run(run_id)  # an unknown run fails here, nothing made
             target = self._workdir.root / "resolved" / run_id
             target.mkdir(parents=True, exist_ok=True)
-            return Path(self._mlflow.download_artifacts(run_id, artifact, str(target)))
+            local = self._download(run_id, artifact, target)
+            record = _published.read_location(local, run_id) if local.is_dir() else None
+            path = storage.locate(self._workdir, record) if record is not None else _legacy(local, self._workdir)
+            self._log_lineage(reference, upstream, artifact, local, record)
+            return path
         path = Path(reference).expanduser()
         if not path.exists():
             raise FileNotFoundError(f"reference {reference!r} is neither run:<id>/<path> nor an existing path")
-        return path
+        record = _published.read_location(path) if path.is_dir() else None
+        return storage.locate(self._workdir, record) if record is not None else path
+
+    def _log_lineage(self, reference: str, upstream: Any, artifact: str, local: Path,
+                     record: Mapping[str, Any] | None) -> None:
+        """Tag ``gcpi.upstream.<artifact's first component>`` and log the upstream's dataset as an input."""
+        if reference in self._lineage:
+            return
+        run_id = upstream.info.run_id
+        entity = None
+        if record is not None:
+            inputs = upstream.inputs.dataset_inputs if upstream.inputs is not None else []
+            entity = storage.produced_entity(inputs, record["name"], record["sha256"])
+        if entity is None:
+            entity = storage.artifact_entity(reference, artifact, local)
+        tracking.set_tags(self._mlflow, self.run_id, {f"gcpi.upstream.{artifact.split('/')[0]}": run_id})
+        self._mlflow.log_inputs(self.run_id, [DatasetInput(entity, [InputTag(_CONTEXT, storage.TRAINING)])])
+        self._lineage.add(reference)
 
     def finish(self, status: str = "FINISHED") -> None:
         tracking.terminate(self._mlflow, self.run_id, status)
 
 
 RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,255}")  # MLflow's own run-id rule
+_CONTEXT = "mlflow.data.context"  # mlflow.utils.mlflow_tags.MLFLOW_DATASET_CONTEXT
+
+
+def _legacy(local: Path, workdir: Workdir) -> Path:
+    """An artifact as downloaded; for a location record of gcpi before version 2 (an absolute ``path``)
+    whose path is gone (the workdir moved), ``<workdir>/datasets/<run_id>`` if its manifest is the one the
+    artifact holds a copy of. The store reads any other legacy record itself (and refuses a bad one)."""
+    if not _published.is_legacy(local):
+        return local
+    record = json.loads((local / _published.LOCATION).read_text())
+    target, run_id = record.get("path"), record.get("run_id")
+    if (not isinstance(target, str) or Path(target, _published.MANIFEST).is_file() or not isinstance(run_id, str)
+            or not RUN_ID.fullmatch(run_id) or not (local / _published.MANIFEST).is_file()):
+        return local
+    here = workdir.datasets / run_id
+    if (here / _published.MANIFEST).is_file() and \
+            sha256_file(here / _published.MANIFEST) == sha256_file(local / _published.MANIFEST):
+        return here
+    return local
 
 
 def _run_reference(reference: str) -> tuple[str, str]:
