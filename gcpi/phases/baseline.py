@@ -218,4 +218,5 @@ PHASE = Phase(
     columns=(Column("eval/goal_*/success", goal_title), Column("eval/success", "mean, start cell out")),
     headline=(Column("eval/success", "success"), Column("eval/final_distance", "final dist")),
     description="goal-conditioned TQC with a simple reward (thesis 4.1)",
+    label=("baseline.reward", "baseline.goals"),
 )

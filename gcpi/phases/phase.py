@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import fnmatch
+import typing
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -46,14 +47,27 @@ class Phase:
     columns: tuple[Column, ...]  # the results table's metric columns, in order
     headline: tuple[Column, ...]  # exact metric names: Tune's progress table, the ledger's table and CSV
     description: str = ""
+    # dotted keys (``section.field``) whose values name a run in the MLflow UI, after the phase and before
+    # the seed: ``("represent.method", "represent.negatives")`` -> ``represent-temporal_distance-gmm-s0``;
+    # a value ``none`` or empty is left out (gcpi.platform.naming.run_name)
+    label: tuple[str, ...] = ()
     # tags the platform puts on a run of this config (``gcpi.<name>``), e.g. privileged inputs
     tags: Callable[[Any], Mapping[str, str]] | None = None
     # (section, key) an experiment must set: their defaults (empty) only stand for "not given"
     required: tuple[tuple[str, str], ...] = ()
+    # dotted key -> the artifact it references (``run:<id>/<artifact>``): what a pipeline wires from upstream
+    inputs: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    # the artifacts a run leaves that a later phase may take as input (``dataset``, ``encoder``, ``gmm``)
+    outputs: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not dataclasses.is_dataclass(self.config):
             raise TypeError(f"{self.config!r} is not a dataclass")
         if any("*" in c.metric for c in self.headline):
             raise ValueError("headline columns name exact metrics (Tune needs their names up front)")
+        for key in self.label:
+            section, _, name = key.partition(".")
+            sections = typing.get_type_hints(self.config)
+            if section not in sections or name not in {f.name for f in dataclasses.fields(sections[section])}:
+                raise ValueError(f"label key {key!r} is not a section.field of {self.config.__name__}")
 

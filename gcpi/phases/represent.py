@@ -438,6 +438,9 @@ PHASE = Phase(
     headline=(Column("geodesic_score", "geodesic", ".3f"), Column("leakage", "leakage", ".3f"),
               Column("wall_ratio", "wall ratio", ".2f")),
     description="offline representation on an exploration dataset (thesis 5.2)",
+    label=("represent.method", "represent.negatives"),
     tags=run_tags,
     required=(("data", "dataset"),),
+    inputs={"data.dataset": "dataset", "represent.gmm_model": "gmm"},
+    outputs=("encoder", "gmm"),
 )

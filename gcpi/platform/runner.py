@@ -16,6 +16,7 @@ from gcpi.phases import PHASES
 from gcpi.platform import tracking
 from gcpi.platform.config import RunConfig, flatten, from_dict
 from gcpi.platform.context import RUN_ID, LocalContext, TuneContext
+from gcpi.platform.naming import run_name
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
 
@@ -43,7 +44,7 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
     mlflow = tracking.client(workdir.tracking_uri)
     experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifact_root)
     if resume_run is None:
-        run_id = tracking.start_run(mlflow, experiment, config.name, run_tags(config, "run"))
+        run_id = tracking.start_run(mlflow, experiment, run_name(config), run_tags(config, "run"))
     elif not RUN_ID.fullmatch(resume_run):
         raise ResumeError(f"{resume_run!r} is not a run id")
     else:
@@ -81,7 +82,8 @@ def run_trial(params: Mapping[str, Any]) -> None:
                     trial_id=tune.get_context().get_trial_id())
     resumed = run_id is not None  # a retry after a crash, or a restored sweep: continue the trial's own run
     if not resumed:
-        run_id = tracking.start_run(mlflow, spec["experiment_id"], config.name, tags, parent_id=spec["parent_run_id"])
+        run_id = tracking.start_run(mlflow, spec["experiment_id"], run_name(config, spec["variant"]), tags,
+                                    parent_id=spec["parent_run_id"])
     with run_ownership(workdir, run_id):
         if resumed:
             _continue(mlflow, run_id, tags)
