@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
 from gcpi.phases import DEFAULT_PHASE, PHASES
@@ -31,15 +31,19 @@ from gcpi.platform.models import (
     validate_experiment,
 )
 from gcpi.platform.pipeline import PipelineConfig, load_pipeline
+from gcpi.platform.search import OptunaSweepConfig, edge_variants, is_optuna
 from gcpi.platform.yaml_source import (
     ConfigError,
     Source,
     apply_overrides,
     dump,
+    error_loc,
+    error_message,
     model_at,
     parse_override,
     read,
     read_mapping,
+    set_path,
     validate,
 )
 
@@ -68,7 +72,8 @@ def check_required(config: RunConfig, src: Source, searched: Sequence[str] = ())
         raise src.error((section, key), f"required key missing: {field.description or key}")
 
 
-def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> SweepConfig | PipelineConfig:
+def load_sweep(path: str | os.PathLike[str],
+               overrides: Sequence[str] = ()) -> SweepConfig | OptunaSweepConfig | PipelineConfig:
     """The sweep file at ``path``, its experiment resolved and every trial validated; a file with a
     ``pipeline`` key is a chained pipeline (``gcpi.platform.pipeline``).
 
@@ -79,11 +84,13 @@ def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> S
     parsed = [(t, *parse_override(t)) for t in overrides]
     if "pipeline" in data:
         return load_pipeline(data, lines, file, parsed)
+    optuna = is_optuna(data)
     inner = [(t, p[1:], v) for t, p, v in parsed if p[0] == "experiment" and len(p) > 1]
-    outer = [(t, ("search", ".".join(p[1:])) if p[0] == "search" and len(p) > 2 else p, v)
-             for t, p, v in parsed if not (p[0] == "experiment" and len(p) > 1)]
+    outer = [(t, _search_path(p, optuna), v) for t, p, v in parsed if not (p[0] == "experiment" and len(p) > 1)]
     src = Source(file, lines, overrides=apply_overrides(data, outer))
-    sweep = validate(SweepConfig, data, src)
+    sweep = validate(OptunaSweepConfig if optuna else SweepConfig, data, src)
+    space = sweep.search.space if optuna else sweep.search
+    where = ("search", "space") if optuna else ("search",)
 
     if isinstance(sweep.experiment, dict):
         exp_data, exp_src = copy.deepcopy(sweep.experiment), Source(file, lines, prefix=("experiment",))
@@ -97,15 +104,43 @@ def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> S
         exp_src = Source(exp_file, exp_lines)
     exp_src.overrides = apply_overrides(exp_data, inner)
     experiment = validate_experiment(exp_data, exp_src)
-    check_required(experiment, exp_src, searched=list(sweep.search))
-    for key in sweep.search:  # a key outside the phase's sections would launch identical trials
+    check_required(experiment, exp_src, searched=list(space))
+    for key in space:  # a key outside the phase's sections would launch identical trials
         if problem := search_key_problem(key, type(experiment)):
-            raise src.error(("search", key), problem)
+            raise src.error((*where, key), problem)
     sweep._experiment_config = experiment
     sweep._experiment_file = exp_src.file
     sweep._source = src
-    expand_trials(sweep)  # nothing runs on a bad config: every trial must validate
+    if optuna:  # every value Optuna may draw makes a valid config
+        _validate_edges(sweep, experiment, src)
+    else:
+        expand_trials(sweep)  # nothing runs on a bad config: every trial must validate
     return sweep
+
+
+def _search_path(path: tuple[str, ...], optuna: bool) -> tuple[str, ...]:
+    """An override's path into ``search``: a dotted experiment key is one key there (in ``space`` for Optuna)."""
+    if path[0] != "search" or len(path) < 3:
+        return path
+    if optuna:
+        return ("search", "space", ".".join(path[2:])) if path[1] == "space" else path
+    return ("search", ".".join(path[1:]))
+
+
+def _validate_edges(sweep: OptunaSweepConfig, experiment: RunConfig, src: Source) -> None:
+    """Each choice and each end of each range of an Optuna space, applied alone, makes a valid config."""
+    base = experiment.model_dump(mode="json")
+    for variant in edge_variants(sweep.search):
+        (key, value), = variant.items()
+        data = copy.deepcopy(base)
+        set_path(data, key.split("."), copy.deepcopy(value))
+        try:
+            type(experiment).model_validate(data)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            loc = error_loc(err)
+            raise src.error(("search", "space", key),
+                            f"{value!r}: {'.'.join(map(str, loc))}: {error_message(err, type(experiment), loc)}") from None
 
 
 def from_dict(data: dict[str, Any], file: str = "<dict>") -> RunConfig:

@@ -25,10 +25,11 @@ from typing import Any
 from gcpi.ownership import Ownership
 from gcpi.platform import ledger, tracking
 from gcpi.platform.config import ConfigError, SweepConfig, TrialSpec, expand_trials, variant_label
-from gcpi.platform.context import worker_environment
+from gcpi.platform.context import COMPLETE_METRIC, worker_environment
 from gcpi.platform.models import NAME_PATTERN, Resources
 from gcpi.platform.pipeline import PipelineConfig, StageTrial, expand_pipeline, with_inputs
 from gcpi.platform.runner import run_trial, trial_identity
+from gcpi.platform.search import OptunaSweepConfig
 from gcpi.platform.workdir import Workdir
 
 PROGRESS_COLUMNS = {"env_step": "steps", "steps_per_s": "steps/s", **{c.metric: c.title for c in ledger.HEADLINE},
@@ -132,9 +133,9 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
     from ray import tune
 
     _quiet_tune()
-    is_pipeline = isinstance(sweep, PipelineConfig)
-    trials = expand_pipeline(sweep) if is_pipeline else expand_trials(sweep)
-    largest = _largest(t.resources if is_pipeline else sweep.resources for t in trials)
+    is_pipeline, is_study = isinstance(sweep, PipelineConfig), isinstance(sweep, OptunaSweepConfig)
+    trials = expand_pipeline(sweep) if is_pipeline else [] if is_study else expand_trials(sweep)
+    largest = _largest([t.resources for t in trials] if is_pipeline else [sweep.resources])
     _check_cores(largest["cpu"], address)
     mlflow = tracking.client(workdir.tracking_uri)
     external = _external(sweep, trials, mlflow) if is_pipeline else {}
@@ -150,8 +151,10 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
         "gcpi.kind": "sweep", "gcpi.sweep": sweep.name, "gcpi.phase": ">".join(phases),
         "gcpi.resources": json.dumps(largest), "gcpi.max_concurrent": str(sweep.max_concurrent),
         **({"gcpi.pipeline": json.dumps(phases)} if is_pipeline else {}),
+        **(_study_tags(sweep) if is_study else {}),
     })
-    tracking.log_params(mlflow, parent, {"seeds": json.dumps(sweep.seeds), "trials": str(len(trials)),
+    count = sweep.search.num_samples if is_study else len(trials)
+    tracking.log_params(mlflow, parent, {"seeds": json.dumps(sweep.seeds), "trials": str(count),
                                          "search": json.dumps(_searched(sweep))})
     mlflow.log_artifact(parent, sweep.source)
     common = {"sweep": sweep.name, "experiment_id": experiment, "parent_run_id": parent,
@@ -162,7 +165,10 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
     _init_ray(address, largest["cpu"])
     trainable = _trainable(largest["cpu"], largest["gpu"])
     names = {"trial_name_creator": _trial_name, "trial_dirname_creator": _trial_name}
-    if is_pipeline:
+    if is_study:
+        tuner = _study_tuner(sweep, workdir, trainable, names, {
+            **common, "seed": sweep.seeds[0], "resources": largest, "tags": {"search": "optuna"}})
+    elif is_pipeline:
         from gcpi.platform.chains import ChainSearcher
 
         tune_config = tune.TuneConfig(search_alg=ChainSearcher(payloads), num_samples=len(payloads),
@@ -178,9 +184,36 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
     return _finish(tuner.fit(), mlflow, experiment, parent, sweep.name, workdir)
 
 
-def _largest(resources: Any) -> dict[str, float]:
+def _study_tags(sweep: OptunaSweepConfig) -> dict[str, str]:
+    """What the parent run of an Optuna sweep records: its spec (the end of the study reads it back)."""
+    return {"gcpi.search": "optuna", "gcpi.search_spec": sweep.search.model_dump_json()}
+
+
+def _study_tuner(sweep: OptunaSweepConfig, workdir: Workdir, trainable: Any, names: dict, template: dict) -> Any:
+    """A Tuner asking Optuna for each trial (``gcpi.platform.search``), ASHA pruning if asked."""
+    from ray import tune
+
+    from gcpi.platform import search
+
+    os.environ.setdefault("TUNE_DISABLE_STRICT_METRIC_CHECKING", "1")  # the score comes at evaluations only
+    spec = sweep.search
+    base = sweep.experiment_config.model_dump(mode="json") | {"seed": sweep.seeds[0]}
+    searcher = search.make_searcher(spec, sweep.name, _study_storage(spec, workdir), template, base)
+    tune_config = tune.TuneConfig(search_alg=searcher, scheduler=search.make_scheduler(spec),
+                                  num_samples=spec.num_samples, max_concurrent_trials=sweep.max_concurrent or None,
+                                  **names)
+    return tune.Tuner(trainable, tune_config=tune_config,
+                      run_config=_run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop)))
+
+
+def _study_storage(spec: Any, workdir: Workdir) -> str:
+    from gcpi.platform.search import default_storage
+
+    return spec.storage or default_storage(workdir.root)
+
+
+def _largest(resources: list[Resources]) -> dict[str, float]:
     """The largest CPU and GPU counts of any trial (what the local Ray must have, what a restore assumes)."""
-    resources = list(resources)
     return {"cpu": max(r.cpu for r in resources), "gpu": max(r.gpu for r in resources)}
 
 
@@ -188,6 +221,8 @@ def _searched(sweep: SweepConfig | PipelineConfig) -> dict[str, Any]:
     """The search dimensions, per stage for a pipeline, as logged on the parent run."""
     def dims(search: dict) -> dict:
         return {k: v.model_dump(exclude_none=True) for k, v in search.items()}
+    if isinstance(sweep, OptunaSweepConfig):
+        return sweep.search.model_dump(mode="json", exclude_none=True)
     if isinstance(sweep, PipelineConfig):
         return {stage: dims(s.search) for stage, s in zip(sweep.pipeline, sweep.stage_sweeps, strict=True) if s.search}
     return dims(sweep.search)
@@ -275,18 +310,60 @@ def _trial_name(trial: Any) -> str:
 
 
 def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir) -> list[dict]:
-    """Settle trial statuses in MLflow, plot the seed bands on the parent run, close the parent."""
+    """Settle trial statuses in MLflow (a trial a scheduler stopped early is KILLED and tagged pruned), end
+    an Optuna study (its best trial on the parent run), plot the seed bands on the parent run, close it."""
     failed = 0
+    tags = mlflow.get_run(parent).data.tags
+    spec = json.loads(tags["gcpi.search_spec"]) if tags.get("gcpi.search") == "optuna" else None
+    pruning = spec is not None and spec.get("pruner", {}).get("algorithm", "none") != "none"
     for result in results:
-        spec = result.config["trial"]
-        run_id = tracking.find_run(mlflow, experiment, trial_identity(name, spec["index"], parent))
+        trial = result.config["trial"]
+        run_id = tracking.find_run(mlflow, experiment, trial_identity(name, trial["index"], parent))
+        complete = bool((result.metrics or {}).get(COMPLETE_METRIC))
         if result.error is not None:
             failed += 1
-        if run_id is not None:  # a trial stopped by the sweep's stop criteria ended without closing its run
+        if run_id is None:
+            continue
+        if result.error is None and not complete and pruning:
+            tracking.set_tags(mlflow, run_id, {"gcpi.pruned": "true"})
+            tracking.terminate(mlflow, run_id, "KILLED")
+        else:  # a trial stopped by the sweep's stop criteria ended without closing its run
             tracking.terminate(mlflow, run_id, "FAILED" if result.error is not None else "FINISHED")
+    if spec is not None:
+        _end_study(spec, mlflow, experiment, parent, name, workdir)
     plot_sweep(mlflow, workdir.tracking_uri, parent, name)
     tracking.terminate(mlflow, parent, "FAILED" if failed else "FINISHED")
     return ledger.ledger_rows(workdir.tracking_uri, sweep=name)
+
+
+def _end_study(raw: dict[str, Any], mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir) -> None:
+    """Tell FAIL to the study's trials that never reported, print its best trial, tag it on the parent run
+    with its runnable config (the trial's own ``config.yaml``) and Optuna's plots."""
+    from gcpi.platform import search
+
+    spec = search.OptunaSpec.model_validate(raw)
+    study = search.settle_study(spec, name, _study_storage(spec, workdir))
+    _kill_orphans(mlflow, experiment, parent, name)
+    best = search.best_summary(spec, study)
+    if best is None:
+        print(f"study {name}: no trial completed ({len(study.trials)} trials)", flush=True)
+        return
+    run_id = tracking.find_run(mlflow, experiment, trial_identity(name, best["number"], parent))
+    with tempfile.TemporaryDirectory(prefix="gcpi-best-") as tmp:
+        config_yaml = Path(mlflow.download_artifacts(run_id, "config.yaml", tmp)).read_text() if run_id else ""
+    search.log_best(mlflow, parent, best, config_yaml, study, run_id)
+    values = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in best["values"].items())
+    print(f"study {name}: {best['trials']} trials ({best['complete']} complete, {best['pruned']} pruned, "
+          f"{best['failed']} failed); best trial {best['number']}: {spec.metric} = {best['score']:.4g} with {values}"
+          f" (run {run_id}); its config: the parent run's artifact best/best.yaml", flush=True)
+
+
+def _kill_orphans(mlflow: Any, experiment: str, parent: str, name: str) -> None:
+    """Child runs still RUNNING once Tune is done (started after the driver's last snapshot, then forgotten
+    by the restore) are KILLED: nothing will ever finish them."""
+    query = f"tags.`gcpi.sweep` = '{name}' and tags.`mlflow.parentRunId` = '{parent}' and attributes.status = 'RUNNING'"
+    for run in mlflow.search_runs([experiment], query, max_results=50_000):
+        tracking.terminate(mlflow, run.info.run_id, "KILLED")
 
 
 def plot_sweep(mlflow: Any, tracking_uri: str, parent: str, name: str) -> Path | None:

@@ -1,0 +1,44 @@
+"""Ray Tune's ``OptunaSearch`` made to hand Tune gcpi trial specs (imported by the sweep driver only: it
+imports Ray). See ``gcpi.platform.search`` for what an Optuna sweep does."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from ray.tune.search.optuna import OptunaSearch
+
+from gcpi.platform.context import COMPLETE_METRIC
+from gcpi.platform.expansion import variant_label
+from gcpi.platform.pipeline import with_inputs
+from gcpi.platform.search import OptunaSpec, decode
+
+
+class GcpiOptunaSearch(OptunaSearch):
+    """``OptunaSearch`` whose suggestion is a gcpi trial spec (its index is the Optuna trial number); it
+    skips results that do not carry the metric yet (before a trial's first evaluation) and tells Optuna
+    PRUNED for a trial a scheduler stopped (Ray's own tells COMPLETE with the last intermediate value)."""
+
+    def __init__(self, spec: OptunaSpec, template: dict[str, Any], base_config: dict[str, Any], **kwargs: Any) -> None:
+        self._gcpi = {"spec": spec, "template": template, "base_config": base_config}
+        super().__init__(**kwargs)
+
+    def suggest(self, trial_id: str) -> dict[str, Any] | None:
+        params = super().suggest(trial_id)
+        if not isinstance(params, dict):
+            return params
+        spec, template = self._gcpi["spec"], self._gcpi["template"]
+        values = decode(spec, params)
+        number = self._ot_trials[trial_id].number
+        config = with_inputs(self._gcpi["base_config"], values) | {"name": f"{template['sweep']}-{number:03d}"}
+        return {"trial": {**template, "index": number, "variant": variant_label(values), "config": config,
+                          "search_values": values}}
+
+    def on_trial_result(self, trial_id: str, result: dict) -> None:
+        value = result.get(self._gcpi["spec"].metric)
+        if isinstance(value, (int, float)) and math.isfinite(value):
+            super().on_trial_result(trial_id, result)
+
+    def on_trial_complete(self, trial_id: str, result: dict | None = None, error: bool = False) -> None:
+        stopped = result is not None and not error and not result.get(COMPLETE_METRIC)
+        super().on_trial_complete(trial_id, None if stopped else result, error)
