@@ -253,6 +253,10 @@ class LocalContext(MlflowContext):
             shutil.rmtree(self._ckpt.parent, ignore_errors=True)
 
 
+COMPLETE_METRIC = "gcpi_complete"
+"""In a trial's last Tune result when its phase ran to the end (see ``TuneContext.finish``)."""
+
+
 class TuneContext(MlflowContext):
     """Inside a Ray Tune trial: checkpoints go to Tune (``tune.report(..., checkpoint=)``), metrics also to Tune."""
 
@@ -261,6 +265,16 @@ class TuneContext(MlflowContext):
 
         super().report(metrics, step)
         tune.report(self._tune_metrics(step))
+
+    def finish(self, status: str = "FINISHED") -> None:
+        """Close the MLflow run; a finished phase also tells Tune so (``COMPLETE_METRIC``): a trial whose last
+        result lacks it was stopped early (pruned by a scheduler, or by a stop criterion)."""
+        from ray import tune
+
+        super().finish(status)
+        if status == "FINISHED":
+            step = int(self.latest.get("env_step", 0))
+            tune.report({**self._tune_metrics(step), COMPLETE_METRIC: 1.0})
 
     def _tune_metrics(self, step: int) -> dict[str, float]:
         rate = self.latest.get("steps_per_s", 0.0)

@@ -15,7 +15,7 @@ from gcpi.ownership import Ownership
 from gcpi.phases import PHASES
 from gcpi.platform import tracking
 from gcpi.platform.config import RunConfig, flatten, from_dict
-from gcpi.platform.context import RUN_ID, LocalContext, TuneContext
+from gcpi.platform.context import COMPLETE_METRIC, RUN_ID, LocalContext, TuneContext
 from gcpi.platform.naming import run_name
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
@@ -79,8 +79,12 @@ def run_trial(params: Mapping[str, Any]) -> None:
     identity = trial_identity(spec["sweep"], spec["index"], spec["parent_run_id"])
     run_id = tracking.find_run(mlflow, spec["experiment_id"], identity)
     tags = run_tags(config, "trial", sweep=spec["sweep"], trial_index=spec["index"], variant=spec["variant"],
-                    trial_id=tune.get_context().get_trial_id())
+                    trial_id=tune.get_context().get_trial_id(), **spec.get("tags", {}))
     resumed = run_id is not None  # a retry after a crash, or a restored sweep: continue the trial's own run
+    if resumed and (done := mlflow.get_run(run_id)).info.status == "FINISHED":
+        # Finished while the driver was down (Tune's last snapshot still had it running): never run it again.
+        tune.report({**done.data.metrics, COMPLETE_METRIC: 1.0})
+        return
     if not resumed:
         run_id = tracking.start_run(mlflow, spec["experiment_id"], run_name(config, spec["variant"]), tags,
                                     parent_id=spec["parent_run_id"])
