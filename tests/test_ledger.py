@@ -349,6 +349,8 @@ def test_summary_formats(lineage_store):
     assert sweeps[3].split() == ["b", "2", "2.50", "5.00"]
     assert sweeps[4].split() == ["-", "(single", "runs)", "2", "4.50", "9.00"]
     assert ledger.format_summary(rows, "table").strip().startswith("runs by phase and status")
+    narrow = ledger.format_summary(rows[:1], "table").splitlines()  # titles whole above a narrow table
+    assert "runs by phase and status" in narrow and "compute by sweep" in narrow
 
     parsed = json.loads(ledger.format_summary(rows, "json"))
     assert parsed == json.loads(json.dumps(ledger.summary(rows)))

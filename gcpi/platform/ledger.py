@@ -161,14 +161,14 @@ def format_summary(rows: list[dict], fmt: Literal["table", "json", "csv"], *, wi
         raise ValueError(f"unknown ledger format {fmt!r}: expected 'table', 'json' or 'csv'")
     statuses = [s for s in STATUSES if any(c["status"] == s for c in result["by_phase"])]
     statuses += sorted({c["status"] for c in result["by_phase"]} - set(statuses))
-    phases = Table(box=None, pad_edge=False, title="runs by phase and status", title_justify="left")
+    phases = Table(box=None, pad_edge=False)
     phases.add_column("phase")
     for status in (*statuses, "all"):
         phases.add_column(status.lower(), justify="right")
     for phase in dict.fromkeys(c["phase"] for c in result["by_phase"]):
         mine = {c["status"]: c["runs"] for c in result["by_phase"] if c["phase"] == phase}
         phases.add_row(phase or "-", *(str(mine.get(s, 0)) for s in statuses), str(sum(mine.values())))
-    sweeps = Table(box=None, pad_edge=False, title="compute by sweep", title_justify="left")
+    sweeps = Table(box=None, pad_edge=False)
     sweeps.add_column("sweep")
     for column in ("runs", "mean h", "total h"):
         sweeps.add_column(column, justify="right")
@@ -176,10 +176,10 @@ def format_summary(rows: list[dict], fmt: Literal["table", "json", "csv"], *, wi
         sweeps.add_row(line["sweep"] or "- (single runs)", str(line["runs"]),
                        f"{line['mean_hours']:.2f}", f"{line['total_hours']:.2f}")
     console = Console(file=io.StringIO(), width=width, no_color=True, highlight=False, force_terminal=False)
-    if rows:
-        console.print()
+    if rows:  # titles as lines of their own: a table's title would wrap at the narrow table's width
+        console.print("\nruns by phase and status")
         console.print(phases)
-        console.print()
+        console.print("\ncompute by sweep")
         console.print(sweeps)
     console.print(format_totals(result["total"]))
     return console.file.getvalue()
