@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -377,3 +378,22 @@ def test_the_ledger_command_filters_and_summarises(lineage_store, tmp_path, caps
     status = next(a for a in cli._parser()._subparsers._group_actions[0].choices["ledger"]._actions
                   if a.dest == "status")
     assert tuple(status.choices) == ledger.STATUSES
+
+
+def test_a_sweep_whose_trials_finished_or_were_pruned_exits_0(lineage_store, tmp_path, monkeypatch, capsys):
+    import types
+
+    from gcpi.platform import cli
+    from gcpi.platform import config as cfg
+
+    rows = {r["name"]: r for r in ledger.ledger_rows(lineage_store["uri"], "a")}
+    outcome = [rows["a-done"], rows["a-pruned"]]
+    stub = types.SimpleNamespace(SweepError=RuntimeError, resume_sweep=None,
+                                 run_sweep=lambda sweep, workdir, address=None: list(outcome))
+    monkeypatch.setitem(sys.modules, "gcpi.platform.sweep", stub)
+    monkeypatch.setattr(cfg, "load_sweep", lambda path, overrides: None)
+    argv = ["sweep", "s.yaml", "--workdir", str(tmp_path / "w")]
+    assert cli.main(argv) == 0
+    outcome.append(rows["a-killed"])  # killed without the pruned tag: a trial that did not finish
+    assert cli.main(argv) == 1
+    assert "PRUNED" in capsys.readouterr().out

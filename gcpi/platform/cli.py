@@ -162,7 +162,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             print(f"gcpi: {err}", file=sys.stderr)
             return 1
         print_results(workdir, rows=rows)
-        return 0 if all(r["status"] == "FINISHED" for r in rows) else 1
+        return 0 if all(r["status"] in ("FINISHED", "PRUNED") for r in rows) else 1  # pruned: stopped on purpose
     if args.command == "ledger":
         from gcpi.platform import ledger
 
