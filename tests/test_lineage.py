@@ -1,9 +1,9 @@
 """Lineage in MLflow and artifacts without a shared filesystem (issue 14), through real phase runs.
 
 One small PointMaze explore run (random actions, 1,000 steps) with a ``file://`` storage, in-process; then
-its workdir is moved and a represent run in the moved workdir trains on ``run:<explore id>/dataset``;
-its encoder resolves and loads. The dataset, deleted from a copy of the workdir, comes back from the
-storage, hash-checked. The MLflow ledger holds the dataset as the explore run's ``produced`` input and
+its workdir is moved (``shutil.move``) and a represent run in the moved workdir trains on
+``run:<explore id>/dataset``; its encoder resolves and loads. The dataset, deleted from a copy of the
+workdir, comes back from the storage, hash-checked. The MLflow ledger holds the dataset as the explore run's ``produced`` input and
 the represent run's ``training`` input, with the ``gcpi.upstream.dataset`` tag.
 """
 
@@ -14,6 +14,7 @@ import json
 import shutil
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -25,7 +26,7 @@ from gcpi.platform import tracking
 from gcpi.platform.config import from_dict
 from gcpi.platform.context import LocalContext
 from gcpi.platform.runner import run_local
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
 TOTAL = 1000
 EXPLORE = {
@@ -52,27 +53,22 @@ def sha(path: Path) -> str:
 
 
 @pytest.fixture(scope="module")
-def explored(tmp_path_factory):
-    """(workdir, storage directory, explore run id) of one finished explore run with a file:// storage."""
+def moved(tmp_path_factory):
+    """One explore run with a file:// storage; its workdir then moved to another path and a represent run
+    there (default local storage) on ``run:<explore id>/dataset``.
+    Returns (moved workdir, the path it was moved from, the storage directory, explore id, represent id)."""
     tmp = tmp_path_factory.mktemp("lineage")
+    # JAX keeps the first compile cache directory of a process: one outside the workdir that moves
+    enable_compilation_cache(tmp / "jax-cache")
+    jax.jit(lambda x: x + 1)(1)
     store = tmp / "store"
-    workdir = Workdir.resolve(tmp / "w", storage=store.as_uri())
-    run_id, _ = run_local(from_dict(EXPLORE), workdir, show_progress=False)
-    return workdir, store, run_id
-
-
-@pytest.fixture(scope="module")
-def moved(explored, tmp_path_factory):
-    """The explore workdir copied, then moved to another path (no storage), and a represent run there on
-    ``run:<explore id>/dataset``: (moved workdir, the path it was moved from, explore id, represent id)."""
-    workdir, _, explore_id = explored
-    tmp = tmp_path_factory.mktemp("moved")
-    before = Path(shutil.copytree(workdir.root, tmp / "before"))
-    after = Path(shutil.move(before, tmp / "elsewhere" / "after"))
+    explore_id, _ = run_local(from_dict(EXPLORE), Workdir.resolve(tmp / "w", storage=store.as_uri()),
+                              show_progress=False)
+    after = Path(shutil.move(tmp / "w", tmp / "elsewhere" / "after"))
     here = Workdir.resolve(after)  # the default local storage: the data must be found in the workdir
     represent_id, metrics = run_local(from_dict(represent(f"run:{explore_id}/dataset")), here, show_progress=False)
     assert np.isfinite(metrics["geodesic_score"])
-    return here, before, explore_id, represent_id
+    return here, tmp / "w", store, explore_id, represent_id
 
 
 def consumer(workdir: Workdir) -> LocalContext:
@@ -83,9 +79,10 @@ def consumer(workdir: Workdir) -> LocalContext:
 
 
 def test_after_a_move_a_downstream_run_resolves_its_dataset_and_its_encoder_resolves_and_loads(moved):
-    here, before, explore_id, represent_id = moved
+    here, before, _, explore_id, represent_id = moved
     assert not before.exists()  # nothing was written at the old path (MLflow's recorded artifact URIs)
     mlflow = tracking.client(here.tracking_uri)
+    assert mlflow.get_run(explore_id).info.artifact_uri.startswith(before.as_uri())  # what the store recorded
     assert mlflow.get_run(represent_id).info.status == "FINISHED"
     ctx = consumer(here)
     params, manifest = load_encoder(ctx.resolve(f"run:{represent_id}/encoder"))
@@ -97,8 +94,8 @@ def test_after_a_move_a_downstream_run_resolves_its_dataset_and_its_encoder_reso
     assert z.shape == (5, 4) and np.all(np.isfinite(z))
 
 
-def test_the_storage_gives_back_a_deleted_dataset_hash_checked_once_and_refuses_a_changed_one(explored, tmp_path):
-    workdir, store, explore_id = explored
+def test_the_storage_gives_back_a_deleted_dataset_hash_checked_once_and_refuses_a_changed_one(moved, tmp_path):
+    workdir, _, store, explore_id, _ = moved
     uploaded = store / "datasets" / explore_id
     assert (uploaded / "manifest.json").read_bytes() == (workdir.datasets / explore_id / "manifest.json").read_bytes()
     copy = Path(shutil.copytree(workdir.root, tmp_path / "w"))
@@ -131,10 +128,9 @@ def test_the_storage_gives_back_a_deleted_dataset_hash_checked_once_and_refuses_
     assert not path.exists()
 
 
-def test_mlflow_holds_the_dataset_as_the_explore_runs_output_and_the_represent_runs_input(explored, moved):
-    workdir, store, explore_id = explored
-    here, _, _, represent_id = moved
-    mlflow = tracking.client(here.tracking_uri)
+def test_mlflow_holds_the_dataset_as_the_explore_runs_output_and_the_represent_runs_input(moved):
+    workdir, _, store, explore_id, represent_id = moved
+    mlflow = tracking.client(workdir.tracking_uri)
     (produced,) = mlflow.get_run(explore_id).inputs.dataset_inputs
     dataset = produced.dataset
     assert {t.key: t.value for t in produced.tags} == {"mlflow.data.context": "produced"}

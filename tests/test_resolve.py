@@ -68,9 +68,9 @@ def published(tmp_path, storage=None):
     LocalContext(workdir, producer, 0, "producer", show_progress=False).log_dataset(
         data, schema={"obs": ("float32", (4,)), "done": ("bool", ())}, profile={"n_transitions": 1024})
 
-    def consumer(at: Workdir = workdir) -> LocalContext:
+    def consumer(at: Workdir = workdir, experiment: str = tracking.RUNS_EXPERIMENT) -> LocalContext:
         client = tracking.client(at.tracking_uri)
-        run = tracking.start_run(client, tracking.experiment_id(client, tracking.RUNS_EXPERIMENT, at.artifact_root),
+        run = tracking.start_run(client, tracking.experiment_id(client, experiment, at.artifact_root),
                                  "consumer", {"gcpi.kind": "run"})
         return LocalContext(at, run, 0, "consumer", show_progress=False)
 
@@ -230,7 +230,7 @@ def test_lineage_tags_the_upstream_run_and_logs_its_dataset_as_an_input_once_per
     (tmp_path / "encoder" / "manifest.json").write_text('{"format": "x"}')
     (tmp_path / "encoder" / "params.msgpack").write_bytes(b"\0" * 10)
     mlflow.log_artifacts(producer, str(tmp_path / "encoder"), "encoder")
-    ctx = consumer()
+    ctx = consumer(experiment="a-sweep")  # another experiment: MLflow keeps a dataset entity per experiment
     calls = []
     original = ctx._mlflow.log_inputs
     ctx._mlflow.log_inputs = lambda *a, **k: (calls.append(a), original(*a, **k))
