@@ -489,3 +489,11 @@ def test_an_abandoned_writer_frees_the_dataset_at_once_and_its_torn_shard_is_dro
     assert w2.recovery.dropped_shard == "shard_000001" and w2.recovery.lost_transitions == 4
     w2.close()
     assert len(Dataset(tmp_path / "d")) == 12
+
+
+def test_a_relative_location_record_is_not_read_here_but_named_for_ctx_resolve(tmp_path):
+    """A current (version 2) record names its data relative to a workdir the store does not know."""
+    artifact = write_location(tmp_path / "artifact", {"format": "gcpi-location", "version": 2,
+                                                      "uri": "datasets/r1", "run_id": "r1"})
+    with pytest.raises(DatasetCorrupt, match=r"relative to its workdir \('datasets/r1'\): open it with ctx.resolve"):
+        Dataset(artifact)

@@ -23,8 +23,8 @@ Rules that make it crash-safe and cheap:
 * Durability: every shard file (``episodes.npy`` included) is fsynced before ``meta.json`` is written,
   the shard directory before its rename, the dataset directory after it and after every manifest.
 
-Integrity on read. Every manifest, ``meta.json`` and ``location.json`` is checked for shape before use
-(shard names ``shard_NNNNNN`` only, counts that add up, file sizes that match the counts), and
+Integrity on read. Every manifest, ``meta.json`` and (legacy) ``location.json`` is checked for shape
+before use (shard names ``shard_NNNNNN`` only, counts that add up, file sizes that match the counts), and
 :class:`Dataset` re-hashes the shards it reads (``verify``: every shard on open by default, or each on
 its first touch); any damage is one :class:`DatasetCorrupt` naming the file.
 
@@ -606,17 +606,21 @@ class DatasetWriter:
 
 
 LOCATION = "location.json"
-"""Beside a logged copy of the manifest: where the data itself lives (``{"path": ..., "run_id": ...}``)."""
+"""Beside a logged copy of the manifest: where the data itself lives. Since gcpi's location records of
+version 2 (:mod:`gcpi._published`) a URI relative to the workdir, which ``ctx.resolve`` turns into the
+data directory; before, an absolute path (``{"path": ..., "run_id": ...}``), which this module reads."""
 
 
 def dataset_location(path: str | os.PathLike) -> Path:
-    """The dataset directory ``path`` stands for: itself, or the one its ``location.json`` names.
+    """The dataset directory ``path`` stands for: itself, or the one its legacy ``location.json`` names.
 
-    A run's ``dataset/`` artifact (what ``ctx.resolve("run:<id>/dataset")`` downloads) holds the
-    manifest and ``location.json``; the shards stay where the explorer wrote them. A ``location.json``
-    must hold a JSON object (at most 64 KiB) whose ``path`` is the absolute path of a directory holding
-    a gcpi dataset manifest, of the run its ``run_id`` names if it names one; anything else is a
-    :class:`DatasetCorrupt` naming the location file, and nothing else is read.
+    A run's ``dataset/`` artifact holds the manifest and ``location.json``; the shards stay where the
+    explorer wrote them (and in its storage). ``ctx.resolve("run:<id>/dataset")`` returns the data
+    directory itself for a current record (a URI relative to the workdir, :mod:`gcpi._published`); such a
+    record given here is a :class:`DatasetCorrupt` saying so. A legacy ``location.json`` must hold a JSON
+    object (at most 64 KiB) whose ``path`` is the absolute path of a directory holding a gcpi dataset
+    manifest, of the run its ``run_id`` names if it names one; anything else is a :class:`DatasetCorrupt`
+    naming the location file, and nothing else is read.
     """
     path = Path(path)
     location = path / LOCATION
@@ -627,6 +631,9 @@ def dataset_location(path: str | os.PathLike) -> Path:
 
 def _read_location(location: Path) -> Path:
     record = _read_json(location, _MAX_LOCATION_BYTES)
+    if "format" in record and "path" not in record:  # gcpi._published: a URI relative to a workdir
+        raise DatasetCorrupt(location, f"names the data by a URI relative to its workdir ({record.get('uri')!r}): "
+                                       "open it with ctx.resolve('run:<id>/dataset'), which finds and checks it")
     target = record.get("path")
     if not isinstance(target, str) or not target or "\0" in target or not Path(target).is_absolute():
         raise DatasetCorrupt(location, 'must hold {"path": "<absolute path of the dataset directory>", ...}')
