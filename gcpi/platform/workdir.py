@@ -1,11 +1,13 @@
 """The workdir: gcpi's embedded defaults, no server to start (DESIGN.md, platform conventions).
 
 ``./gcpi-runs`` (``--workdir``) holds ``mlflow.db`` (the SQLite tracking store), ``artifacts/``
-(MLflow artifact roots), ``tune/`` (Ray Tune storage, an absolute path), ``datasets/`` and
+(MLflow artifact roots), ``tune/`` (Ray Tune storage, an absolute path), ``datasets/`` (directories
+runs publish, ``ctx.log_dataset``), ``cache/`` (published directories downloaded from the storage) and
 ``jax-cache/`` (JAX's persistent compilation cache, shared by every trial and resumed run).
 Any MLflow tracking URI (``--tracking-uri`` / ``MLFLOW_TRACKING_URI``: an ``mlflow server``,
 Postgres) and any Ray storage URI (``--storage`` / ``GCPI_STORAGE``: ``s3://...``) replace the
-embedded ones.
+embedded ones; a storage URI also receives published directories under ``<storage>/datasets/``
+(:mod:`gcpi.platform.storage`), so a trial on a node without this filesystem can download them.
 """
 
 from __future__ import annotations
