@@ -36,9 +36,18 @@ class GcpiOptunaSearch(OptunaSearch):
 
     def on_trial_result(self, trial_id: str, result: dict) -> None:
         value = result.get(self._gcpi["spec"].metric)
-        if isinstance(value, (int, float)) and math.isfinite(value):
+        if isinstance(value, (int, float)) and math.isfinite(value) and not self._told(trial_id):
             super().on_trial_result(trial_id, result)
 
     def on_trial_complete(self, trial_id: str, result: dict | None = None, error: bool = False) -> None:
+        if self._told(trial_id):
+            self._completed_trials.add(trial_id)
+            return
         stopped = result is not None and not error and not result.get(COMPLETE_METRIC)
         super().on_trial_complete(trial_id, None if stopped else result, error)
+
+    def _told(self, trial_id: str) -> bool:
+        """Whether the study already holds this trial's end: it finished after the driver's last snapshot,
+        and the restored trial only reports what its run left (``runner.run_trial``)."""
+        trial = self._ot_trials.get(trial_id)
+        return trial is not None and self._ot_study._storage.get_trial(trial._trial_id).state.is_finished()

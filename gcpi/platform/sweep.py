@@ -85,6 +85,8 @@ def _quiet_tune() -> None:
     """The classic trial table (with our metric columns), without Tune's checkpoint-frequency warnings."""
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
+    # A search's score comes with the phase's evaluations only; the reports between them lack it.
+    os.environ.setdefault("TUNE_DISABLE_STRICT_METRIC_CHECKING", "1")
 
 
 def _trainable(cpu: float, gpu: float) -> Any:
@@ -195,7 +197,6 @@ def _study_tuner(sweep: OptunaSweepConfig, workdir: Workdir, trainable: Any, nam
 
     from gcpi.platform import search
 
-    os.environ.setdefault("TUNE_DISABLE_STRICT_METRIC_CHECKING", "1")  # the score comes at evaluations only
     spec = sweep.search
     base = sweep.experiment_config.model_dump(mode="json") | {"seed": sweep.seeds[0]}
     searcher = search.make_searcher(spec, sweep.name, _study_storage(spec, workdir), template, base)
@@ -327,10 +328,12 @@ def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, 
         if result.error is None and not complete and pruning:
             tracking.set_tags(mlflow, run_id, {"gcpi.pruned": "true"})
             tracking.terminate(mlflow, run_id, "KILLED")
-        else:  # a trial stopped by the sweep's stop criteria ended without closing its run
+        elif mlflow.get_run(run_id).info.status == "RUNNING":  # a trial stopped by a stop criterion, or killed
             tracking.terminate(mlflow, run_id, "FAILED" if result.error is not None else "FINISHED")
     if spec is not None:
         _end_study(spec, mlflow, experiment, parent, name, workdir)
+    if "gcpi.pipeline" in tags:
+        _log_chains(mlflow, experiment, parent, name, json.loads(tags["gcpi.pipeline"]))
     plot_sweep(mlflow, workdir.tracking_uri, parent, name)
     tracking.terminate(mlflow, parent, "FAILED" if failed else "FINISHED")
     return ledger.ledger_rows(workdir.tracking_uri, sweep=name)
@@ -356,6 +359,35 @@ def _end_study(raw: dict[str, Any], mlflow: Any, experiment: str, parent: str, n
     print(f"study {name}: {best['trials']} trials ({best['complete']} complete, {best['pruned']} pruned, "
           f"{best['failed']} failed); best trial {best['number']}: {spec.metric} = {best['score']:.4g} with {values}"
           f" (run {run_id}); its config: the parent run's artifact best/best.yaml", flush=True)
+
+
+def _log_chains(mlflow: Any, experiment: str, parent: str, name: str, stages: list[str]) -> None:
+    """The pipeline per chain on the parent run: ``pipeline/chains.json`` (chain -> stage -> run id and
+    status) and ``pipeline/chains.txt`` (the same as a table)."""
+    query = f"tags.`gcpi.sweep` = '{name}' and tags.`mlflow.parentRunId` = '{parent}'"
+    chains: dict[str, dict[str, dict[str, str]]] = {}
+    for run in sorted(mlflow.search_runs([experiment], query, max_results=50_000),
+                      key=lambda r: int(r.data.tags.get("gcpi.trial_index", "0"))):
+        tags = run.data.tags
+        chains.setdefault(tags.get("gcpi.chain", "?"), {})[tags.get("gcpi.stage", "?")] = {
+            "run_id": run.info.run_id, "status": run.info.status, "trial_index": tags.get("gcpi.trial_index", "")}
+    # a downstream chain (a searched stage's variant) holds its upstream stages' runs too
+    for chain, by_stage in chains.items():
+        for other, runs in chains.items():
+            if other != chain and chain.startswith(other + " "):
+                for stage, entry in runs.items():
+                    by_stage.setdefault(stage, entry)
+    leaves = {c: s for c, s in chains.items() if not any(o != c and o.startswith(c + " ") for o in chains)}
+    width = max((len(c) for c in leaves), default=5)
+    lines = [f"{'chain':<{width}}  " + "  ".join(f"{stage:<20}" for stage in stages)]
+    for chain, by_stage in leaves.items():
+        cells = [f"{by_stage[s]['run_id'][:8]} {by_stage[s]['status']:<11}" if s in by_stage else f"{'-':<20}"
+                 for s in stages]
+        lines.append(f"{chain:<{width}}  " + "  ".join(cells))
+    with tempfile.TemporaryDirectory(prefix="gcpi-chains-") as tmp:
+        (Path(tmp) / "chains.json").write_text(json.dumps({"stages": stages, "chains": leaves}, indent=2))
+        (Path(tmp) / "chains.txt").write_text("\n".join(lines) + "\n")
+        mlflow.log_artifacts(parent, tmp, "pipeline")
 
 
 def _kill_orphans(mlflow: Any, experiment: str, parent: str, name: str) -> None:
