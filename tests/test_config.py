@@ -31,6 +31,8 @@ from gcpi.platform.config import (
     to_yaml,
     variant_label,
 )
+from gcpi.platform.pipeline import PipelineConfig, expand_pipeline
+from gcpi.platform.search import OptunaSweepConfig
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:
@@ -498,15 +500,25 @@ SWEEPS = sorted((Path(__file__).parents[1] / "sweeps").rglob("*.yaml"))
 
 
 def required_overrides(path: Path) -> list[str]:
-    """``--set`` overrides for the keys a shipped sweep leaves to its user (a represent sweep's dataset)."""
-    phase = yaml.safe_load(path.read_text())["experiment"].get("phase", DEFAULT_PHASE)
+    """``--set`` overrides for the keys a shipped sweep leaves to its user (a represent sweep's dataset;
+    a pipeline wires its stages' inputs itself)."""
+    data = yaml.safe_load(path.read_text())
+    if "pipeline" in data:
+        return []
+    phase = data["experiment"].get("phase", DEFAULT_PHASE)
     return [f"experiment.{s}.{k}=run:given/dataset" for s, k in PHASES[phase].required]
 
 
 @pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.relative_to(p.parents[1]).as_posix())
 def test_every_shipped_sweep_loads_and_expands(path):
-    trials = expand_trials(load_sweep(path, required_overrides(path)))
-    assert trials and all(t.config.phase in PHASES for t in trials)
+    sweep = load_sweep(path, required_overrides(path))
+    if isinstance(sweep, PipelineConfig):
+        configs = [t.config for t in expand_pipeline(sweep)]
+    elif isinstance(sweep, OptunaSweepConfig):  # Optuna draws the trials; every edge value was validated
+        configs = [sweep.experiment_config]
+    else:
+        configs = [t.config for t in expand_trials(sweep)]
+    assert configs and all(c.phase in PHASES for c in configs)
 
 
 def test_the_thesis_representation_sweeps_are_its_ablations_negatives_and_gmm_grid():

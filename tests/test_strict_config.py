@@ -16,9 +16,8 @@ import typing
 from pathlib import Path
 
 import pytest
-import yaml
 
-from gcpi.phases import DEFAULT_PHASE, PHASES
+from gcpi.phases import PHASES
 from gcpi.platform import cli
 from gcpi.platform.config import ConfigError, expand_trials, load_run, load_sweep, to_yaml
 from gcpi.platform.yaml_source import MAX_FILE_BYTES
@@ -276,14 +275,6 @@ def test_moderate_aliases_nesting_and_size_still_load(tmp_path: Path) -> None:
     trials = expand_trials(load_sweep(sweep))
     assert [t.config.tqc.hidden for t in trials] == [(64, 64), (256, 256, 256)]
     assert all(1e-4 <= t.config.tqc.learning_rate <= 1 and 0 <= t.config.tqc.gamma <= 1 for t in trials)
-
-
-@pytest.mark.parametrize("path", sorted(SWEEPS.rglob("*.yaml")), ids=lambda p: p.relative_to(SWEEPS).as_posix())
-def test_every_shipped_sweep_still_loads(path: Path) -> None:
-    phase = yaml.safe_load(path.read_text())["experiment"].get("phase", DEFAULT_PHASE)
-    given = [f"experiment.{s}.{k}=run:given/dataset" for s, k in PHASES[phase].required]  # left to the user
-    trials = expand_trials(load_sweep(path, given))
-    assert trials and all(t.config.phase in PHASES for t in trials)
 
 
 def test_every_int_and_tuple_field_of_a_phase_declares_its_bounds() -> None:

@@ -107,7 +107,8 @@ class OptunaSweepConfig(SweepConfig):
     def _bounded(self) -> OptunaSweepConfig:  # replaces SweepConfig's count of grid trials
         if len(self.seeds) != 1:
             raise ConfigKeyError(("seeds",), "an Optuna search scores one trial per config: give one seed here and "
-                                             "average seeds inside the trial (e.g. represent.seeds: 3)")
+                                             "average seeds inside the trial (a phase that trains several "
+                                             "seeds in one vmap, and reports their mean)")
         if self.search.is_grid and self.search.num_samples > self.search.grid_size():
             raise ConfigKeyError(("search", "num_samples"), f"the grid has {self.search.grid_size()} points, "
                                                             f"fewer than num_samples {self.search.num_samples}")
