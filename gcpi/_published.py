@@ -70,9 +70,9 @@ class PublishedCorrupt(FileCorrupt):
 
 def relative_uri(workdir: Path, path: Path, run_id: str) -> str:
     """The URI of ``path`` relative to the workdir; it must be ``<workdir>/datasets/<run_id>[/...]``."""
-    root = Path(workdir).resolve()
+    root = Path(os.path.abspath(workdir))  # symlinks kept: datasets/ may be a link to a larger disk
     try:
-        relative = Path(path).resolve().relative_to(root / DATASETS / run_id)
+        relative = Path(os.path.abspath(path)).relative_to(root / DATASETS / run_id)
     except ValueError:
         raise ValueError(f"a run publishes a directory under {root / DATASETS / run_id}, not {path}") from None
     uri = PurePosixPath(DATASETS, run_id, *relative.parts).as_posix()

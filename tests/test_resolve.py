@@ -96,6 +96,15 @@ def test_a_published_directory_is_a_pointer_with_a_relative_uri_and_resolves_to_
         LocalContext(workdir, producer, 0, "producer", show_progress=False).log_dataset(tmp_path / "elsewhere")
 
 
+def test_a_workdir_whose_datasets_folder_links_to_another_disk_publishes_and_resolves(tmp_path):
+    (tmp_path / "big-disk").mkdir()
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "datasets").symlink_to(tmp_path / "big-disk")
+    workdir, _, producer, consumer = published(tmp_path)
+    assert (tmp_path / "big-disk" / producer / "manifest.json").is_file()
+    assert consumer().resolve(f"run:{producer}/dataset") == workdir.datasets / producer
+
+
 def test_data_that_changed_since_it_was_published_or_is_missing_is_an_error_not_silently_used(tmp_path):
     workdir, _, producer, consumer = published(tmp_path)  # local storage: no remote to download from
     ctx = consumer()
