@@ -29,7 +29,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, StrictInt, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    StrictInt,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from gcpi._fields import ConfigKeyError
 from gcpi.phases import PHASES
@@ -48,7 +57,16 @@ from gcpi.platform.models import (
     search_key_problem,
     validate_experiment,
 )
-from gcpi.platform.yaml_source import ConfigError, Source, apply_overrides, read, set_path, validate
+from gcpi.platform.yaml_source import (
+    ConfigError,
+    Source,
+    apply_overrides,
+    error_loc,
+    error_message,
+    read,
+    set_path,
+    validate,
+)
 
 RUN_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,255}$"
 
@@ -91,7 +109,7 @@ class StageConfig(BaseModel):
     num_samples: StrictInt = Field(1, ge=1, le=MAX_VALUES, description="random draws of the non-grid dimensions")
     search_seed: Seed = Field(0, description="seeds the random draws")
     resources: Resources = Field(default_factory=Resources, description="per trial of this stage")
-    inputs: dict[str, Input] = Field(default_factory=dict, description="input key -> stage | {run} | {sweep}")
+    inputs: dict[str, Any] = Field(default_factory=dict, description="input key -> stage | {run} | {sweep}")
 
     @field_validator("experiment", mode="before")
     @classmethod
@@ -107,6 +125,26 @@ class StageConfig(BaseModel):
             if problem := reserved_search_key(key):
                 raise ConfigKeyError((key,), problem)
         return search
+
+    @field_validator("inputs")
+    @classmethod
+    def _inputs(cls, inputs: dict[str, Any]) -> dict[str, Input]:
+        """Each input as its form, told apart by its keys (an error names the input's own key)."""
+        parsed: dict[str, Input] = {}
+        for key, value in inputs.items():
+            if isinstance(value, str) and value:
+                parsed[key] = value
+                continue
+            if not isinstance(value, dict):
+                raise ConfigKeyError((key,), "expected a stage name, {run: ID} or {sweep: NAME, select: ...}")
+            form = RunInput if "run" in value else SweepInput
+            try:
+                parsed[key] = form.model_validate(value)
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                loc = error_loc(err)
+                raise ConfigKeyError((key, *loc), error_message(err, form, loc)) from None
+        return parsed
 
 
 class PipelineConfig(BaseModel):
