@@ -12,7 +12,7 @@ from pathlib import Path
 
 import optuna
 import pytest
-from test_sweep import client, gcpi, kill_sweep_when, runs_of, write
+from test_sweep import gcpi, kill_sweep_when, runs_of, write
 
 PIPELINE = "pipe"
 STUDY = "study"

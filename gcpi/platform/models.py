@@ -266,6 +266,32 @@ class Search(BaseModel):
         raise ValueError("grid dimensions are enumerated, not drawn")
 
 
+def path_or_mapping(value: Any) -> Any:
+    """An ``experiment`` key's value: a path to an experiment file or an inline mapping."""
+    if not isinstance(value, (str, dict)):
+        # pydantic turns ValueError (not TypeError) into a validation error
+        raise ValueError("expected a path to an experiment file or an inline mapping")  # noqa: TRY004
+    return value
+
+
+def unique_seeds(seeds: list[int]) -> list[int]:
+    """``seeds``, each once (a ConfigKeyError at the repeated one)."""
+    seen: set[int] = set()
+    for i, seed in enumerate(seeds):
+        if seed in seen:
+            raise ConfigKeyError((i,), f"duplicate seed {seed}")
+        seen.add(seed)
+    return seeds
+
+
+def searchable(search: dict[str, Search]) -> dict[str, Search]:
+    """``search``, none of its keys reserved (the experiment's keys are checked once it is resolved)."""
+    for key in search:
+        if problem := reserved_search_key(key):
+            raise ConfigKeyError((key,), problem)
+    return search
+
+
 class Resources(BaseModel):
     """What each trial reserves."""
 
@@ -299,31 +325,9 @@ class SweepConfig(BaseModel):
     _experiment_file: str = PrivateAttr("")
     _source: Source | None = PrivateAttr(None)
 
-    @field_validator("experiment", mode="before")
-    @classmethod
-    def _path_or_mapping(cls, value: Any) -> Any:
-        if not isinstance(value, (str, dict)):
-            # pydantic turns ValueError (not TypeError) into a validation error
-            raise ValueError("expected a path to an experiment file or an inline mapping")  # noqa: TRY004
-        return value
-
-    @field_validator("seeds")
-    @classmethod
-    def _unique(cls, seeds: list[int]) -> list[int]:
-        seen: set[int] = set()
-        for i, seed in enumerate(seeds):
-            if seed in seen:
-                raise ConfigKeyError((i,), f"duplicate seed {seed}")
-            seen.add(seed)
-        return seeds
-
-    @field_validator("search")
-    @classmethod
-    def _searchable(cls, search: dict[str, Search]) -> dict[str, Search]:
-        for key in search:  # keys of the experiment are checked against its phase once it is resolved
-            if problem := reserved_search_key(key):
-                raise ConfigKeyError((key,), problem)
-        return search
+    _path_or_mapping = field_validator("experiment", mode="before")(lambda value: path_or_mapping(value))
+    _unique = field_validator("seeds")(lambda seeds: unique_seeds(seeds))
+    _searchable = field_validator("search")(lambda search: searchable(search))
 
     @model_validator(mode="after")
     def _bounded(self) -> SweepConfig:

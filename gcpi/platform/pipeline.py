@@ -53,8 +53,10 @@ from gcpi.platform.models import (
     Search,
     Seed,
     SweepConfig,
-    reserved_search_key,
+    path_or_mapping,
     search_key_problem,
+    searchable,
+    unique_seeds,
     validate_experiment,
 )
 from gcpi.platform.yaml_source import (
@@ -111,20 +113,8 @@ class StageConfig(BaseModel):
     resources: Resources = Field(default_factory=Resources, description="per trial of this stage")
     inputs: dict[str, Any] = Field(default_factory=dict, description="input key -> stage | {run} | {sweep}")
 
-    @field_validator("experiment", mode="before")
-    @classmethod
-    def _path_or_mapping(cls, value: Any) -> Any:
-        if not isinstance(value, (str, dict)):
-            raise ValueError("expected a path to an experiment file or an inline mapping")  # noqa: TRY004
-        return value
-
-    @field_validator("search")
-    @classmethod
-    def _searchable(cls, search: dict[str, Search]) -> dict[str, Search]:
-        for key in search:
-            if problem := reserved_search_key(key):
-                raise ConfigKeyError((key,), problem)
-        return search
+    _path_or_mapping = field_validator("experiment", mode="before")(lambda value: path_or_mapping(value))
+    _searchable = field_validator("search")(lambda search: searchable(search))
 
     @field_validator("inputs")
     @classmethod
@@ -165,13 +155,7 @@ class PipelineConfig(BaseModel):
     _wiring: list[dict[str, Input]] = PrivateAttr(default_factory=list)
     _source: Source | None = PrivateAttr(None)
 
-    @field_validator("seeds")
-    @classmethod
-    def _unique_seeds(cls, seeds: list[int]) -> list[int]:
-        for i, seed in enumerate(seeds):
-            if seed in seeds[:i]:
-                raise ConfigKeyError((i,), f"duplicate seed {seed}")
-        return seeds
+    _unique_seeds = field_validator("seeds")(lambda seeds: unique_seeds(seeds))
 
     @field_validator("pipeline")
     @classmethod
