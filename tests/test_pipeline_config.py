@@ -247,3 +247,15 @@ def test_grid_values_that_are_lists_go_through_optuna_as_json_and_come_back(tmp_
                    n_trials=12)
     seen = {tuple(search.decode(spec, t.params).values()).__repr__() for t in study.trials}
     assert len(seen) == 12  # each grid point once
+
+
+def test_a_study_storage_with_a_password_is_refused_and_env_gives_it(tmp_path, monkeypatch):
+    err = error_of(tmp_path, STUDY.replace("  num_samples: 3\n",
+                                           "  num_samples: 3\n  storage: postgresql://me:secret@db/optuna\n"))
+    assert err.key == "search.storage" and "password" in err.message and "secret" not in err.message
+    sweep = load_sweep(write(tmp_path, STUDY.replace("  num_samples: 3\n", "  num_samples: 3\n  storage: env:OPTUNA_URL\n")))
+    with pytest.raises(KeyError, match="OPTUNA_URL is not set"):
+        sweep.search.storage_url(tmp_path)
+    monkeypatch.setenv("OPTUNA_URL", "postgresql://me:secret@db/optuna")
+    assert sweep.search.storage_url(tmp_path) == "postgresql://me:secret@db/optuna"
+    assert load_sweep(write(tmp_path, STUDY)).search.storage_url(tmp_path) == f"sqlite:///{tmp_path / 'optuna.db'}"

@@ -24,6 +24,8 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
+import re
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -61,7 +63,8 @@ class OptunaSpec(BaseModel):
     space: dict[str, Search] = Field(min_length=1, description="dotted experiment key -> dimension")
     seed: Seed = Field(0, description="seeds Optuna's sampler")
     storage: str | None = Field(None, max_length=4096,
-                                description="an Optuna storage URL (default sqlite:///<workdir>/optuna.db)")
+                                description="an Optuna storage URL, or env:VAR to read it from the environment "
+                                            "(default sqlite:///<workdir>/optuna.db)")
     pruner: Pruner = Field(default_factory=Pruner, description="early stopping")
 
     @field_validator("space")
@@ -76,6 +79,26 @@ class OptunaSpec(BaseModel):
                 except (TypeError, ValueError):
                     raise ConfigKeyError((key,), f"{value!r} cannot be searched (not JSON)") from None
         return space
+
+    @field_validator("storage")
+    @classmethod
+    def _no_secret(cls, storage: str | None) -> str | None:
+        """A password in the URL would be logged with the sweep (params, tags): it comes from the environment."""
+        if storage and not storage.startswith("env:") and re.search(r"//[^/@]*:[^/@]*@", storage):
+            raise ValueError("the URL holds a password, which the ledger would record: put the URL in an "
+                             "environment variable and give env:VAR_NAME")
+        return storage
+
+    def storage_url(self, workdir_root: Path) -> str:
+        """The study's storage: the URL given, the one the ``env:`` variable holds, or the workdir's SQLite."""
+        if self.storage is None:
+            return f"sqlite:///{workdir_root / 'optuna.db'}"
+        if not self.storage.startswith("env:"):
+            return self.storage
+        name = self.storage.removeprefix("env:")
+        if not os.environ.get(name):
+            raise KeyError(f"search.storage is {self.storage}, but ${name} is not set in this environment")
+        return os.environ[name]
 
     @model_validator(mode="after")
     def _all_grid_or_none(self) -> OptunaSpec:
@@ -193,10 +216,6 @@ def make_scheduler(spec: OptunaSpec) -> Any:
     return ASHAScheduler(time_attr="env_step", metric=spec.metric, mode=spec.mode,
                          grace_period=spec.pruner.grace_period, max_t=spec.pruner.max_t or 10**12,
                          reduction_factor=spec.pruner.reduction_factor, stop_last_trials=False)
-
-
-def default_storage(workdir_root: Path) -> str:
-    return f"sqlite:///{workdir_root / 'optuna.db'}"
 
 
 # -- the end of a study -----------------------------------------------------------------------------

@@ -208,9 +208,10 @@ def _study_tuner(sweep: OptunaSweepConfig, workdir: Workdir, trainable: Any, nam
 
 
 def _study_storage(spec: Any, workdir: Workdir) -> str:
-    from gcpi.platform.search import default_storage
-
-    return spec.storage or default_storage(workdir.root)
+    try:
+        return spec.storage_url(workdir.root)
+    except KeyError as err:
+        raise SweepError(err.args[0]) from None
 
 
 def _largest(resources: list[Resources]) -> dict[str, float]:
