@@ -135,7 +135,9 @@ def test_mlflow_holds_the_dataset_as_the_explore_runs_output_and_the_represent_r
     dataset = produced.dataset
     assert {t.key: t.value for t in produced.tags} == {"mlflow.data.context": "produced"}
     manifest = workdir.datasets / explore_id / "manifest.json"
-    assert dataset.name == "dataset" and dataset.digest == sha(manifest)[:36]
+    # named after the run that made it, so the UI's Dataset column says whose data a consumer read
+    assert dataset.name == f"{mlflow.get_run(explore_id).info.run_name}/dataset" == "explore-tiny/dataset"
+    assert dataset.digest == sha(manifest)[:36]
     assert json.loads(dataset.source) == {"uri": f"{store.as_uri()}/datasets/{explore_id}"}
     profile = json.loads(dataset.profile)
     assert profile["sha256"] == sha(manifest)

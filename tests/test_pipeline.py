@@ -89,7 +89,6 @@ def test_each_stage_consumed_its_own_seeds_upstream_artifact(pipeline):
         assert run.data.params["data.dataset"] == f"run:{upstream}/dataset"
         assert run.data.tags["gcpi.upstream.dataset"] == upstream
         assert run.data.tags["gcpi.chain"] == explore[seed].data.tags["gcpi.chain"] == f"s{seed}"
-        assert run.data.tags["gcpi.upstream_trial.data.dataset"] == explore[seed].data.tags["gcpi.trial_index"]
     parent = next(r for r in runs_of(mlflow, PIPELINE) if r.data.tags.get("gcpi.kind") == "sweep")
     chains = json.loads(Path(mlflow.download_artifacts(parent.info.run_id, "pipeline/chains.json",
                                                        str(pipeline["tmp"]))).read_text())

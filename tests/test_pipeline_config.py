@@ -164,7 +164,6 @@ def test_a_stage_is_suggested_once_its_own_chains_upstream_finished_with_its_art
     searcher.on_trial_complete("t1")
     suggested = searcher.suggest("t2")["trial"]
     assert suggested["index"] == 3 and suggested["config"]["data"]["dataset"] == f"run:{explore_1}/dataset"
-    assert suggested["tags"] == {"upstream_trial.data.dataset": "1"}
     assert searcher.suggest("t3") is None
     explore_0 = finish(0)  # finished while the driver was down: the ledger says so, no callback needed
     assert searcher.suggest("t3")["trial"]["config"]["data"]["dataset"] == f"run:{explore_0}/dataset"

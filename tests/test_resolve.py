@@ -250,7 +250,7 @@ def test_lineage_tags_the_upstream_run_and_logs_its_dataset_as_an_input_once_per
 
     run = mlflow.get_run(ctx.run_id)
     assert run.data.tags["gcpi.upstream.dataset"] == run.data.tags["gcpi.upstream.encoder"] == producer
-    inputs = {i.dataset.name: i for i in run.inputs.dataset_inputs}
+    inputs = {i.dataset.name.rsplit("/", 1)[-1]: i for i in run.inputs.dataset_inputs}  # "<run name>/<artifact>"
     (produced,) = mlflow.get_run(producer).inputs.dataset_inputs
     assert {t.key: t.value for t in produced.tags} == {"mlflow.data.context": "produced"}
     assert produced.dataset.digest == sha(workdir.datasets / producer / "manifest.json")[:36]

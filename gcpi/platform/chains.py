@@ -109,9 +109,7 @@ class ChainSearcher(Searcher):
         """The trial's spec with its input keys set to its upstream trials' artifacts."""
         references = {key: f"run:{self._finished[source['trial']]}/{source['artifact']}"
                       for key, source in payload["inputs"].items() if "trial" in source}
-        return {**payload, "config": with_inputs(payload["config"], references),
-                "tags": {**payload["tags"], **{f"upstream_trial.{k}": str(s["trial"])
-                                                for k, s in payload["inputs"].items() if "trial" in s}}}
+        return {**payload, "config": with_inputs(payload["config"], references)}
 
 
 def _needs(payload: Mapping[str, Any]) -> list[int]:

@@ -116,7 +116,9 @@ class MlflowContext:
                                                sha256=sha, source=path, profile=profile)
             self.log_artifact(pointer, name)
         if final:
-            entity = storage.dataset_entity(name, sha, source, schema, profile)
+            # named after the run that made it: the UI's Dataset column then says whose data a run read
+            run_name = self._mlflow.get_run(self.run_id).info.run_name
+            entity = storage.dataset_entity(f"{run_name}/{name}" if run_name else name, sha, source, schema, profile)
             self._mlflow.log_inputs(self.run_id, [DatasetInput(entity, [InputTag(_CONTEXT, storage.PRODUCED)])])
 
     def log_model(self, state: Mapping[str, Any], name: str) -> None:
@@ -162,7 +164,8 @@ class MlflowContext:
             inputs = upstream.inputs.dataset_inputs if upstream.inputs is not None else []
             entity = storage.produced_entity(inputs, record["name"], record["sha256"])
         if entity is None:
-            entity = storage.artifact_entity(reference, artifact, local)
+            named = f"{upstream.info.run_name}/{artifact}" if upstream.info.run_name else artifact
+            entity = storage.artifact_entity(reference, named, local)
         tracking.set_tags(self._mlflow, self.run_id, {f"gcpi.upstream.{artifact.split('/')[0]}": run_id})
         self._mlflow.log_inputs(self.run_id, [DatasetInput(entity, [InputTag(_CONTEXT, storage.TRAINING)])])
         self._lineage.add(reference)

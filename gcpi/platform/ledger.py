@@ -314,8 +314,11 @@ def _table(rows: list[dict], width: int) -> str:
     lineage = [c for c in ("stage", "inputs") if any(r["stage" if c == "stage" else "upstream"] for r in rows)]
     headline = [c for c in HEADLINE if any(c.metric in r["metrics"] for r in rows)]
     table = Table(box=None, pad_edge=False)
+    # a run's name reads whole (up to 40 characters) before the other text columns fold
+    name_width = min(40, max((len(r["name"] or "-") for r in rows), default=4))
     for column in ("run", "name", "sweep", *lineage, "phase", "status", "seed", "variant"):
-        table.add_column(column, overflow="fold", no_wrap=column in ("run", "inputs", "phase", "status", "seed"))
+        table.add_column(column, overflow="fold", no_wrap=column in ("run", "inputs", "phase", "status", "seed"),
+                         min_width=name_width if column == "name" else None)
     for column in ("step", *(c.title for c in headline), "wall time"):
         table.add_column(column, justify="right", no_wrap=True)
     for row in rows:

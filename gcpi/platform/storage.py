@@ -203,11 +203,13 @@ def artifact_entity(reference: str, name: str, local: Path) -> MlflowDataset:
 
 
 def produced_entity(inputs: Sequence[Any], name: str, sha256: str) -> MlflowDataset | None:
-    """The dataset a producer run logged as ``produced`` under ``name`` with this sha256, if it did."""
+    """The dataset a producer run logged as ``produced`` under ``name`` (or ``<run name>/<name>``) with this
+    sha256, if it did."""
     with contextlib.suppress(AttributeError, TypeError):
         for item in inputs:
             tags = {t.key: t.value for t in item.tags}
-            if (tags.get("mlflow.data.context") == PRODUCED and item.dataset.name == name
+            named = item.dataset.name == name or item.dataset.name.endswith(f"/{name}")
+            if (tags.get("mlflow.data.context") == PRODUCED and named
                     and item.dataset.digest == sha256[:DIGEST_CHARS]):
                 return item.dataset
     return None

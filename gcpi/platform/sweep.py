@@ -379,12 +379,13 @@ def _log_chains(mlflow: Any, experiment: str, parent: str, name: str, stages: li
                 for stage, entry in runs.items():
                     by_stage.setdefault(stage, entry)
     leaves = {c: s for c, s in chains.items() if not any(o != c and o.startswith(c + " ") for o in chains)}
-    width = max((len(c) for c in leaves), default=5)
+    width = max([len("chain"), *(len(c) for c in leaves)])
     lines = [f"{'chain':<{width}}  " + "  ".join(f"{stage:<20}" for stage in stages)]
     for chain, by_stage in leaves.items():
         cells = [f"{by_stage[s]['run_id'][:8]} {by_stage[s]['status']:<11}" if s in by_stage else f"{'-':<20}"
                  for s in stages]
         lines.append(f"{chain:<{width}}  " + "  ".join(cells))
+    lines = [line.rstrip() for line in lines]
     with tempfile.TemporaryDirectory(prefix="gcpi-chains-") as tmp:
         (Path(tmp) / "chains.json").write_text(json.dumps({"stages": stages, "chains": leaves}, indent=2))
         (Path(tmp) / "chains.txt").write_text("\n".join(lines) + "\n")
