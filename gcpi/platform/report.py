@@ -42,12 +42,12 @@ def results_table(phase: Phase, rows: Sequence[dict[str, Any]]) -> Table:
 
 
 def print_results(workdir: Workdir, rows: Sequence[dict[str, Any]] | None = None,
-                  run_ids: Sequence[str] | None = None, out: TextIO = sys.stdout) -> None:
+                  run_ids: Sequence[str] | None = None, out: TextIO | None = None) -> None:
     """Print the results table of ``rows`` (or of ``run_ids``) and the command that opens the MLflow UI."""
     if rows is None:
         wanted = set(run_ids or ())
         rows = [r for r in ledger.ledger_rows(workdir.tracking_uri) if r["run_id"] in wanted]
-    console = Console(file=out, width=160)
+    console = Console(file=out or sys.stdout, width=160)  # sys.stdout now, not at import (a redirect)
     for name, phase in PHASES.items():
         if mine := [r for r in rows if r.get("phase") == name]:
             console.print(results_table(phase, mine))
