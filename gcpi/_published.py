@@ -26,11 +26,13 @@ remote storage and MLflow side live in :mod:`gcpi.platform.storage`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import shutil
-from collections.abc import Mapping
+import tempfile
+from collections.abc import Iterator, Mapping
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -105,6 +107,18 @@ def write_pointer(directory: Path, *, name: str, run_id: str, uri: str, sha256: 
               "sha256": sha256, "profile": dict(profile or {})}
     (directory / LOCATION).write_text(json.dumps(record, indent=1))
     return directory
+
+
+@contextlib.contextmanager
+def staged_pointer(workdir: Path, path: Path, run_id: str, name: str,
+                   profile: Mapping[str, Any] | None) -> Iterator[tuple[Path, str, str]]:
+    """(pointer directory to log as artifact ``name``, the data's relative URI, its manifest's sha256) for
+    publishing ``path``; the directory lives until the block ends."""
+    uri = relative_uri(workdir, path, run_id)
+    sha = sha256_file(path / MANIFEST)
+    with tempfile.TemporaryDirectory(prefix="gcpi-publish-") as tmp:
+        yield write_pointer(Path(tmp) / name, name=name, run_id=run_id, uri=uri, sha256=sha, source=path,
+                            profile=profile), uri, sha
 
 
 def is_legacy(directory: Path) -> bool:

@@ -12,20 +12,15 @@ from pathlib import Path
 
 import optuna
 import pytest
+from test_represent_platform import EXPLORE as SMALL_EXPLORE
 from test_sweep import gcpi, kill_sweep_when, runs_of, write
 
 PIPELINE = "pipe"
 STUDY = "study"
 REPRESENT_UPDATES_BEFORE_KILL = 40
 
-EXPLORE = {
-    "env": {"agent": "point", "maze": "umaze", "max_episode_steps": 200},
-    "tqc": {"hidden": [32, 32], "batch_size": 32},
-    "rnd": {"target_hidden": [32, 32], "predictor_hidden": [32, 32], "feature_dim": 16},
-    "train": {"total_steps": 1200, "learning_starts": 200, "utd": 0.25, "report_every": 400,
-              "checkpoint_every": 0, "buffer_size": 1200},
-    "explore": {"method": "rnd", "plot_every": 0},
-}
+EXPLORE = {**{k: v for k, v in SMALL_EXPLORE.items() if k not in ("phase", "name")},
+           "train": {**SMALL_EXPLORE["train"], "total_steps": 1200, "report_every": 400, "buffer_size": 1200}}
 REPRESENT = {
     "data": {"eval_states": 1000},
     "represent": {"method": "temporal_distance", "negatives": "random", "epochs": 40, "report_every": 10,

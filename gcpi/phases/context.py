@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from gcpi import _published
-from gcpi._durable import sha256_file
 
 
 @runtime_checkable
@@ -107,11 +106,7 @@ class MemoryContext:
                     profile: Mapping[str, Any] | None = None, final: bool = True) -> None:
         """Records the call and leaves the pointer under ``artifacts/<name>/`` (no storage, no ledger)."""
         path = Path(path)
-        uri = _published.relative_uri(self.workdir, path, self.run_id)
-        sha = sha256_file(path / _published.MANIFEST)
-        with tempfile.TemporaryDirectory(prefix="gcpi-publish-") as tmp:
-            pointer = _published.write_pointer(Path(tmp) / name, name=name, run_id=self.run_id, uri=uri,
-                                               sha256=sha, source=path, profile=profile)
+        with _published.staged_pointer(self.workdir, path, self.run_id, name, profile) as (pointer, uri, sha):
             for file in sorted(pointer.iterdir()):
                 self.log_artifact(file, name)
         self.datasets.append({"path": path, "name": name, "uri": uri, "sha256": sha, "final": final,

@@ -107,13 +107,9 @@ class MlflowContext:
                     profile: Mapping[str, Any] | None = None, final: bool = True) -> None:
         """Publish ``path`` (``<workdir>/datasets/<run id>``, holding a ``manifest.json``): see the protocol."""
         path = Path(path)
-        uri = _published.relative_uri(self.workdir, path, self.run_id)
-        sha = sha256_file(path / _published.MANIFEST)
-        remote = storage.is_remote(self._workdir.storage)
-        source = storage.upload(self._workdir.storage, uri, path) if final and remote else path.resolve().as_uri()
-        with tempfile.TemporaryDirectory(prefix="gcpi-publish-") as tmp:
-            pointer = _published.write_pointer(Path(tmp) / name, name=name, run_id=self.run_id, uri=uri,
-                                               sha256=sha, source=path, profile=profile)
+        with _published.staged_pointer(self.workdir, path, self.run_id, name, profile) as (pointer, uri, sha):
+            remote = storage.is_remote(self._workdir.storage)
+            source = storage.upload(self._workdir.storage, uri, path) if final and remote else path.resolve().as_uri()
             self.log_artifact(pointer, name)
         if final:
             # named after the run that made it: the UI's Dataset column then says whose data a run read
