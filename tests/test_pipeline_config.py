@@ -36,6 +36,7 @@ def error_of(tmp_path: Path, text: str, overrides: tuple[str, ...] = ()) -> Conf
 
 @pytest.mark.parametrize(("text", "line", "key", "words"), [
     ("name: p\npipeline: [explore, nope]\n", 2, "pipeline.1", "unknown phase 'nope'"),
+    ("name: datasets\npipeline: [explore]\n", 1, "name", "reserved"),
     ("name: p\npipeline: [explore, explore]\n", 2, "pipeline.1", "listed twice"),
     ("name: p\npipeline: [explore]\nstages:\n  represent: {}\n", 4, "stages.represent", "not a stage"),
     ("name: p\npipeline: [represent]\n", 1, "stages.represent.experiment.data.dataset", "required key missing"),
@@ -219,6 +220,7 @@ experiment:
      "every dimension as a grid"),
     (("simclr.batch_size", "simclr.nope"), 10, "search.space.simclr.nope", "not a config key"),
     (("mode: max", "mode: up"), 6, "search.mode", "'max' or 'min'"),
+    (("name: s", "name: datasets"), 1, "name", "reserved"),
 ])
 def test_a_bad_optuna_sweep_is_an_error_at_its_key_and_line(tmp_path, change, line, key, words):
     err = error_of(tmp_path, STUDY.replace(*change))

@@ -274,6 +274,17 @@ def path_or_mapping(value: Any) -> Any:
     return value
 
 
+RESERVED_SWEEP_NAMES = frozenset({"datasets"})
+"""Names a sweep cannot take: its Tune directory would be the storage's ``datasets/`` (published data)."""
+
+
+def sweep_name(name: str) -> str:
+    """A sweep's name, not one of ``RESERVED_SWEEP_NAMES``."""
+    if name in RESERVED_SWEEP_NAMES:
+        raise ValueError(f"{name!r} is reserved (the storage keeps published datasets under {name}/)")
+    return name
+
+
 def unique_seeds(seeds: list[int]) -> list[int]:
     """``seeds``, each once (a ConfigKeyError at the repeated one)."""
     seen: set[int] = set()
@@ -326,6 +337,7 @@ class SweepConfig(BaseModel):
     _source: Source | None = PrivateAttr(None)
 
     _path_or_mapping = field_validator("experiment", mode="before")(lambda value: path_or_mapping(value))
+    _name = field_validator("name")(lambda name: sweep_name(name))
     _unique = field_validator("seeds")(lambda seeds: unique_seeds(seeds))
     _searchable = field_validator("search")(lambda search: searchable(search))
 

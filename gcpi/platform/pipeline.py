@@ -56,6 +56,7 @@ from gcpi.platform.models import (
     path_or_mapping,
     search_key_problem,
     searchable,
+    sweep_name,
     unique_seeds,
     validate_experiment,
 )
@@ -155,6 +156,7 @@ class PipelineConfig(BaseModel):
     _wiring: list[dict[str, Input]] = PrivateAttr(default_factory=list)
     _source: Source | None = PrivateAttr(None)
 
+    _name = field_validator("name")(lambda name: sweep_name(name))
     _unique_seeds = field_validator("seeds")(lambda seeds: unique_seeds(seeds))
 
     @field_validator("pipeline")
