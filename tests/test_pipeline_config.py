@@ -260,3 +260,38 @@ def test_a_study_storage_with_a_password_is_refused_and_env_gives_it(tmp_path, m
     monkeypatch.setenv("OPTUNA_URL", "postgresql://me:secret@db/optuna")
     assert sweep.search.storage_url(tmp_path) == "postgresql://me:secret@db/optuna"
     assert load_sweep(write(tmp_path, STUDY)).search.storage_url(tmp_path) == f"sqlite:///{tmp_path / 'optuna.db'}"
+
+
+@pytest.mark.parametrize(("status", "tags", "reported"), [
+    ("FINISHED", {}, {"geodesic_score": 0.5, "gcpi_complete": 1.0}),  # finished while the driver was down
+    ("KILLED", {"gcpi.pruned": "true"}, {"geodesic_score": 0.5}),  # pruned after Tune's last snapshot
+])
+def test_a_restored_trial_whose_run_ended_reports_it_and_never_runs_again(tmp_path, monkeypatch, status, tags,
+                                                                           reported):
+    import sys
+    import types
+
+    from gcpi.platform import runner, tracking
+    from gcpi.platform.config import from_dict
+    from gcpi.platform.workdir import Workdir
+
+    workdir = Workdir.resolve(tmp_path / "w").create()
+    mlflow = tracking.client(workdir.tracking_uri)
+    experiment = tracking.experiment_id(mlflow, "s", workdir.artifact_root)
+    parent = tracking.start_run(mlflow, experiment, "s", {"gcpi.kind": "sweep", "gcpi.sweep": "s"})
+    earlier = tracking.start_run(mlflow, experiment, "t", {**runner.trial_identity("s", 4, parent), **tags})
+    tracking.log_metrics(mlflow, earlier, {"geodesic_score": 0.5}, 100)
+    tracking.terminate(mlflow, earlier, status)
+    ran, reports = [], []
+    monkeypatch.setattr(runner, "_run_phase", lambda config, ctx: ran.append(ctx.run_id) or {})
+    tune = types.SimpleNamespace(get_context=lambda: types.SimpleNamespace(get_trial_id=lambda: "t4"),
+                                 report=reports.append)
+    monkeypatch.setitem(sys.modules, "ray", types.SimpleNamespace(tune=tune))
+    monkeypatch.setitem(sys.modules, "ray.tune", tune)
+    config = from_dict({"phase": "represent", "data": {"dataset": "/d"}})
+    runner.run_trial({"trial": {
+        "index": 4, "seed": 0, "variant": "default", "sweep": "s", "config": config.model_dump(mode="json"),
+        "experiment_id": experiment, "parent_run_id": parent, "workdir": str(workdir.root),
+        "tracking_uri": workdir.tracking_uri, "storage": workdir.storage}})
+    assert ran == [] and reports == [reported]
+    assert mlflow.get_run(earlier).info.status == status

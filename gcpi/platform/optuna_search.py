@@ -8,9 +8,11 @@ from typing import Any
 
 from ray.tune.search.optuna import OptunaSearch
 
+from gcpi.platform import tracking
 from gcpi.platform.context import COMPLETE_METRIC
 from gcpi.platform.expansion import variant_label
 from gcpi.platform.pipeline import with_inputs
+from gcpi.platform.runner import mark_pruned, trial_identity
 from gcpi.platform.search import OptunaSpec, decode
 
 
@@ -44,7 +46,16 @@ class GcpiOptunaSearch(OptunaSearch):
             self._completed_trials.add(trial_id)
             return
         stopped = result is not None and not error and not result.get(COMPLETE_METRIC)
+        if stopped:  # recorded at once: a restore from an older snapshot must not run it on (runner.run_trial)
+            self._mark_pruned(self._ot_trials[trial_id].number)
         super().on_trial_complete(trial_id, None if stopped else result, error)
+
+    def _mark_pruned(self, index: int) -> None:
+        template = self._gcpi["template"]
+        mlflow = tracking.client(template["tracking_uri"])
+        identity = trial_identity(template["sweep"], index, template["parent_run_id"])
+        if (run_id := tracking.find_run(mlflow, template["experiment_id"], identity)) is not None:
+            mark_pruned(mlflow, run_id)
 
     def _told(self, trial_id: str) -> bool:
         """Whether the study already holds this trial's end: it finished after the driver's last snapshot,

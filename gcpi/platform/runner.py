@@ -28,6 +28,16 @@ def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
             "gcpi.pid": str(os.getpid()), **{f"gcpi.{k}": str(v) for k, v in {**own, **extra}.items()}}
 
 
+PRUNED_TAG = "gcpi.pruned"
+"""``"true"`` on a trial its sweep's scheduler stopped early (MLflow status KILLED; the ledger's PRUNED)."""
+
+
+def mark_pruned(mlflow: Any, run_id: str) -> None:
+    """Record that a scheduler stopped this trial early: tagged pruned, KILLED."""
+    tracking.set_tags(mlflow, run_id, {PRUNED_TAG: "true"})
+    tracking.terminate(mlflow, run_id, "KILLED")
+
+
 def trial_identity(sweep: str, index: int, parent_run_id: str) -> dict[str, str]:
     """The tags that find a trial's own MLflow run again (after a retry or a restore): sweep, index, parent."""
     return {"gcpi.sweep": sweep, "gcpi.trial_index": str(index), "mlflow.parentRunId": parent_run_id}
@@ -84,6 +94,9 @@ def run_trial(params: Mapping[str, Any]) -> None:
     if resumed and (done := mlflow.get_run(run_id)).info.status == "FINISHED":
         # Finished while the driver was down (Tune's last snapshot still had it running): never run it again.
         tune.report({**done.data.metrics, COMPLETE_METRIC: 1.0})
+        return
+    if resumed and done.data.tags.get(PRUNED_TAG) == "true":  # pruned after that snapshot: it stays stopped
+        tune.report(dict(done.data.metrics))
         return
     if not resumed:
         run_id = tracking.start_run(mlflow, spec["experiment_id"], run_name(config, spec["variant"]), tags,

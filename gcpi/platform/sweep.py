@@ -28,7 +28,7 @@ from gcpi.platform.config import ConfigError, SweepConfig, TrialSpec, expand_tri
 from gcpi.platform.context import COMPLETE_METRIC, worker_environment
 from gcpi.platform.models import NAME_PATTERN, Resources
 from gcpi.platform.pipeline import PipelineConfig, StageTrial, expand_pipeline, with_inputs
-from gcpi.platform.runner import run_trial, trial_identity
+from gcpi.platform.runner import mark_pruned, run_trial, trial_identity
 from gcpi.platform.search import OptunaSweepConfig
 from gcpi.platform.workdir import Workdir
 
@@ -327,8 +327,7 @@ def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, 
         if run_id is None:
             continue
         if result.error is None and not complete and pruning:
-            tracking.set_tags(mlflow, run_id, {"gcpi.pruned": "true"})
-            tracking.terminate(mlflow, run_id, "KILLED")
+            mark_pruned(mlflow, run_id)
         elif mlflow.get_run(run_id).info.status == "RUNNING":  # a trial stopped by a stop criterion, or killed
             tracking.terminate(mlflow, run_id, "FAILED" if result.error is not None else "FINISHED")
     if spec is not None:
