@@ -141,6 +141,8 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
     _check_cores(largest["cpu"], address)
     mlflow = tracking.client(workdir.tracking_uri)
     external = _external(sweep, trials, mlflow) if is_pipeline else {}
+    if is_study:
+        _study_storage(sweep.search, workdir)  # an env: storage whose variable is unset stops here, nothing made
     experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root)
     earlier = _parent_run(mlflow, experiment, sweep.name)
     if earlier is not None:
