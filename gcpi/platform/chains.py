@@ -22,7 +22,7 @@ from typing import Any
 from ray.tune.search import Searcher
 
 from gcpi.platform import tracking
-from gcpi.platform.pipeline import StageTrial, with_inputs
+from gcpi.platform.pipeline import StageTrial, with_values
 
 
 class ChainSearcher(Searcher):
@@ -109,7 +109,7 @@ class ChainSearcher(Searcher):
         """The trial's spec with its input keys set to its upstream trials' artifacts."""
         references = {key: f"run:{self._finished[source['trial']]}/{source['artifact']}"
                       for key, source in payload["inputs"].items() if "trial" in source}
-        return {**payload, "config": with_inputs(payload["config"], references)}
+        return {**payload, "config": with_values(payload["config"], references)}
 
 
 def _needs(payload: Mapping[str, Any]) -> list[int]:

@@ -11,7 +11,7 @@ from ray.tune.search.optuna import OptunaSearch
 from gcpi.platform import tracking
 from gcpi.platform.context import COMPLETE_METRIC
 from gcpi.platform.expansion import variant_label
-from gcpi.platform.pipeline import with_inputs
+from gcpi.platform.pipeline import with_values
 from gcpi.platform.runner import mark_pruned, trial_identity
 from gcpi.platform.search import OptunaSpec, decode
 
@@ -32,7 +32,7 @@ class GcpiOptunaSearch(OptunaSearch):
         spec, template = self._gcpi["spec"], self._gcpi["template"]
         values = decode(spec, params)
         number = self._ot_trials[trial_id].number
-        config = with_inputs(self._gcpi["base_config"], values) | {"name": f"{template['sweep']}-{number:03d}"}
+        config = with_values(self._gcpi["base_config"], values) | {"name": f"{template['sweep']}-{number:03d}"}
         return {"trial": {**template, "index": number, "variant": variant_label(values), "config": config,
                           "search_values": values}}
 

@@ -365,9 +365,9 @@ def _input(source: Input, up: StageTrial | None, trials: list[StageTrial], artif
     return {"trial": at.index, "artifact": artifact}
 
 
-def with_inputs(config: dict[str, Any], references: dict[str, str]) -> dict[str, Any]:
-    """A trial's config (as a dict) with its input keys set to their references."""
+def with_values(config: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a trial's config (as a dict) with dotted keys set: its inputs' references, searched values."""
     data = copy.deepcopy(config)
-    for key, reference in references.items():
-        set_path(data, key.split("."), reference)
+    for key, value in values.items():
+        set_path(data, key.split("."), copy.deepcopy(value))
     return data

@@ -91,13 +91,14 @@ def run_trial(params: Mapping[str, Any]) -> None:
     tags = run_tags(config, "trial", sweep=spec["sweep"], trial_index=spec["index"], variant=spec["variant"],
                     trial_id=tune.get_context().get_trial_id(), **spec.get("tags", {}))
     resumed = run_id is not None  # a retry after a crash, or a restored sweep: continue the trial's own run
-    if resumed and (done := mlflow.get_run(run_id)).info.status == "FINISHED":
-        # Finished while the driver was down (Tune's last snapshot still had it running): never run it again.
-        tune.report({**done.data.metrics, COMPLETE_METRIC: 1.0})
-        return
-    if resumed and done.data.tags.get(PRUNED_TAG) == "true":  # pruned after that snapshot: it stays stopped
-        tune.report(dict(done.data.metrics))
-        return
+    if resumed:
+        # Finished, or pruned, while the driver was down (Tune's last snapshot still had it running): it is
+        # never run again; it reports what its run left (a pruned one without COMPLETE_METRIC: it stays pruned).
+        earlier = mlflow.get_run(run_id)
+        finished = earlier.info.status == "FINISHED"
+        if finished or earlier.data.tags.get(PRUNED_TAG) == "true":
+            tune.report({**earlier.data.metrics, **({COMPLETE_METRIC: 1.0} if finished else {})})
+            return
     if not resumed:
         run_id = tracking.start_run(mlflow, spec["experiment_id"], run_name(config, spec["variant"]), tags,
                                     parent_id=spec["parent_run_id"])

@@ -27,7 +27,7 @@ from gcpi.platform import ledger, tracking
 from gcpi.platform.config import ConfigError, SweepConfig, TrialSpec, expand_trials, variant_label
 from gcpi.platform.context import COMPLETE_METRIC, worker_environment
 from gcpi.platform.models import NAME_PATTERN, Resources
-from gcpi.platform.pipeline import PipelineConfig, StageTrial, expand_pipeline, with_inputs
+from gcpi.platform.pipeline import PipelineConfig, StageTrial, expand_pipeline, with_values
 from gcpi.platform.runner import mark_pruned, run_trial, trial_identity
 from gcpi.platform.search import OptunaSweepConfig
 from gcpi.platform.workdir import Workdir
@@ -248,7 +248,7 @@ def _payload(trial: TrialSpec | StageTrial, common: dict[str, Any], external: di
     """What a Tune trial receives: who it is, its config, where it logs, what it reserves."""
     config = trial.config.model_dump(mode="json")
     payload = {"index": trial.index, "seed": trial.seed, "variant": variant_label(trial.variant),
-               "config": with_inputs(config, external) if external else config, **common}
+               "config": with_values(config, external) if external else config, **common}
     if isinstance(trial, StageTrial):
         payload.update(stage=trial.stage, chain=trial.chain, parent=trial.parent, inputs=trial.inputs,
                        resources={"cpu": trial.resources.cpu, "gpu": trial.resources.gpu},
