@@ -442,6 +442,8 @@ def test_defaults_yaml_documents_and_round_trips(tmp_path):
         text = defaults_yaml(phase)
         assert from_dict(yaml.safe_load(text)) == experiment_model(phase)()
         required = PHASES[phase].required  # the defaults file runs once they are given
+        if callable(required):
+            required = required(from_dict(yaml.safe_load(text)))
         loaded = load_run(write(tmp_path, "defaults.yaml", text), [f"{s}.{k}=/given" for s, k in required])
         expected = experiment_model(phase)().model_dump()
         for section, key in required:

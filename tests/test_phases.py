@@ -112,7 +112,7 @@ def test_the_platform_imports_no_phase_module_and_names_no_phase(path):
     for module in PHASE_MODULES.values():
         assert module not in imports, f"{path.name} imports the phase module {module}"
     for name in PHASES:
-        word = re.compile(rf"(^|[^a-z]){name}([^a-z]|$)")
+        word = re.compile(rf"(?<![A-Za-z0-9_]){name}(?![A-Za-z0-9_])")  # "goal_distances" is not the phase goal
         assert not [s for s in strings if word.search(s)], f"{path.name} names the phase {name!r} in a string"
         assert name not in names, f"{path.name} names the phase {name!r}"
         assert f"gcpi.phases.{name}" not in imports

@@ -323,6 +323,19 @@ def goal_state(agent: str, x: float, y: float, ant_model: str = DEFAULT_ANT_MODE
     return goal
 
 
+POSITION_DIMS = {"ant": 15, "point": 2}
+"""Leading observation dimensions that are positions (x, y, z, quaternion, joint angles; x, y): the rest
+are velocities, zero in a goal (:func:`goal_state`)."""
+
+
+def at_rest(agent: str, states: np.ndarray) -> np.ndarray:
+    """``states`` (..., obs_dim) with every velocity set to zero: the pose held still, as a goal has it."""
+    _check_agent(agent)
+    rest = np.array(states, dtype=np.float32)
+    rest[..., POSITION_DIMS[agent]:] = 0.0
+    return rest
+
+
 def evaluation_goals(agent: str, maze: str, ant_model: str = DEFAULT_ANT_MODEL) -> np.ndarray:
     """(G, obs_dim) evaluation goals: every free-cell centre in corridor order from the start.
 

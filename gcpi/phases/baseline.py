@@ -1,5 +1,8 @@
 """The baseline phase (thesis 4.1): goal-conditioned TQC with simple rewards, no prior exploration.
 
+A preset of the goal phase (:mod:`gcpi.phases.goal`): its ``baseline`` section is mapped onto the goal
+phase's ``goal`` section and the same loop runs, so its YAMLs and results are those of before.
+
 The agent sees [state, goal] and is rewarded ``-||f(s') - f(g)||^2`` with f the x, y position, the
 full state, or a randomly initialised 3x256 net (eq. 2.10/2.11). Training goals are the one
 evaluation goal (figure 4.1: (8, 0)), all evaluation goals (figure 4.2), or states the agent has
@@ -12,40 +15,19 @@ steps hold the agent, its replay buffer, RNGs and counters, so a killed run cont
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Literal
 
-import flax.serialization
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from gcpi._fields import MAX_WIDTH, ConfigKeyError, option, section, widths
-from gcpi.algorithms import tqc
+from gcpi._fields import MAX_WIDTH, option, section, widths
 from gcpi.algorithms.tqc import TQCConfig
 from gcpi.analysis.curves import goal_title
-from gcpi.envs import (
-    ACT_DIM,
-    OBS_DIM,
-    EnvConfig,
-    GoalConditioned,
-    free_cell_centres,
-    state_distance_reward,
-    uniform_goals,
-    xy_distance_reward,
-)
+from gcpi.envs import EnvConfig
+from gcpi.phases import goal
 from gcpi.phases.context import RunContext
-from gcpi.phases.evaluation import EvaluationConfig, GoalEvaluator, tqc_policy
-from gcpi.phases.online import (
-    Hooks,
-    OnlineConfig,
-    Snapshot,
-    make_vector_env,
-    restore_snapshot,
-    run_online,
-    snapshot_state,
-)
+from gcpi.phases.evaluation import EvaluationConfig
+from gcpi.phases.online import OnlineConfig
 from gcpi.phases.phase import Column, Phase
 
 
@@ -77,138 +59,39 @@ class BaselineSections:
     baseline: BaselineConfig = section(BaselineConfig)
 
     def __post_init__(self) -> None:
-        if self.baseline.goals == "eval_goal":
-            centres = free_cell_centres(self.env.maze)
-            if not np.isclose(centres, self.baseline.goal).all(axis=1).any():
-                listed = " ".join(f"({x:g},{y:g})" for x, y in centres)
-                raise ConfigKeyError(("baseline", "goal"),
-                                     f"not an evaluation goal of {self.env.maze}; expected one of {listed}")
+        goal.check_goal(self.env, self.baseline.goals, self.baseline.goal, ("baseline", "goal"))
 
 
-# -- rewards and goals ----------------------------------------------------------------------------
+# -- the preset ------------------------------------------------------------------------------------
 
 
-RandomRepresentation = tqc.MLP
-"""The thesis' random representation: ReLU layers ``repr_hidden`` then a linear ``repr_dim`` head (3x256 by
-default), randomly initialised and never trained."""
+RandomRepresentation = goal.RandomRepresentation
+VisitedStates = goal.VisitedStates
+
+
+def goal_config(config: BaselineConfig) -> goal.GoalConfig:
+    """The goal phase's ``goal`` section this baseline section stands for (``states`` is ``visited``)."""
+    return goal.GoalConfig(
+        reward=config.reward, distance="squared", goals="visited" if config.goals == "states" else config.goals,
+        goal=config.goal, repr_hidden=config.repr_hidden, repr_dim=config.repr_dim,
+        goal_buffer_size=config.goal_buffer_size)
+
+
+def as_goal_sections(config: BaselineSections) -> goal.GoalSections:
+    """The goal phase's experiment of this baseline experiment."""
+    return goal.GoalSections(env=config.env, tqc=config.tqc, train=config.train, evaluation=config.evaluation,
+                             goal=goal_config(config.baseline))
 
 
 def make_reward(kind: str, state_dim: int, config: BaselineConfig, seed: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """``r(s', g) = -||f(s') - f(g)||^2`` for f = x,y | identity | the random net (thesis eq. 2.10/2.11)."""
-    if kind == "xy":
-        return xy_distance_reward
-    if kind == "state":
-        return state_distance_reward
-    net = RandomRepresentation(tuple(config.repr_hidden), config.repr_dim)
-    params = net.init(jax.random.PRNGKey(seed + 7919), jnp.zeros((1, state_dim)))
-    distance = jax.jit(lambda s, g: -jnp.sum((net.apply(params, s) - net.apply(params, g)) ** 2, axis=-1))
-    return lambda s, g: np.asarray(distance(s, g))  # host arrays straight into the jit
-
-
-class VisitedStates:
-    """Goals drawn from the states visited so far: a uniform reservoir sample of fixed capacity."""
-
-    def __init__(self, capacity: int, state_dim: int, rng: np.random.Generator) -> None:
-        self.states = np.zeros((capacity, state_dim), np.float32)
-        self.seen, self.rng = 0, rng
-
-    def add(self, states: np.ndarray) -> None:
-        for s in states:  # reservoir sampling (Algorithm R): every visited state kept with equal chance
-            slot = self.seen if self.seen < len(self.states) else int(self.rng.integers(self.seen + 1))
-            if slot < len(self.states):
-                self.states[slot] = s
-            self.seen += 1
-
-    def sample(self, rng: np.random.Generator) -> np.ndarray:
-        return self.states[rng.integers(min(self.seen, len(self.states)))].copy()
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"states": self.states[: min(self.seen, len(self.states))].copy(), "seen": self.seen,
-                "rng": json.dumps(self.rng.bit_generator.state)}
-
-    def load(self, state: dict[str, Any]) -> None:
-        kept = np.asarray(state["states"])
-        self.states[: len(kept)] = kept
-        self.seen = int(state["seen"])
-        self.rng.bit_generator.state = json.loads(state["rng"])
-
-
-# -- the phase --------------------------------------------------------------------------------------
+    reward = goal.make_reward(dataclasses.replace(goal_config(config), reward=kind), state_dim, seed)
+    return lambda s_next, g: reward(s_next, s_next, g)
 
 
 def run(config: BaselineSections, ctx: RunContext) -> dict[str, float]:
     """Train a goal-conditioned TQC with a simple reward and evaluate it on the maze's evaluation goals."""
-    env_cfg, base, eval_cfg = config.env, config.baseline, config.evaluation
-    online_cfg, seed = config.train, ctx.seed
-    state_dim = OBS_DIM[env_cfg.agent]
-    eval_goals = env_cfg.evaluation_goals()
-    reward = make_reward(base.reward, state_dim, base, seed)
-
-    visited: VisitedStates | None = None
-    if base.goals == "eval_goal":
-        sampler = uniform_goals(env_cfg.goal_state(*base.goal)[None])
-    elif base.goals == "eval_goals":
-        sampler = uniform_goals(eval_goals)
-    else:
-        visited = VisitedStates(base.goal_buffer_size, state_dim, np.random.default_rng(seed + 1))
-
-        def sampler(rng: np.random.Generator) -> np.ndarray:
-            # Before anything was visited the only known state is the start: the first goal is "stay".
-            return visited.sample(rng) if visited.seen else env_cfg.goal_state(0.0, 0.0)
-
-    envs = make_vector_env([
-        lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)
-    ])
-    agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent], config.tqc)
-    evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
-
-    resume = None
-    saved = ctx.load_checkpoint()
-    if saved is not None:
-        resume = restore_snapshot(saved["online"], agent)
-        if visited is not None:
-            visited.load(saved["visited"])
-
-    def reward_fn(batch: dict[str, np.ndarray]) -> np.ndarray:
-        next_obs = batch["next_obs"]
-        return reward(next_obs[:, :state_dim], next_obs[:, state_dim:])
-
-    def on_transition(batch: dict[str, np.ndarray]) -> None:
-        if visited is not None:
-            visited.add(batch["next_obs"][:, :state_dim])
-
-    def on_report(metrics: dict[str, float], step: int) -> None:
-        ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
-        ctx.report(metrics, step)
-
-    def on_checkpoint(snapshot: Snapshot) -> None:
-        state = {"online": snapshot_state(snapshot)}
-        if visited is not None:
-            state["visited"] = visited.state_dict()
-        ctx.save_checkpoint(state, snapshot.step)
-
-    last_eval = {"step": -1}
-
-    def evaluate(agent: tqc.TQCState, step: int) -> dict[str, float]:
-        last_eval["step"] = step
-        return evaluator(tqc_policy(agent))
-
-    try:
-        if resume is None and eval_cfg.every:  # the curves start from the initial (random) policy
-            ctx.report({f"eval/{k}": v for k, v in evaluate(agent, 0).items()}, 0)
-        hooks = Hooks(reward=reward_fn, on_transition=on_transition, evaluate=evaluate, on_report=on_report,
-                      on_checkpoint=on_checkpoint)
-        result = run_online(envs, agent, online_cfg, hooks, eval_every=eval_cfg.every, seed=seed, resume=resume)
-        metrics = dict(result.metrics)
-        if last_eval["step"] != result.step:  # the final policy is always evaluated
-            final = {f"eval/{k}": v for k, v in evaluator(tqc_policy(result.agent)).items()}
-            ctx.report(final, result.step)
-            metrics.update(final)
-        ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
-    finally:
-        envs.close()
-        evaluator.close()
-    return metrics
+    return goal.train(as_goal_sections(config), ctx, "final_agent")
 
 
 PHASE = Phase(

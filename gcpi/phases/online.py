@@ -186,7 +186,11 @@ class Hooks:
     * ``on_report(metrics, step)``: periodic reports (training metrics) and each evaluation, once, at
       its step;
     * ``on_checkpoint(snapshot)`` every ``checkpoint_every`` env steps;
-    * ``should_stop(latest) -> bool`` ends the run early (checked after each step's periodic work).
+    * ``should_stop(latest) -> bool`` ends the run early (checked after each step's periodic work);
+    * ``view(obs, started) -> obs``: the observations the policy acts on, from the envs' (``started``
+      marks the envs whose episode just began: all of them at the loop's start). A phase guiding the
+      agent by subgoals swaps the goal here; it also retargets its envs, so that a transition carries
+      the goal it was acted on.
     """
 
     reward: Callable[[Batch], np.ndarray] | None = None
@@ -197,6 +201,7 @@ class Hooks:
     on_report: Callable[[dict[str, float], int], None] | None = None
     on_checkpoint: Callable[[Snapshot], None] | None = None
     should_stop: Callable[[dict[str, float]], bool] | None = None
+    view: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
 
 
 # -- one env step's device work -------------------------------------------------------------------
@@ -376,6 +381,8 @@ def run_online(
         raise ValueError(f"config.n_envs = {config.n_envs} but the vector env has {n} envs")
     act_dim = envs.single_action_space.shape[0]
     start, rng, obs = _start(envs, agent, config, seed, aux, resume)
+    if hooks.view is not None:
+        obs = hooks.view(obs, np.ones(n, bool))
     step, credit, key = start.step, start.update_credit, start.key
     # The loop donates agent and aux to each step: it works on copies, so the caller's stay valid (the
     # buffer is the loop's own, or the resumed snapshot's, which it hands over).
@@ -410,6 +417,8 @@ def run_online(
 
         # 2. Host: step the envs, reward and record the transitions.
         batch, obs, aux = step_envs(envs, obs, action, hooks, aux)
+        if hooks.view is not None:
+            obs = hooks.view(obs, batch["terminated"] | batch["truncated"])
         pending = _replay_rows(batch)
         returns.add(batch["reward"], batch["terminated"] | batch["truncated"])
         step += n

@@ -53,8 +53,9 @@ class Phase:
     label: tuple[str, ...] = ()
     # tags the platform puts on a run of this config (``gcpi.<name>``), e.g. privileged inputs
     tags: Callable[[Any], Mapping[str, str]] | None = None
-    # (section, key) an experiment must set: their defaults (empty) only stand for "not given"
-    required: tuple[tuple[str, str], ...] = ()
+    # (section, key) an experiment must set: their defaults (empty) only stand for "not given"; or a
+    # function of the config (its sections as attributes) giving those keys, for keys some settings need
+    required: tuple[tuple[str, str], ...] | Callable[[Any], tuple[tuple[str, str], ...]] = ()
     # dotted key -> the artifact it references (``run:<id>/<artifact>``): what a pipeline wires from upstream
     inputs: Mapping[str, str] = dataclasses.field(default_factory=dict)
     # the artifacts a run leaves that a later phase may take as input (``dataset``, ``encoder``, ``gmm``)

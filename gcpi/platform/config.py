@@ -65,7 +65,8 @@ def load_run(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> Run
 
 def check_required(config: RunConfig, src: Source, searched: Sequence[str] = ()) -> None:
     """The keys the phase requires are set (not their empty defaults), unless a sweep searches them."""
-    for section, key in PHASES[config.phase].required:
+    required = PHASES[config.phase].required
+    for section, key in (required(config) if callable(required) else required):
         if f"{section}.{key}" in searched or getattr(getattr(config, section), key):
             continue
         field = type(getattr(config, section)).model_fields[key]

@@ -1,0 +1,435 @@
+"""The goal phase (thesis 5.3.2-5.3.3): goal-conditioned TQC rewarded by distance in a representation.
+
+The agent sees [state, goal] and learns online. Its reward is a distance rule on ``f``: ``-||f(s') -
+f(g)||^2`` (eq. 2.11; the default), ``-||f(s') - f(g)||``, or TLDR's progress ``||f(g) - f(s)|| -
+||f(g) - f(s')||``, with ``f`` the x, y position, the full state, a random 3x256 net (thesis 4.1) or a
+frozen encoder rebuilt from a represent run's ``encoder`` artifact. The encoder's reward is computed on
+the device inside every update (an :data:`~gcpi.algorithms.tqc.AuxStep` riding the fused step), from
+the batch's own (s, s', g), so a goal a transition is relabelled with gets its right reward; the host
+computes the same reward once per step for the stored transition and the episode return.
+
+Training goals: one evaluation goal, all of them (both for development only: such runs are tagged
+``privileged``), states the agent visited, full states of the dataset (thesis 5.3; the default), or
+dataset states and evaluation goals half and half. A dataset goal is taken at rest by default (its
+velocities set to zero, ``goal.goals_at_rest``): deviation from the thesis, which keeps every
+dimension, so that every goal is a state the agent can reach *and hold*, as the evaluation goals are;
+the moving pose of the dataset stays. The dataset states used are those of episodes that never
+escaped through a wall or turned over (:func:`gcpi.phases.guides.followable_rows`).
+
+Subgoals (``subgoals.method``): ``trajectory`` guides the agent along the dataset trajectory nearest to
+its goal (thesis 5.3.3, :mod:`gcpi.phases.guides`); ``policy`` asks a high-level policy pre-trained on
+(state, goal, subgoal) tuples of the dataset for a subgoal every step. The agent is then conditioned
+and rewarded on its current subgoal. Evaluation is the baseline's (7 goals x 10 episodes, success from
+the first action on, :mod:`gcpi.phases.evaluation`), with the same guide. ``phase: baseline`` is this
+phase with the baseline's section (:mod:`gcpi.phases.baseline`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tempfile
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any, Literal
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcpi._fields import MAX_WIDTH, ConfigKeyError, option, section, widths
+from gcpi.algorithms import tqc
+from gcpi.algorithms.high_level import HighLevelConfig
+from gcpi.algorithms.representation.encoder import EncoderParams, encode
+from gcpi.algorithms.tqc import TQCConfig
+from gcpi.analysis.curves import goal_title
+from gcpi.data.artifacts import load_encoder
+from gcpi.data.store import Dataset
+from gcpi.envs import (
+    ACT_DIM,
+    OBS_DIM,
+    EnvConfig,
+    GoalConditioned,
+    at_rest,
+    free_cell_centres,
+    state_distance_reward,
+    uniform_goals,
+    xy_distance_reward,
+)
+from gcpi.phases import guides
+from gcpi.phases.context import RunContext
+from gcpi.phases.evaluation import EvaluationConfig, GoalEvaluator, Policy, tqc_policy
+from gcpi.phases.online import (
+    Hooks,
+    OnlineConfig,
+    Snapshot,
+    make_vector_env,
+    restore_snapshot,
+    run_online,
+    snapshot_state,
+)
+from gcpi.phases.phase import Column, Phase
+
+EVAL_GOAL_SETS = ("eval_goal", "eval_goals", "dataset+eval_goals")
+"""Goal settings that train on the evaluation goals (privileged: for development, not a result)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalConfig:
+    """What the agent is rewarded in and trained towards (the ``goal`` section)."""
+
+    reward: Literal["xy", "state", "random", "encoder"] = option(
+        "encoder", "reward space f: x,y | full state | a random 3x256 net | the encoder of goal.encoder")
+    distance: Literal["squared", "distance", "tldr"] = option(
+        "squared", "reward rule: -||f(s')-f(g)||^2 (eq. 2.11) | -||f(s')-f(g)|| | ||f(g)-f(s)|| - ||f(g)-f(s')|| (TLDR)")
+    encoder: str = option("", "run:<represent run id>/encoder or an encoder directory (reward encoder, subgoals)",
+                          max_length=4096)
+    goals: Literal["eval_goal", "eval_goals", "visited", "dataset", "dataset+eval_goals"] = option(
+        "dataset", "training goals: the evaluation goal `goal` | all evaluation goals | visited states | dataset "
+        "states (thesis 5.3) | dataset states and evaluation goals, half and half")
+    goal: tuple[float, float] = option((8.0, 0.0), "x, y of the evaluation goal when goals = eval_goal")
+    goals_at_rest: bool = option(True, "dataset goals with zero velocities (a pose the agent can hold)")
+    repr_hidden: tuple[int, ...] = widths((256, 256), "hidden widths of the random representation net")
+    repr_dim: int = option(
+        256, "output size of the random representation net (its third 256 layer)", ge=1, le=MAX_WIDTH)
+    # a host array of 29-d float32 states: 1.2 GB at 10^7 (DISCERN keeps 1024)
+    goal_buffer_size: int = option(
+        100_000, "visited states kept as goals when goals = visited", ge=1, le=10_000_000)
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalDataConfig:
+    """The exploration dataset goals and subgoal trajectories come from (the ``data`` section)."""
+
+    dataset: str = option("", "run:<explore run id>/dataset or a dataset directory (dataset goals, subgoals)",
+                          max_length=4096)
+    verify: bool = option(True, "hash every shard on open (false: trust the files)")
+
+
+@dataclasses.dataclass(frozen=True)
+class SubgoalConfig:
+    """Subgoals that guide the agent to far goals (the ``subgoals`` section; thesis 5.3.3)."""
+
+    method: Literal["none", "trajectory", "policy"] = option(
+        "none", "none | trajectory (the nearest dataset trajectory, pruned) | policy (a pre-trained high-level policy)")
+    every: int = option(50, "every n-th state of the trajectory is a candidate subgoal (thesis: 50)", ge=1,
+                        le=100_000)
+    plot: bool = option(True, "draw figure 5.31 (trajectory, subgoals, a rollout) for each evaluation goal")
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalSections:
+    """The goal phase's experiment: maze, learner, loop, evaluation, goals and rewards, dataset, subgoals."""
+
+    env: EnvConfig = section(EnvConfig)
+    tqc: TQCConfig = section(TQCConfig)
+    train: OnlineConfig = section(OnlineConfig)
+    evaluation: EvaluationConfig = section(EvaluationConfig)
+    goal: GoalConfig = section(GoalConfig)
+    data: GoalDataConfig = section(GoalDataConfig)
+    subgoals: SubgoalConfig = section(SubgoalConfig)
+    high_level: HighLevelConfig = section(HighLevelConfig)
+
+    def __post_init__(self) -> None:
+        check_goal(self.env, self.goal.goals, self.goal.goal, ("goal", "goal"))
+
+
+def check_goal(env: EnvConfig, goals: str, goal: tuple[float, float], key: tuple[str, str]) -> None:
+    """``goal`` is one of the maze's evaluation goals when the agent trains on that one goal."""
+    if goals != "eval_goal":
+        return
+    centres = free_cell_centres(env.maze)
+    if not np.isclose(centres, goal).all(axis=1).any():
+        listed = " ".join(f"({x:g},{y:g})" for x, y in centres)
+        raise ConfigKeyError(key, f"not an evaluation goal of {env.maze}; expected one of {listed}")
+
+
+def required_keys(config: Any) -> tuple[tuple[str, str], ...]:
+    """The encoder for an encoder reward or subgoals; the dataset for dataset goals or subgoals."""
+    guided = config.subgoals.method != "none"
+    keys = [("goal", "encoder")] if config.goal.reward == "encoder" or guided else []
+    if config.goal.goals.startswith("dataset") or guided:
+        keys.append(("data", "dataset"))
+    return tuple(keys)
+
+
+def run_tags(config: GoalSections) -> dict[str, str]:
+    """Runs that train on the evaluation goals are privileged (development runs, not results)."""
+    return {"privileged": "true", "trains_on": "eval_goals"} if config.goal.goals in EVAL_GOAL_SETS else {}
+
+
+# -- rewards ---------------------------------------------------------------------------------------
+
+
+RandomRepresentation = tqc.MLP
+"""The thesis' random representation: ReLU layers ``repr_hidden`` then a linear ``repr_dim`` head (3x256 by
+default), randomly initialised and never trained."""
+
+Reward = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""``reward(state, next_state, goal) -> (N,)`` on host arrays."""
+
+
+def distance_rule(kind: str, z: Any, z_next: Any, z_goal: Any, xp: Any = np) -> Any:
+    """The reward of ``kind`` from the representations of s, s' and g (``xp``: numpy or jax.numpy)."""
+    if kind == "squared":
+        diff = z_next - z_goal  # (N, d)
+        return -xp.sum(diff * diff, axis=-1)  # (N,) eq. 2.11
+    if kind == "distance":
+        return -xp.linalg.norm(z_next - z_goal, axis=-1)  # (N,)
+    # TLDR: how much closer to the goal the step came
+    return xp.linalg.norm(z_goal - z, axis=-1) - xp.linalg.norm(z_goal - z_next, axis=-1)  # (N,)
+
+
+def representation_net(kind: str, state_dim: int, config: GoalConfig, seed: int,
+                       encoder: EncoderParams | None) -> Callable[[jax.Array], jax.Array]:
+    """The learned or random map ``f`` of a reward space (a pure function to jit)."""
+    if kind == "random":
+        net = RandomRepresentation(tuple(config.repr_hidden), config.repr_dim)
+        params = net.init(jax.random.PRNGKey(seed + 7919), jnp.zeros((1, state_dim)))
+        return partial(net.apply, params)
+    if encoder is None:
+        raise ValueError("goal.reward = encoder needs goal.encoder")
+    return partial(encode, encoder)
+
+
+def make_reward(config: GoalConfig, state_dim: int, seed: int, encoder: EncoderParams | None = None) -> Reward:
+    """``r(s, s', g)`` of the config's reward space and rule (thesis eq. 2.10/2.11), on host arrays."""
+    kind, rule = config.reward, config.distance
+    if kind in ("xy", "state"):
+        if rule == "squared":  # the baseline's functions, bit for bit
+            simple = xy_distance_reward if kind == "xy" else state_distance_reward
+            return lambda s, s_next, g: simple(s_next, g)
+        cut = 2 if kind == "xy" else state_dim
+        return lambda s, s_next, g: distance_rule(rule, s[..., :cut], s_next[..., :cut], g[..., :cut], np)
+    f = representation_net(kind, state_dim, config, seed, encoder)
+    # one jit over (s, s', g): f(s) is dead code (removed) unless the rule is TLDR's
+    reward = jax.jit(lambda s, s_next, g: distance_rule(rule, f(s), f(s_next), f(g), jnp))
+    return lambda s, s_next, g: np.asarray(reward(s, s_next, g))  # host arrays straight into the jit
+
+
+def encoder_reward_step(aux: EncoderParams, batch: dict[str, jax.Array], *, state_dim: int,
+                        rule: str) -> tuple[EncoderParams, dict[str, jax.Array], dict[str, jax.Array]]:
+    """The :data:`~gcpi.algorithms.tqc.AuxStep` that rewards a sampled batch in the frozen encoder's space:
+    the reward of (s, s', g) read from the batch's own observations, on the device."""
+    s, goal = batch["obs"][:, :state_dim], batch["obs"][:, state_dim:]  # (B, D) each
+    s_next = batch["next_obs"][:, :state_dim]  # (B, D)
+    z, z_next, z_goal = (encode(aux, x) for x in (s, s_next, goal))  # (B, z_dim) each
+    reward = distance_rule(rule, z, z_next, z_goal, jnp)  # (B,)
+    return aux, {**batch, "reward": reward}, {}
+
+
+# -- goals -----------------------------------------------------------------------------------------
+
+
+class VisitedStates:
+    """Goals drawn from the states visited so far: a uniform reservoir sample of fixed capacity."""
+
+    def __init__(self, capacity: int, state_dim: int, rng: np.random.Generator) -> None:
+        self.states = np.zeros((capacity, state_dim), np.float32)
+        self.seen, self.rng = 0, rng
+
+    def add(self, states: np.ndarray) -> None:
+        for s in states:  # reservoir sampling (Algorithm R): every visited state kept with equal chance
+            slot = self.seen if self.seen < len(self.states) else int(self.rng.integers(self.seen + 1))
+            if slot < len(self.states):
+                self.states[slot] = s
+            self.seen += 1
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return self.states[rng.integers(min(self.seen, len(self.states)))].copy()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"states": self.states[: min(self.seen, len(self.states))].copy(), "seen": self.seen,
+                "rng": json.dumps(self.rng.bit_generator.state)}
+
+    def load(self, state: dict[str, Any]) -> None:
+        kept = np.asarray(state["states"])
+        self.states[: len(kept)] = kept
+        self.seen = int(state["seen"])
+        self.rng.bit_generator.state = json.loads(state["rng"])
+
+
+def dataset_goals(ds: Dataset, rows: np.ndarray, agent: str, rest: bool) -> Callable[[np.random.Generator], np.ndarray]:
+    """A sampler of full dataset states (of ``rows``), at rest if ``rest``."""
+
+    def sample(rng: np.random.Generator) -> np.ndarray:
+        state = ds.gather("obs", rows[rng.integers(len(rows))][None])[0]
+        return at_rest(agent, state) if rest else state
+
+    return sample
+
+
+def mixed(first: Callable[[np.random.Generator], np.ndarray], second: Callable[[np.random.Generator], np.ndarray]
+          ) -> Callable[[np.random.Generator], np.ndarray]:
+    """Half the goals from each sampler."""
+    return lambda rng: first(rng) if rng.random() < 0.5 else second(rng)
+
+
+# -- the phase -------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Inputs:
+    """What the run reads before it trains: the dataset, its followable rows and the encoder."""
+
+    dataset: Dataset | None = None
+    rows: np.ndarray | None = None
+    encoder: EncoderParams | None = None
+
+
+def open_inputs(config: GoalSections, ctx: RunContext) -> Inputs:
+    """The dataset and encoder the config needs (see :func:`required_keys`), checked against the env."""
+    from gcpi.phases.represent import open_dataset
+
+    inputs = Inputs()
+    state_dim = OBS_DIM[config.env.agent]
+    if config.data.dataset:
+        inputs.dataset, spec = open_dataset(config.data, ctx)
+        if inputs.dataset.obs_dim != state_dim or spec.maze != config.env.maze:
+            raise ValueError(f"data.dataset: {spec.agent} states in maze {spec.maze}, but env is "
+                             f"{config.env.agent} in {config.env.maze}")
+        inputs.rows = guides.followable_rows(inputs.dataset)
+    if config.goal.encoder:
+        inputs.encoder, _ = load_encoder(ctx.resolve(config.goal.encoder))
+        if inputs.encoder.mean.shape[-1] != state_dim:
+            raise ValueError(f"goal.encoder: an encoder of {inputs.encoder.mean.shape[-1]}-d states, the env's are "
+                             f"{state_dim}-d")
+    for part, key in required_keys(config):
+        if getattr(getattr(config, part), key) == "":
+            raise ValueError(f"{part}.{key} is required by these settings")
+    return inputs
+
+
+def goal_sampler(config: GoalSections, inputs: Inputs, eval_goals: np.ndarray, visited: VisitedStates | None):
+    """The training goals' sampler of the config (see :class:`GoalConfig`)."""
+    env_cfg, cfg = config.env, config.goal
+    if cfg.goals == "eval_goal":
+        return uniform_goals(env_cfg.goal_state(*cfg.goal)[None])
+    if cfg.goals == "eval_goals":
+        return uniform_goals(eval_goals)
+    if cfg.goals == "visited":
+        assert visited is not None
+
+        def sampler(rng: np.random.Generator) -> np.ndarray:
+            # Before anything was visited the only known state is the start: the first goal is "stay".
+            return visited.sample(rng) if visited.seen else env_cfg.goal_state(0.0, 0.0)
+
+        return sampler
+    from_data = dataset_goals(inputs.dataset, inputs.rows, env_cfg.agent, cfg.goals_at_rest)
+    return from_data if cfg.goals == "dataset" else mixed(from_data, uniform_goals(eval_goals))
+
+
+def run(config: GoalSections, ctx: RunContext) -> dict[str, float]:
+    """Train the goal-conditioned TQC and evaluate it on the maze's evaluation goals; log it as ``policy``."""
+    return train(config, ctx, "policy")
+
+
+def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, float]:
+    """The phase's run, its final agent logged as the model ``model_name``."""
+    env_cfg, eval_cfg, online_cfg, seed = config.env, config.evaluation, config.train, ctx.seed
+    state_dim = OBS_DIM[env_cfg.agent]
+    eval_goals = env_cfg.evaluation_goals()
+    inputs = open_inputs(config, ctx)
+    reward = make_reward(config.goal, state_dim, seed, inputs.encoder)
+    visited = (VisitedStates(config.goal.goal_buffer_size, state_dim, np.random.default_rng(seed + 1))
+               if config.goal.goals == "visited" else None)
+    sampler = goal_sampler(config, inputs, eval_goals, visited)
+    envs = make_vector_env([
+        lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)
+    ])
+    agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent], config.tqc)
+    evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
+
+    saved = ctx.load_checkpoint()
+    guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)
+    resume = None
+    if saved is not None and "online" in saved:
+        resume = restore_snapshot(saved["online"], agent)
+        if visited is not None:
+            visited.load(saved["visited"])
+
+    def reward_fn(batch: dict[str, np.ndarray]) -> np.ndarray:
+        obs, next_obs = batch["obs"], batch["next_obs"]
+        return reward(obs[:, :state_dim], next_obs[:, :state_dim], next_obs[:, state_dim:])
+
+    def on_transition(batch: dict[str, np.ndarray]) -> None:
+        if visited is not None:
+            visited.add(batch["next_obs"][:, :state_dim])
+
+    def on_report(metrics: dict[str, float], step: int) -> None:
+        ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
+        ctx.report(metrics, step)
+
+    def on_checkpoint(snapshot: Snapshot) -> None:
+        state = {"online": snapshot_state(snapshot)}
+        if visited is not None:
+            state["visited"] = visited.state_dict()
+        if guide is not None:
+            state.update(guide.state_dict())
+        ctx.save_checkpoint(state, snapshot.step)
+
+    def policy_of(agent: tqc.TQCState) -> Policy:
+        policy = tqc_policy(agent)
+        return guides.guided(guide, policy, state_dim) if guide is not None else policy
+
+    last_eval = {"step": -1}
+
+    def evaluate(agent: tqc.TQCState, step: int) -> dict[str, float]:
+        last_eval["step"] = step
+        return evaluator(policy_of(agent))
+
+    aux_step = None
+    if config.goal.reward == "encoder":
+        aux_step = partial(encoder_reward_step, state_dim=state_dim, rule=config.goal.distance)
+    try:
+        if resume is None and eval_cfg.every:  # the curves start from the initial (random) policy
+            ctx.report({f"eval/{k}": v for k, v in evaluate(agent, 0).items()}, 0)
+        hooks = Hooks(reward=reward_fn, on_transition=on_transition, evaluate=evaluate, on_report=on_report,
+                      on_checkpoint=on_checkpoint, aux_step=aux_step,
+                      view=guides.training_view(guide, envs, state_dim) if guide is not None else None)
+        result = run_online(envs, agent, online_cfg, hooks, eval_every=eval_cfg.every, seed=seed, resume=resume,
+                            aux=inputs.encoder if aux_step is not None else None)
+        metrics = dict(result.metrics)
+        if last_eval["step"] != result.step:  # the final policy is always evaluated
+            final = {f"eval/{k}": v for k, v in evaluator(policy_of(result.agent)).items()}
+            ctx.report(final, result.step)
+            metrics.update(final)
+        ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, model_name)
+        if isinstance(guide, guides.TrajectoryGuide) and config.subgoals.plot:
+            _log_subgoal_figures(guide, lambda: policy_of(result.agent), env_cfg, eval_goals, ctx)
+    finally:
+        envs.close()
+        evaluator.close()
+    return metrics
+
+
+def _log_subgoal_figures(guide: guides.TrajectoryGuide, policy: Callable[[], Policy], env_cfg: EnvConfig, eval_goals: np.ndarray,
+                         ctx: RunContext) -> None:
+    """Figure 5.31 per evaluation goal: the chosen trajectory, its pruned subgoals, a guided rollout."""
+    from gcpi.analysis.subgoal_maps import plot_subgoal_rollout
+
+    with tempfile.TemporaryDirectory(prefix="gcpi-subgoals-") as tmp:  # the workdir is every run's
+        for goal in eval_goals[1:]:  # the start cell's goal has no way to show
+            trajectory, subgoals = guide.explain(goal)
+            rollout = guides.rollout(env_cfg, policy(), goal)
+            label = "_".join(f"{v:g}" for v in goal[:2])
+            path = plot_subgoal_rollout(env_cfg.maze, trajectory, subgoals, rollout, goal,
+                                        Path(tmp) / f"subgoals_{label}.png",
+                                        title=f"goal ({label.replace('_', ', ')})")
+            ctx.log_artifact(path, "subgoals")
+
+PHASE = Phase(
+    config=GoalSections,
+    run=run,
+    title="final evaluation: success per goal (x,y within the success radius)",
+    columns=(Column("eval/goal_*/success", goal_title), Column("eval/success", "mean, start cell out")),
+    headline=(Column("eval/success", "success"), Column("eval/final_distance", "final dist")),
+    description="goal-conditioned TQC rewarded in a learned representation, dataset goals (thesis 5.3)",
+    label=("goal.reward", "goal.goals", "subgoals.method"),
+    tags=run_tags,
+    required=required_keys,
+    inputs={"data.dataset": "dataset", "goal.encoder": "encoder"},
+    outputs=("policy",),
+)
