@@ -1,0 +1,241 @@
+"""The goal phase: the baseline preset reproduces the baseline's reports, rewards against numpy (host and
+inside the fused device step), dataset goals, the subgoal guides in training and evaluation, and whole
+runs through the recording fake."""
+
+import dataclasses
+import json
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from np_reference import np_mlp
+from test_baseline import phase_config
+from test_represent import corridor_episode, write_dataset
+
+from gcpi.algorithms import replay, tqc
+from gcpi.algorithms.representation import encoder
+from gcpi.data.artifacts import save_encoder
+from gcpi.envs import EnvConfig, at_rest
+from gcpi.phases import baseline, goal, guides
+from gcpi.phases.context import MemoryContext
+from gcpi.phases.evaluation import EvaluationConfig
+from gcpi.phases.online import OnlineConfig, train_and_act
+
+GOLDEN = Path(__file__).parent / "data" / "baseline_reports.json"
+SMALL_TQC = tqc.TQCConfig(hidden=(32, 32), batch_size=32)
+
+
+# -- the baseline preset ----------------------------------------------------------------------------
+
+
+GOLDEN_CASES = {  # the runs recorded at 02aaf87, before the baseline became a preset of the goal phase
+    "xy-eval_goal": {"reward": "xy", "goals": "eval_goal"},
+    "state-states": {"reward": "state", "goals": "states", "goal_buffer_size": 1000},
+    "random-eval_goals": {"reward": "random", "goals": "eval_goals", "repr_hidden": (32, 32), "repr_dim": 16},
+}
+
+
+@pytest.mark.parametrize("case", list(GOLDEN_CASES))
+def test_the_baseline_preset_reproduces_the_reports_of_the_baseline_before_it(case):
+    config = phase_config(
+        env={"max_episode_steps": 50},
+        train={"total_steps": 400, "learning_starts": 100, "report_every": 100, "checkpoint_every": 0},
+        evaluation={"every": 200, "episodes": 2, "max_episode_steps": 30}, baseline=GOLDEN_CASES[case])
+    ctx = MemoryContext(seed=3)
+    baseline.run(config, ctx)
+    reports = [[step, {k: v for k, v in metrics.items() if k != "steps_per_s"}] for step, metrics in ctx.reports]
+    expected = json.loads(GOLDEN.read_text())[case]
+    assert [s for s, _ in reports] == [s for s, _ in expected]
+    for (_, got), (_, want) in zip(reports, expected, strict=True):
+        assert set(got) == set(want)
+        np.testing.assert_allclose([got[k] for k in sorted(got)], [want[k] for k in sorted(want)], rtol=1e-6, atol=1e-7)
+
+
+# -- rewards ----------------------------------------------------------------------------------------
+
+
+def small_encoder(state_dim: int = 4, seed: int = 0, tanh: bool = False) -> encoder.EncoderParams:
+    rng = np.random.default_rng(seed)
+    return encoder.init(jax.random.PRNGKey(seed), rng.normal(size=state_dim), rng.uniform(0.5, 3.0, state_dim),
+                        encoder.EncoderConfig(hidden=(16, 16), z_dim=6, tanh=tanh))
+
+
+def np_encode(params: encoder.EncoderParams, x: np.ndarray) -> np.ndarray:
+    """``f`` in float64 numpy, from the parameters alone."""
+    h = (np.asarray(x, np.float64) - np.asarray(params.mean)) / np.asarray(params.std)
+    z = np_mlp(params.net, h)
+    return np.tanh(z) if bool(params.tanh) else z
+
+
+@pytest.mark.parametrize("rule", ["squared", "distance", "tldr"])
+def test_encoder_rewards_are_the_rules_of_numpy_distances(rule):
+    params = small_encoder(tanh=rule == "distance")
+    rng = np.random.default_rng(4)
+    s, s_next, g = rng.normal(size=(3, 40, 4)).astype(np.float32) * 3
+    reward = goal.make_reward(goal.GoalConfig(reward="encoder", distance=rule), 4, 0, params)(s, s_next, g)
+    z, z_next, z_goal = (np_encode(params, x) for x in (s, s_next, g))
+    expected = {"squared": -np.sum((z_next - z_goal) ** 2, axis=1),
+                "distance": -np.linalg.norm(z_next - z_goal, axis=1),
+                "tldr": np.linalg.norm(z_goal - z, axis=1) - np.linalg.norm(z_goal - z_next, axis=1)}[rule]
+    np.testing.assert_allclose(reward, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_xy_and_state_rewards_take_the_rule_too():
+    s, s_next, g = np.array([[0, 0, 1, 1]]), np.array([[3, 0, 5, 5]]), np.array([[3, 4, 0, 0]])
+    f = lambda kind, rule: float(goal.make_reward(goal.GoalConfig(reward=kind, distance=rule), 4, 0)(s, s_next, g)[0])
+    assert f("xy", "squared") == -16.0 and f("xy", "distance") == -4.0 and f("xy", "tldr") == 5.0 - 4.0
+    assert f("state", "squared") == -(16 + 25 + 25) and np.isclose(f("state", "distance"), -np.sqrt(66))
+
+
+def _gap_step(aux, batch, *, state_dim, rule):
+    """The phase's device reward, and how far it lies from the reward the host stored with each row."""
+    aux, rewarded, metrics = goal.encoder_reward_step(aux, batch, state_dim=state_dim, rule=rule)
+    gap = jnp.max(jnp.abs(rewarded["reward"] - batch["reward"]))
+    return aux, rewarded, {**metrics, "gap": gap, "spread": jnp.std(rewarded["reward"])}
+
+
+@pytest.mark.parametrize("rule", ["squared", "tldr"])
+def test_the_encoder_reward_inside_the_fused_step_equals_the_host_reward_of_the_same_rows(rule):
+    params = small_encoder(seed=2)
+    rng = np.random.default_rng(5)
+    n = 256
+    s, s_next, g = (rng.normal(size=(n, 4)).astype(np.float32) * 4 for _ in range(3))
+    host = goal.make_reward(goal.GoalConfig(reward="encoder", distance=rule), 4, 0, params)(s, s_next, g)
+    buffer = replay.add(replay.init(n, 8, 2), {
+        "obs": np.concatenate([s, g], 1), "action": rng.uniform(-1, 1, (n, 2)).astype(np.float32), "reward": host,
+        "next_obs": np.concatenate([s_next, g], 1), "done": np.zeros(n, np.float32)})
+    agent = tqc.init(jax.random.PRNGKey(0), 8, 2, SMALL_TQC)
+    step = partial(_gap_step, state_dim=4, rule=rule)
+    *_, metrics, _ = train_and_act(agent, params, buffer, transitions=None, obs=np.zeros((1, 8), np.float32),
+                                   key=jax.random.PRNGKey(1), n_updates=5, with_metrics=True, aux_step=step)
+    assert float(metrics["spread"]) > 0.1  # the rewards differ from row to row: the check can fail
+    assert float(metrics["gap"]) < 1e-4 * max(1.0, float(np.abs(host).max()))
+
+
+# -- dataset goals ----------------------------------------------------------------------------------
+
+
+def flagged_dataset(root):
+    rng = np.random.default_rng(1)
+    episodes = [corridor_episode(rng, 60) for _ in range(5)]
+    episodes[1]["escaped"] = np.arange(60) == 40  # escaped once: the whole episode is not followable
+    episodes[3]["flipped"] = np.zeros(60, bool)
+    return write_dataset(root, episodes=episodes)
+
+
+def test_followable_rows_leave_out_every_episode_that_escaped(tmp_path):
+    ds = flagged_dataset(tmp_path / "ds")
+    rows = guides.followable_rows(ds)
+    assert len(rows) == 4 * 60 and not np.isin(np.arange(60, 120), rows).any()
+
+
+def test_dataset_goals_are_followable_states_at_rest(tmp_path):
+    ds = flagged_dataset(tmp_path / "ds")
+    rows = guides.followable_rows(ds)
+    sampler = goal.dataset_goals(ds, rows, "point", rest=True)
+    rng = np.random.default_rng(0)
+    drawn = np.stack([sampler(rng) for _ in range(200)])
+    states = ds.gather("obs", rows)
+    assert (drawn[:, 2:] == 0).all()  # velocities zero
+    assert all((np.abs(states[:, :2] - x[:2]).sum(1) == 0).any() for x in drawn)  # positions of followable rows
+    moving = goal.dataset_goals(ds, rows, "point", rest=False)(np.random.default_rng(0))
+    assert (np.abs(states - moving).sum(1) == 0).any() and np.abs(moving[2:]).sum() > 0
+
+
+# -- whole runs -------------------------------------------------------------------------------------
+
+
+def xy_encoder() -> encoder.EncoderParams:
+    """An encoder whose f is x, y exactly (ReLU units x+, x-, y+, y-, then their differences)."""
+    hidden = np.zeros((4, 4), np.float32)
+    hidden[0, 0], hidden[0, 1], hidden[1, 2], hidden[1, 3] = 1, -1, 1, -1
+    out = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], np.float32)
+    net = {"Dense_0": {"kernel": hidden, "bias": np.zeros(4, np.float32)},
+           "Dense_1": {"kernel": out, "bias": np.zeros(2, np.float32)}}
+    return encoder.from_state_dict({"net": net, "mean": np.zeros(4), "std": np.ones(4), "tanh": np.asarray(False)})
+
+
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory):
+    """A corridor dataset and an encoder of x, y (distances in it are x, y distances)."""
+    root = tmp_path_factory.mktemp("goal")
+    ds = write_dataset(root / "ds", n_episodes=10, length=120, seed=3)
+    params = xy_encoder()
+    directory = save_encoder(root / "encoder", params, {"learner": "test"})
+    return ds, directory
+
+
+def goal_config(ds, encoder_dir, **sections):
+    base = goal.GoalSections(
+        env=EnvConfig(agent="point", maze="umaze", max_episode_steps=60), tqc=SMALL_TQC,
+        train=OnlineConfig(total_steps=240, learning_starts=60, report_every=60, checkpoint_every=120, buffer_size=512,
+                           n_envs=2),
+        evaluation=EvaluationConfig(every=0, episodes=1, max_episode_steps=20),
+        goal=goal.GoalConfig(reward="encoder", goals="dataset", encoder=str(encoder_dir)),
+        data=goal.GoalDataConfig(dataset=str(ds.root)))
+    return dataclasses.replace(base, **{k: dataclasses.replace(getattr(base, k), **v) for k, v in sections.items()})
+
+
+def stored_rows(ctx):
+    data = ctx.checkpoints[-1][1]["online"]["buffer"]["data"]
+    return data["obs"], data["next_obs"], data["reward"]
+
+
+def test_a_run_on_dataset_goals_stores_encoder_rewards_of_its_own_rows(corridor):
+    ds, encoder_dir = corridor
+    ctx = MemoryContext(seed=0)
+    metrics = goal.run(goal_config(ds, encoder_dir), ctx)
+    assert "eval/success" in metrics and [s for s, _ in ctx.checkpoints] == [120, 240]
+    obs, next_obs, reward = stored_rows(ctx)
+    assert len(obs) == 240
+    np.testing.assert_array_equal(obs[:, 4:], next_obs[:, 4:])  # a transition keeps its goal
+    assert (obs[:, 6:] == 0).all()  # dataset goals at rest
+    positions = ds.gather("obs", np.arange(len(ds)))[:, :2]
+    assert all((np.abs(positions - g).sum(1) == 0).any() for g in obs[:, 4:6])
+    expected = -np.sum((next_obs[:, :2] - next_obs[:, 4:6]) ** 2, axis=1)  # f is x, y
+    np.testing.assert_allclose(reward, expected, rtol=1e-4, atol=1e-5)
+    assert list(ctx.models) == ["policy"]
+
+
+def test_a_trajectory_guided_run_conditions_each_step_on_a_subgoal_of_the_dataset(corridor):
+    ds, encoder_dir = corridor
+    ctx = MemoryContext(seed=1)
+    goal.run(goal_config(ds, encoder_dir, subgoals={"method": "trajectory", "every": 20}), ctx)
+    obs, next_obs, _ = stored_rows(ctx)
+    np.testing.assert_array_equal(obs[:, 4:], next_obs[:, 4:])
+    states = ds.gather("obs", np.arange(len(ds)))
+    goals = obs[:, 4:]
+    from_data = np.array([(np.abs(states - g).sum(1) == 0).any() for g in goals])
+    at_rest_goal = (goals[:, 2:] == 0).all(axis=1)
+    assert (from_data | at_rest_goal).all()  # a trajectory's state, or the episode's goal at rest
+    assert from_data.mean() > 0.5  # mostly subgoals: the corridor episodes are 120 states, every 20th a candidate
+    assert len({g.tobytes() for g in goals}) > 4  # the subgoal moves on within episodes
+    figures = [p for p in ctx.artifacts if p.parent.name == "subgoals"]
+    assert len(figures) == 6  # figure 5.31 for every evaluation goal but the start cell's
+
+
+def test_a_policy_guided_run_pretrains_the_high_level_policy_and_resumes_without_pretraining(corridor, monkeypatch):
+    ds, encoder_dir = corridor
+    high = {"hidden": (32, 32), "batch_size": 64, "train_tuples": 64 * 40, "test_tuples": 128}
+    config = goal_config(ds, encoder_dir, subgoals={"method": "policy", "every": 20}, high_level=high)
+    ctx = MemoryContext(seed=2)
+    goal.run(config, ctx)
+    first = [m for _, m in ctx.reports if "high_level/test_loss" in m]
+    assert len(first) == 1 and np.isfinite(first[0]["high_level/test_loss"])
+    assert {"loss.png", "loss.csv"} <= {p.name for p in ctx.artifacts if p.parent.name == "high_level"}
+    curve = np.loadtxt(next(p for p in ctx.artifacts if p.name == "loss.csv"), delimiter=",", skiprows=1)
+    assert curve[-1, 1] < curve[0, 1]  # the train loss fell
+    assert "high_level" in ctx.checkpoints[0][1]
+    monkeypatch.setattr(guides, "pretrain_high_level", lambda *a, **k: pytest.fail("pre-trained again"))
+    resumed = MemoryContext(seed=2)
+    resumed.checkpoints = [ctx.checkpoints[-1]]
+    assert "eval/success" in goal.run(config, resumed)
+
+
+def test_at_rest_zeroes_the_velocities_only():
+    state = np.arange(29, dtype=np.float32) + 1
+    rest = at_rest("ant", state)
+    assert (rest[:15] == state[:15]).all() and (rest[15:] == 0).all()
