@@ -508,7 +508,11 @@ def required_overrides(path: Path) -> list[str]:
     if "pipeline" in data:
         return []
     phase = data["experiment"].get("phase", DEFAULT_PHASE)
-    return [f"experiment.{s}.{k}=run:given/dataset" for s, k in PHASES[phase].required]
+    required = PHASES[phase].required
+    if callable(required):  # keys some settings need: read them off the experiment as given
+        sections = {k: v for k, v in data["experiment"].items() if k != "phase"}
+        required = required(experiment_model(phase).model_validate(sections))
+    return [f"experiment.{s}.{k}=run:given/dataset" for s, k in required]
 
 
 @pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.relative_to(p.parents[1]).as_posix())
