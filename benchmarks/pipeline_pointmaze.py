@@ -1,0 +1,140 @@
+"""The whole GC-pi pipeline on PointMaze U-maze against the simple-reward baselines (issue 15, section 6).
+
+What runs. One chained pipeline sweep (``gcpi sweep``, local Ray, its own workdir under ``--out``):
+explore (RND, ``--explore-steps``) -> represent (the temporal distance with random negatives) -> goal,
+for ``--seeds`` seeds, each seed's chain in order. The goal stage is searched over the reward: the
+encoder of the chain's represent run (GC-pi), the full state and x, y, each trained on *dataset goals*
+(never the evaluation goals) with the same budget (``--goal-steps``), the same networks and the same
+seeds. So the three rewards of a seed share one exploration dataset, and GC-pi's also its encoder.
+
+What is printed. Per run (reward x seed), the final evaluation of the 7 U-maze goals (10 episodes
+each): success (x, y within 0.5 at any step from the first action on) and final x, y distance, and the
+headline success (the start cell left out). Then the target of the issue: GC-pi's success >= 0.8 on at
+least 6 of the 7 goals in every seed, above the state reward on (4, 8) and (0, 8); and the wall time.
+Everything goes to ``<out>/results.json`` as well.
+
+Run (2 cores; about 60 minutes with the defaults)::
+
+    nice -n 5 python benchmarks/pipeline_pointmaze.py --out /tmp/bench-pipeline
+    python benchmarks/pipeline_pointmaze.py --goal-steps 20000 --explore-steps 10000   # a quick look
+
+Networks: ``--hidden`` for every TQC (64 by default, 2 layers; the thesis' 256 costs ~3x per update on
+this CPU), the encoder 64x64.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mlflow
+import yaml
+
+GOALS = ["0_0", "4_0", "8_0", "8_4", "8_8", "4_8", "0_8"]
+REWARDS = ["encoder", "state", "xy"]
+
+
+def pipeline(args: argparse.Namespace, name: str) -> dict:
+    """The sweep: explore -> represent -> goal (searched over the reward), ``args.seeds`` chains."""
+    env = {"agent": "point", "maze": "umaze", "max_episode_steps": args.episode_steps}
+    tqc = {"hidden": [args.hidden] * 2, "batch_size": 256}
+    return {
+        "name": name, "seeds": list(range(args.seeds)), "pipeline": ["explore", "represent", "goal"],
+        "max_failures": 1, "stages": {
+            "explore": {"resources": {"cpu": 1}, "experiment": {
+                "env": env, "tqc": {"hidden": [64, 64], "batch_size": 128},
+                "rnd": {"target_hidden": [64, 64], "predictor_hidden": [64, 64], "feature_dim": 32},
+                "train": {"total_steps": args.explore_steps, "learning_starts": 1000, "utd": 0.25,
+                          "report_every": 2000, "checkpoint_every": 10000, "buffer_size": args.explore_steps},
+                "explore": {"method": "rnd", "plot_every": 0}}},
+            "represent": {"resources": {"cpu": 1}, "experiment": {
+                "data": {"eval_states": 5000},
+                "represent": {"method": "temporal_distance", "negatives": "random", "epochs": args.represent_epochs,
+                              "report_every": 50, "checkpoint_every": 500, "probe_retention": False},
+                "encoder": {"hidden": [64, 64]}, "temporal_distance": {"n_states": args.episode_steps}}},
+            "goal": {"resources": {"cpu": 1}, "search": {"goal.reward": {"grid": REWARDS}}, "experiment": {
+                "env": env, "tqc": tqc,
+                "train": {"total_steps": args.goal_steps, "learning_starts": 2000, "utd": args.utd,
+                          "report_every": 5000, "checkpoint_every": 50000, "buffer_size": args.goal_steps},
+                "evaluation": {"every": max(args.goal_steps // 5, 1), "episodes": 10},
+                "goal": {"goals": "dataset"}}},
+        }}
+
+
+def results(workdir: Path, name: str) -> list[dict]:
+    """Per goal run of the sweep: reward, seed, per-goal success and final distance, headline success."""
+    client = mlflow.MlflowClient(f"sqlite:///{workdir / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name(name)
+    rows = []
+    for run in client.search_runs([experiment.experiment_id], "tags.`gcpi.phase` = 'goal'"):
+        m = run.data.metrics
+        rows.append({"reward": run.data.params.get("goal.reward"), "seed": int(run.data.tags.get("gcpi.seed", -1)),
+                     "status": run.info.status, "success": m.get("eval/success"),
+                     "final_distance": m.get("eval/final_distance"),
+                     **{f"success {g}": m.get(f"eval/goal_{g}/success") for g in GOALS},
+                     **{f"final {g}": m.get(f"eval/goal_{g}/final_distance") for g in GOALS}})
+    return sorted(rows, key=lambda r: (REWARDS.index(r["reward"]) if r["reward"] in REWARDS else 9, r["seed"]))
+
+
+def table(rows: list[dict]) -> str:
+    fmt = lambda v: "   -  " if v is None else f"{v:6.2f}"
+    head = "reward   seed | " + " ".join(f"{g.replace('_', ','):>6}" for g in GOALS) + " | success"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r['reward']:<8} {r['seed']:>4} | " + " ".join(fmt(r[f"success {g}"]) for g in GOALS)
+                     + f" | {fmt(r['success'])}")
+        lines.append(f"{'  final d':<13} | " + " ".join(fmt(r[f"final {g}"]) for g in GOALS)
+                     + f" | {fmt(r['final_distance'])}")
+    return "\n".join(lines)
+
+
+def verdict(rows: list[dict], seeds: int) -> tuple[bool, list[str]]:
+    """The issue's target, line by line."""
+    lines, ok = [], True
+    ours = [r for r in rows if r["reward"] == "encoder"]
+    state = {r["seed"]: r for r in rows if r["reward"] == "state"}
+    for r in ours:
+        reached = sum((r[f"success {g}"] or 0) >= 0.8 for g in GOALS)
+        above = all((r[f"success {g}"] or 0) > (state.get(r["seed"], {}).get(f"success {g}") or 0) for g in ("4_8", "0_8"))
+        ok &= reached >= 6 and above
+        lines.append(f"seed {r['seed']}: success >= 0.8 on {reached}/7 goals (target 6); above the state reward on "
+                     f"(4,8) and (0,8): {'yes' if above else 'no'}")
+    ok &= len(ours) == seeds
+    return ok, lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("/tmp/bench-pipeline"))
+    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--explore-steps", type=int, default=20_000)
+    parser.add_argument("--represent-epochs", type=int, default=5)
+    parser.add_argument("--goal-steps", type=int, default=150_000)
+    parser.add_argument("--episode-steps", type=int, default=300)
+    parser.add_argument("--hidden", type=int, default=64)
+    parser.add_argument("--utd", type=float, default=0.5)
+    args = parser.parse_args()
+    name = f"bench-pipeline-{time.strftime('%Y%m%d-%H%M%S')}"
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(pipeline(args, name), sort_keys=False))
+    gcpi = Path(sys.executable).with_name("gcpi")
+    started = time.perf_counter()
+    subprocess.run([str(gcpi), "sweep", str(path), "--workdir", str(args.out / "runs")], check=False)
+    wall = time.perf_counter() - started
+    rows = results(args.out / "runs", name)
+    ok, lines = verdict(rows, args.seeds)
+    print(f"\nGC-pi on PointMaze U-maze, dataset goals, {args.goal_steps} goal steps, TQC 2x{args.hidden}")
+    print(table(rows))
+    print("\n".join(lines))
+    print(f"target {'MET' if ok else 'NOT met'}; wall {wall / 60:.1f} min (target 60)")
+    (args.out / "results.json").write_text(json.dumps({"args": vars(args) | {"out": str(args.out)}, "rows": rows,
+                                                       "target_met": ok, "wall_s": wall}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
