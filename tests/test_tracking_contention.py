@@ -283,3 +283,25 @@ def test_the_retry_deadline_must_be_a_finite_number_of_seconds(monkeypatch: pyte
             tracking.retry_seconds()
     monkeypatch.setenv(tracking.RETRY_ENV, "0")
     assert tracking.retry_seconds() == 0.0
+
+
+OPENER = """
+import sys, time
+from gcpi.platform import tracking
+while time.time() < float(sys.argv[2]):  # start together
+    time.sleep(0.005)
+client = tracking.client(sys.argv[1])
+print(len(client.search_experiments()), flush=True)
+"""
+
+
+def test_processes_opening_a_new_sqlite_store_at_once_all_open_it(tmp_path: Path) -> None:
+    """Opening a store creates its schema: without the lock around it, two processes that do so at once
+    on a new file fail ("table ... already exists")."""
+    store = f"sqlite:///{tmp_path / 'new' / 'mlflow.db'}"
+    start = time.time() + 6.0  # after every interpreter has imported MLflow
+    openers = [subprocess.Popen([sys.executable, "-c", OPENER, store, str(start)], cwd=ROOT, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(4)]
+    outcomes = [p.communicate(timeout=120) for p in openers]
+    assert [p.returncode for p in openers] == [0] * 4, [err[-600:] for _, err in outcomes]
+    assert [out.strip() for out, _ in outcomes] == ["1"] * 4  # each sees the Default experiment

@@ -14,6 +14,8 @@ and then fails with one ``TrackingUnavailable`` naming the store and the call.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import inspect
 import logging
@@ -26,7 +28,7 @@ import subprocess
 import threading
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -163,7 +165,8 @@ class RetryingClient(MlflowClient):
 
     def __init__(self, tracking_uri: str) -> None:
         self._store_uri = tracking_uri
-        self._retried("MlflowClient", lambda: MlflowClient.__init__(self, tracking_uri))
+        with _creation_lock(tracking_uri):
+            self._retried("MlflowClient", lambda: MlflowClient.__init__(self, tracking_uri))
 
     def _retried(self, call: str, fn: Callable[[], T], recover: Callable[[], T | None] | None = None) -> T:
         """``fn()`` under ``_retry``, unless already inside a retried call (no retries of retries)."""
@@ -201,6 +204,21 @@ def _retrying_method(name: str) -> Callable[..., Any]:
 for _name, _member in vars(MlflowClient).items():
     if not _name.startswith("_") and inspect.isfunction(_member) and _name not in vars(RetryingClient):
         setattr(RetryingClient, _name, _retrying_method(_name))
+
+
+@contextlib.contextmanager
+def _creation_lock(tracking_uri: str) -> Iterator[None]:
+    """For a SQLite store, an exclusive OS lock beside the database while a client opens it: opening
+    creates and migrates the schema, and two processes doing that at once on a new file fail ("table
+    ... already exists", an alembic version mismatch). Other stores guard themselves."""
+    if not tracking_uri.startswith("sqlite:///"):
+        yield
+        return
+    path = Path(tracking_uri.removeprefix("sqlite:///"))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".open-lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process dies
+        yield
 
 
 def client(tracking_uri: str) -> RetryingClient:
