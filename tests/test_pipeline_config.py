@@ -100,13 +100,15 @@ def test_an_input_named_by_run_or_sweep_is_resolved_before_anything_runs(tmp_pat
     mlflow = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     other = mlflow.create_experiment("upstream")
 
-    def trial(seed: int, score: float, status: str = "FINISHED") -> str:
-        run = mlflow.create_run(other, tags={"gcpi.sweep": "upstream", "gcpi.kind": "trial", "gcpi.seed": str(seed)})
+    def trial(seed: int, score: float, status: str = "FINISHED", phase: str = "explore") -> str:
+        run = mlflow.create_run(other, tags={"gcpi.sweep": "upstream", "gcpi.kind": "trial", "gcpi.seed": str(seed),
+                                             "gcpi.phase": phase})
         mlflow.log_metric(run.info.run_id, "coverage", score)
         mlflow.set_terminated(run.info.run_id, status)
         return run.info.run_id
 
     low, high, _ = trial(0, 0.2), trial(1, 0.9), trial(1, 5.0, "FAILED")
+    trial(1, 9.0, phase="represent")  # a later, better trial of a phase that leaves no dataset (a pipeline's)
     (tmp_path / "w").mkdir()
 
     def refs(inputs: str) -> dict:

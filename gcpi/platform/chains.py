@@ -125,13 +125,17 @@ def external_references(trials: list[StageTrial], mlflow: Any) -> dict[int, dict
     for trial in trials:
         for key, source in trial.inputs.items():
             if "external" in source:
-                run_id = _external_run(source["external"], trial, mlflow, key)
+                run_id = _external_run(source["external"], trial, mlflow, key, source["artifact"])
                 found.setdefault(trial.index, {})[key] = f"run:{run_id}/{source['artifact']}"
     return found
 
 
-def _external_run(spec: Mapping[str, Any], trial: StageTrial, mlflow: Any, key: str) -> str:
+def _external_run(spec: Mapping[str, Any], trial: StageTrial, mlflow: Any, key: str, artifact: str) -> str:
+    """The run an external input names, or the one it selects among the sweep's finished trials of a phase
+    that leaves ``artifact`` (a pipeline sweep holds trials of several phases)."""
     from mlflow.exceptions import MlflowException
+
+    from gcpi.phases import PHASES
 
     where = f"stages.{trial.stage}.inputs.{key}"
     if "run" in spec:
@@ -146,6 +150,8 @@ def _external_run(spec: Mapping[str, Any], trial: StageTrial, mlflow: Any, key: 
     runs = [] if experiment is None else mlflow.search_runs(
         [experiment.experiment_id], f"tags.`gcpi.sweep` = '{spec['sweep']}' and tags.`gcpi.kind` = 'trial'"
         " and attributes.status = 'FINISHED'", max_results=50_000)
+    producers = {name for name, phase in PHASES.items() if artifact in phase.outputs}
+    runs = [r for r in runs if r.data.tags.get("gcpi.phase") in producers]
     if spec["select"] == "same-seed":
         runs = [r for r in runs if r.data.tags.get("gcpi.seed") == str(trial.seed)]
         if not runs:
