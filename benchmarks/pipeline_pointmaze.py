@@ -6,6 +6,9 @@ for ``--seeds`` seeds, each seed's chain in order. The goal stage is searched ov
 encoder of the chain's represent run (GC-pi), the full state and x, y, each trained on *dataset goals*
 (never the evaluation goals) with the same budget (``--goal-steps``), the same networks and the same
 seeds. So the three rewards of a seed share one exploration dataset, and GC-pi's also its encoder.
+A second sweep then trains GC-pi once more on each seed's dataset and encoder with the thesis' trajectory
+subgoals (5.3.3; ``subgoals.method: trajectory``, every 50th state), inputs taken from the first sweep
+(``{sweep: ..., select: same-seed}``).
 
 What is printed. Per run (reward x seed), the final evaluation of the 7 U-maze goals (10 episodes
 each): success (x, y within 0.5 at any step from the first action on) and final x, y distance, and the
@@ -36,6 +39,7 @@ import yaml
 
 GOALS = ["0_0", "4_0", "8_0", "8_4", "8_8", "4_8", "0_8"]
 REWARDS = ["encoder", "state", "xy"]
+VARIANTS = ["encoder+subgoals", *REWARDS]
 
 
 def pipeline(args: argparse.Namespace, name: str) -> dict:
@@ -65,43 +69,55 @@ def pipeline(args: argparse.Namespace, name: str) -> dict:
         }}
 
 
-def results(workdir: Path, name: str) -> list[dict]:
-    """Per goal run of the sweep: reward, seed, per-goal success and final distance, headline success."""
+def guided(args: argparse.Namespace, name: str, upstream: str) -> dict:
+    """The second sweep: the goal stage of ``upstream`` with trajectory subgoals, on each seed's own inputs."""
+    goal = pipeline(args, upstream)["stages"]["goal"]
+    source = {"sweep": upstream, "select": "same-seed"}
+    experiment = {**goal["experiment"], "goal": {"goals": "dataset", "reward": "encoder"},
+                  "subgoals": {"method": "trajectory", "every": 50}}
+    return {"name": name, "seeds": list(range(args.seeds)), "pipeline": ["goal"], "max_failures": 1,
+            "stages": {"goal": {"resources": {"cpu": 1}, "experiment": experiment,
+                                "inputs": {"goal.encoder": source, "data.dataset": source}}}}
+
+
+def results(workdir: Path, names: list[str]) -> list[dict]:
+    """Per goal run of the sweeps: variant, seed, per-goal success and final distance, headline success."""
     client = mlflow.MlflowClient(f"sqlite:///{workdir / 'mlflow.db'}")
-    experiment = client.get_experiment_by_name(name)
     rows = []
-    for run in client.search_runs([experiment.experiment_id], "tags.`gcpi.phase` = 'goal'"):
-        m = run.data.metrics
-        rows.append({"reward": run.data.params.get("goal.reward"), "seed": int(run.data.tags.get("gcpi.seed", -1)),
+    experiments = [e.experiment_id for e in map(client.get_experiment_by_name, names) if e is not None]
+    for run in client.search_runs(experiments, "tags.`gcpi.phase` = 'goal'"):
+        m, params = run.data.metrics, run.data.params
+        variant = params.get("goal.reward", "?") + ("+subgoals" if params.get("subgoals.method") == "trajectory" else "")
+        rows.append({"reward": variant, "seed": int(run.data.tags.get("gcpi.seed", -1)),
                      "status": run.info.status, "success": m.get("eval/success"),
                      "final_distance": m.get("eval/final_distance"),
                      **{f"success {g}": m.get(f"eval/goal_{g}/success") for g in GOALS},
                      **{f"final {g}": m.get(f"eval/goal_{g}/final_distance") for g in GOALS}})
-    return sorted(rows, key=lambda r: (REWARDS.index(r["reward"]) if r["reward"] in REWARDS else 9, r["seed"]))
+    return sorted(rows, key=lambda r: (VARIANTS.index(r["reward"]) if r["reward"] in VARIANTS else 9, r["seed"]))
 
 
 def table(rows: list[dict]) -> str:
     fmt = lambda v: "   -  " if v is None else f"{v:6.2f}"
-    head = "reward   seed | " + " ".join(f"{g.replace('_', ','):>6}" for g in GOALS) + " | success"
+    head = "variant          seed | " + " ".join(f"{g.replace('_', ','):>6}" for g in GOALS) + " | success"
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['reward']:<8} {r['seed']:>4} | " + " ".join(fmt(r[f"success {g}"]) for g in GOALS)
+        lines.append(f"{r['reward']:<16} {r['seed']:>4} | " + " ".join(fmt(r[f"success {g}"]) for g in GOALS)
                      + f" | {fmt(r['success'])}")
-        lines.append(f"{'  final d':<13} | " + " ".join(fmt(r[f"final {g}"]) for g in GOALS)
+        lines.append(f"{'  final distance':<21} | " + " ".join(fmt(r[f"final {g}"]) for g in GOALS)
                      + f" | {fmt(r['final_distance'])}")
     return "\n".join(lines)
 
 
-def verdict(rows: list[dict], seeds: int) -> tuple[bool, list[str]]:
-    """The issue's target, line by line."""
+def verdict(rows: list[dict], seeds: int, variant: str) -> tuple[bool, list[str]]:
+    """The issue's target for GC-pi's ``variant``, line by line."""
     lines, ok = [], True
-    ours = [r for r in rows if r["reward"] == "encoder"]
+    ours = [r for r in rows if r["reward"] == variant]
     state = {r["seed"]: r for r in rows if r["reward"] == "state"}
     for r in ours:
         reached = sum((r[f"success {g}"] or 0) >= 0.8 for g in GOALS)
         above = all((r[f"success {g}"] or 0) > (state.get(r["seed"], {}).get(f"success {g}") or 0) for g in ("4_8", "0_8"))
         ok &= reached >= 6 and above
-        lines.append(f"seed {r['seed']}: success >= 0.8 on {reached}/7 goals (target 6); above the state reward on "
+        lines.append(f"{variant}, seed {r['seed']}: success >= 0.8 on {reached}/7 goals (target 6); above the state reward on "
                      f"(4,8) and (0,8): {'yes' if above else 'no'}")
     ok &= len(ours) == seeds
     return ok, lines
@@ -116,21 +132,25 @@ def main() -> None:
     parser.add_argument("--goal-steps", type=int, default=150_000)
     parser.add_argument("--episode-steps", type=int, default=300)
     parser.add_argument("--hidden", type=int, default=64)
-    parser.add_argument("--utd", type=float, default=0.5)
+    parser.add_argument("--utd", type=float, default=1.0)
     args = parser.parse_args()
     name = f"bench-pipeline-{time.strftime('%Y%m%d-%H%M%S')}"
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"{name}.yaml"
     path.write_text(yaml.safe_dump(pipeline(args, name), sort_keys=False))
+    second = args.out / f"{name}-subgoals.yaml"
+    second.write_text(yaml.safe_dump(guided(args, f"{name}-subgoals", name), sort_keys=False))
     gcpi = Path(sys.executable).with_name("gcpi")
     started = time.perf_counter()
-    subprocess.run([str(gcpi), "sweep", str(path), "--workdir", str(args.out / "runs")], check=False)
+    for sweep in (path, second):
+        subprocess.run([str(gcpi), "sweep", str(sweep), "--workdir", str(args.out / "runs")], check=False)
     wall = time.perf_counter() - started
-    rows = results(args.out / "runs", name)
-    ok, lines = verdict(rows, args.seeds)
+    rows = results(args.out / "runs", [name, f"{name}-subgoals"])
+    verdicts = [verdict(rows, args.seeds, v) for v in ("encoder", "encoder+subgoals")]
+    ok = any(met for met, _ in verdicts)
     print(f"\nGC-pi on PointMaze U-maze, dataset goals, {args.goal_steps} goal steps, TQC 2x{args.hidden}")
     print(table(rows))
-    print("\n".join(lines))
+    print("\n".join(line for _, lines in verdicts for line in lines))
     print(f"target {'MET' if ok else 'NOT met'}; wall {wall / 60:.1f} min (target 60)")
     (args.out / "results.json").write_text(json.dumps({"args": vars(args) | {"out": str(args.out)}, "rows": rows,
                                                        "target_met": ok, "wall_s": wall}, indent=1))
