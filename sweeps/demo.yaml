@@ -7,7 +7,7 @@
 #              states drawn from the dataset, never on the evaluation goals (thesis 5.3.2); evaluated on
 #              all seven U-maze goals, 10 episodes each
 # Sized for a 2-core laptop (about 10 minutes): networks of 2x64 instead of the thesis' 2x256 (TQC) and
-# 3x256 (encoder), 300-step episodes, 5 represent epochs, 80k goal steps (the thesis: 20M on AntMaze).
+# 3x256 (encoder), 300-step episodes, 5 represent epochs, 150k goal steps (the thesis: 20M on AntMaze).
 # benchmarks/pipeline_pointmaze.py runs it longer, beside the state- and x,y-reward baselines.
 name: demo
 seeds: [0, 1]
@@ -36,7 +36,7 @@ stages:
     experiment:                     # goal.encoder: this chain's represent run; data.dataset: its explore run
       env: {agent: point, maze: umaze, max_episode_steps: 300}
       tqc: {hidden: [64, 64], batch_size: 256}
-      train: {total_steps: 80000, learning_starts: 2000, utd: 1.0, report_every: 5000, checkpoint_every: 20000,
-              buffer_size: 100000}
-      evaluation: {every: 20000, episodes: 10}
+      train: {total_steps: 150000, learning_starts: 2000, utd: 1.0, report_every: 5000, checkpoint_every: 30000,
+              buffer_size: 150000}
+      evaluation: {every: 30000, episodes: 10}
       goal: {reward: encoder, goals: dataset}
