@@ -15,7 +15,7 @@ from np_reference import np_mlp
 from test_baseline import phase_config
 from test_represent import corridor_episode, write_dataset
 
-from gcpi.algorithms import replay, tqc
+from gcpi.algorithms import replay, subgoals, tqc
 from gcpi.algorithms.representation import encoder
 from gcpi.data.artifacts import save_encoder
 from gcpi.envs import EnvConfig, at_rest
@@ -228,11 +228,53 @@ def test_a_policy_guided_run_pretrains_the_high_level_policy_and_resumes_without
     assert {"loss.png", "loss.csv"} <= {p.name for p in ctx.artifacts if p.parent.name == "high_level"}
     curve = np.loadtxt(next(p for p in ctx.artifacts if p.name == "loss.csv"), delimiter=",", skiprows=1)
     assert curve[-1, 1] < curve[0, 1]  # the train loss fell
-    assert "high_level" in ctx.checkpoints[0][1]
+    first_checkpoint = ctx.checkpoints[0][1]
+    assert set(first_checkpoint) == {"high_level"}  # saved once pre-trained, before any env step
     monkeypatch.setattr(guides, "pretrain_high_level", lambda *a, **k: pytest.fail("pre-trained again"))
-    resumed = MemoryContext(seed=2)
-    resumed.checkpoints = [ctx.checkpoints[-1]]
+    resumed = MemoryContext(seed=2)  # killed right after pre-training: it trains online with that policy
+    resumed.checkpoints = [ctx.checkpoints[0]]
     assert "eval/success" in goal.run(config, resumed)
+    online = [state for _, state in resumed.checkpoints[1:]]
+    assert online and all("online" in state for state in online)
+    for state in online:
+        jax.tree.map(np.testing.assert_array_equal, state["high_level"]["params"], first_checkpoint["high_level"]["params"])
+
+
+def test_high_level_tuples_follow_the_subgoal_procedure_on_the_host(corridor):
+    """Each (state, goal, subgoal): the state in the goal's episode at or before it, the subgoal the first
+    pruned candidate of the goal's trajectory after the state (the goal itself when none is)."""
+    ds, _ = corridor
+    every, size = 20, 256
+    rows = np.arange(len(ds))
+    obs = ds.gather("obs", rows)
+    z = obs[:, :2]  # the x, y encoder's representation
+    starts = ds.episode_starts[ds.episode_of(rows)]
+    k = int(np.ceil(ds.episode_lengths.max() / every)) + 1
+    tuples = jax.jit(partial(guides._tuple_batch, every=every, k=k, size=size, position_dims=2, rest=True))(
+        jax.random.PRNGKey(0), jnp.asarray(obs), jnp.asarray(z), jnp.asarray(rows), jnp.asarray(starts))
+    state, goal_, subgoal = (np.asarray(tuples[key]) for key in ("state", "goal", "subgoal"))
+    assert (goal_[:, 2:] == 0).all()
+    checked_ahead = 0
+    for i in range(size):
+        g = int(np.flatnonzero((obs[:, :2] == goal_[i, :2]).all(1))[0])  # the goal's row (positions are distinct)
+        s = int(np.flatnonzero((obs == state[i]).all(1))[0])
+        start = int(starts[g])
+        assert start <= s <= g
+        path = subgoals.candidates(start, g, every)
+        kept = path[subgoals.prune_reference(z[path])]
+        ahead = kept[kept > s]
+        expected = obs[ahead[0]] if len(ahead) and ahead[0] != g else goal_[i]
+        checked_ahead += bool(len(ahead)) and ahead[0] != g
+        np.testing.assert_array_equal(subgoal[i], expected)
+    assert checked_ahead > size // 4  # most tuples have a subgoal before the goal: the check is not only "g"
+
+
+def test_a_dataset_of_another_maze_is_refused_before_its_shards_are_hashed(corridor, monkeypatch):
+    ds, encoder_dir = corridor
+    config = goal_config(ds, encoder_dir, env={"maze": "medium"})
+    monkeypatch.setattr(type(ds), "verify", lambda self, workers=None: pytest.fail("hashed first"))
+    with pytest.raises(ValueError, match="data.dataset: 4-d states of maze umaze, but the env is point"):
+        goal.open_inputs(config, MemoryContext(seed=0))
 
 
 def test_at_rest_zeroes_the_velocities_only():

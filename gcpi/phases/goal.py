@@ -280,25 +280,30 @@ class Inputs:
 
 
 def open_inputs(config: GoalSections, ctx: RunContext) -> Inputs:
-    """The dataset and encoder the config needs (see :func:`required_keys`), checked against the env."""
-    from gcpi.phases.represent import open_dataset
+    """The dataset and encoder the config needs (see :func:`required_keys`), checked against the env.
 
+    The dataset's maze and state size are checked before its shards are hashed (minutes at 10^8 rows)."""
+    for part, key in required_keys(config):
+        if getattr(getattr(config, part), key) == "":
+            raise ValueError(f"{part}.{key} is required by these settings")
     inputs = Inputs()
     state_dim = OBS_DIM[config.env.agent]
     if config.data.dataset:
-        inputs.dataset, spec = open_dataset(config.data, ctx)
-        if inputs.dataset.obs_dim != state_dim or spec.maze != config.env.maze:
-            raise ValueError(f"data.dataset: {spec.agent} states in maze {spec.maze}, but env is "
-                             f"{config.env.agent} in {config.env.maze}")
-        inputs.rows = guides.followable_rows(inputs.dataset)
+        ds = Dataset(ctx.resolve(config.data.dataset), verify=False)
+        maze = (ds.manifest.get("env") or {}).get("maze")
+        if ds.obs_dim != state_dim or maze != config.env.maze:
+            raise ValueError(f"data.dataset: {ds.obs_dim}-d states of maze {maze}, but the env is "
+                             f"{config.env.agent} ({state_dim}-d) in {config.env.maze}")
+        if len(ds) == 0:
+            raise ValueError(f"data.dataset: {ds.root} holds no transitions")
+        if config.data.verify:
+            ds.verify()
+        inputs.dataset, inputs.rows = ds, guides.followable_rows(ds)
     if config.goal.encoder:
         inputs.encoder, _ = load_encoder(ctx.resolve(config.goal.encoder))
         if inputs.encoder.mean.shape[-1] != state_dim:
             raise ValueError(f"goal.encoder: an encoder of {inputs.encoder.mean.shape[-1]}-d states, the env's are "
                              f"{state_dim}-d")
-    for part, key in required_keys(config):
-        if getattr(getattr(config, part), key) == "":
-            raise ValueError(f"{part}.{key} is required by these settings")
     return inputs
 
 
@@ -343,7 +348,6 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
 
     saved = ctx.load_checkpoint()
-    guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)
     resume = None
     if saved is not None and "online" in saved:
         resume = restore_snapshot(saved["online"], agent)
@@ -383,7 +387,9 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     aux_step = None
     if config.goal.reward == "encoder":
         aux_step = partial(encoder_reward_step, state_dim=state_dim, rule=config.goal.distance)
+    guide: guides.TrajectoryGuide | guides.PolicyGuide | None = None
     try:
+        guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)
         if resume is None and eval_cfg.every:  # the curves start from the initial (random) policy
             ctx.report({f"eval/{k}": v for k, v in evaluate(agent, 0).items()}, 0)
         hooks = Hooks(reward=reward_fn, on_transition=on_transition, evaluate=evaluate, on_report=on_report,

@@ -40,6 +40,10 @@ from gcpi.phases.evaluation import Policy, scale_action
 ENCODE_CHUNK = 65_536
 """Dataset states encoded per device call (a fixed shape: one compile)."""
 
+TEST_BATCHES_PER_POINT = 16
+"""Test batches behind each point of the high-level policy's loss curve (the last point uses all): at the
+thesis' 5M test tuples the whole test set every point would cost five times the training."""
+
 
 def followable_rows(ds: Dataset) -> np.ndarray:
     """Rows of the episodes that never escaped through a wall nor turned over; if there is none, the rows
@@ -261,7 +265,10 @@ def _tuple_batch(key: jax.Array, obs: jax.Array, z: jax.Array, goal_rows: jax.Ar
     goal = obs[g]
     if rest:
         goal = goal.at[:, position_dims:].set(0.0)
-    return {"state": obs[s], "goal": goal, "subgoal": obs[rows[jnp.arange(size), first]]}
+    subgoal = obs[rows[jnp.arange(size), first]]  # (S, D)
+    # the goal itself as the last subgoal, as the trajectory guide appends it (at rest, it is not obs[g])
+    subgoal = jnp.where((first == on_grid)[:, None], goal, subgoal)
+    return {"state": obs[s], "goal": goal, "subgoal": subgoal}
 
 
 def pretrain_high_level(ds: Dataset, rows: np.ndarray, params: EncoderParams, config: high_level.HighLevelConfig,
@@ -283,21 +290,27 @@ def pretrain_high_level(ds: Dataset, rows: np.ndarray, params: EncoderParams, co
     states = np.asarray(obs)
     state = high_level.init(jax.random.PRNGKey(seed + 104_729), obs.shape[1], states.mean(0), states.std(0), config)
     updates = max(1, config.epochs * config.train_tuples // config.batch_size)
-    test_batches = max(1, config.test_tuples // config.batch_size)
+    test_batches = config.test_tuples // config.batch_size  # 0: no test loss
     train_goals, test_goals = jnp.asarray(train_rows), jnp.asarray(test_rows)
+
+    def test_loss(n_batches: int) -> float:
+        """The loss on the first ``n_batches`` batches of the fixed test set (NaN for none)."""
+        losses = [high_level.evaluate(state, batch(jax.random.PRNGKey(seed * 7 + i), obs, z, test_goals, episode_start))
+                  for i in range(n_batches)]
+        return float(np.mean(np.asarray(losses))) if losses else float("nan")
+
     key = jax.random.PRNGKey(seed + 15_485_863)
     curve, window = [], []
     every_report = max(1, updates // 50)
-    for u in range(1, updates + 1):
+    for u in range(1, updates + 1):  # fresh tuples every batch: an epoch is train_tuples of them, not a fixed set
         key, k_batch = jax.random.split(key)
         state, metrics = high_level.update(state, batch(k_batch, obs, z, train_goals, episode_start))
         window.append(metrics["loss"])
         if u % every_report == 0 or u == updates:
-            test = float(np.mean([high_level.evaluate(state, batch(jax.random.PRNGKey(seed * 7 + i), obs, z, test_goals,
-                                                                   episode_start)) for i in range(test_batches)]))
-            train = float(np.mean(np.asarray(window)))
+            # the curve's points on the first TEST_BATCHES_PER_POINT test batches, the last on all of them
+            n_test = test_batches if u == updates else min(test_batches, TEST_BATCHES_PER_POINT)
+            curve.append((u, float(np.mean(np.asarray(window))), test_loss(n_test)))
             window = []
-            curve.append((u, train, test))
     return state, curve
 
 
@@ -311,7 +324,8 @@ def plot_loss_curve(curve: list, path: Path) -> Path:
     ax = fig.add_subplot()
     steps, train, test = (np.array(c) for c in zip(*curve, strict=True))
     ax.plot(steps, train, label="train")
-    ax.plot(steps, test, label="test")
+    if np.isfinite(test).any():
+        ax.plot(steps, test, label="test")
     ax.set_xlabel("update")
     ax.set_ylabel("MSE (eq. 5.6)")
     ax.set_yscale("log")
@@ -334,7 +348,6 @@ def make_guide(config: Any, inputs: Any, eval_goals: np.ndarray, ctx: Any, saved
     state, curve = pretrain_high_level(inputs.dataset, inputs.rows, inputs.encoder, config.high_level,
                                        config.subgoals.every, config.env.agent, config.goal.goals_at_rest, ctx.seed)
     guide = PolicyGuide(state)
-    ctx.save_checkpoint(guide.state_dict(), 0)  # a restart does not pre-train again
     # The curve goes to artifacts: metrics are logged against env steps, and pre-training precedes step 0.
     _, train, test = curve[-1]
     ctx.report({"high_level/train_loss": train, "high_level/test_loss": test}, 0)
@@ -343,6 +356,7 @@ def make_guide(config: Any, inputs: Any, eval_goals: np.ndarray, ctx: Any, saved
         table = Path(tmp) / "loss.csv"
         table.write_text("update,train_loss,test_loss\n" + "".join(f"{u},{a:.6g},{b:.6g}\n" for u, a, b in curve))
         ctx.log_artifact(table, "high_level")
+    ctx.save_checkpoint(guide.state_dict(), 0)  # last: a restart does not pre-train again, and lost nothing
     return guide
 
 
