@@ -575,3 +575,19 @@ def test_gcpi_defaults_prints_one_phase_or_all_and_refuses_an_unknown_one(capsys
     assert main(["defaults", "nonesuch"]) == EXIT_CONFIG
     assert capsys.readouterr().err == (
         f"gcpi: defaults: unknown phase 'nonesuch' (expected one of: {', '.join(PHASES)})\n")
+
+
+def test_a_searched_value_that_requires_a_key_is_refused_before_anything_runs(tmp_path):
+    """The goal phase needs an encoder for subgoals: a sweep that searches them on, with none given, stops."""
+    path = write(tmp_path, "s.yaml", """\
+        name: guided
+        search:
+          subgoals.method: {grid: [none, trajectory]}
+        experiment:
+          phase: goal
+          goal: {reward: xy, goals: eval_goals}
+        """)
+    err = error_of(load_sweep, path)
+    assert err.key == "experiment.goal.encoder" and err.message.startswith("required key missing")
+    given = load_sweep(path, ["experiment.goal.encoder=run:given/encoder", "experiment.data.dataset=run:given/dataset"])
+    assert len(expand_trials(given)) == 2

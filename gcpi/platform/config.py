@@ -114,8 +114,9 @@ def load_sweep(path: str | os.PathLike[str],
     sweep._source = src
     if optuna:  # every value Optuna may draw makes a valid config
         _validate_edges(sweep, experiment, src)
-    else:
-        expand_trials(sweep)  # nothing runs on a bad config: every trial must validate
+    else:  # nothing runs on a bad config: every trial must validate, and have the keys its values require
+        for trial in expand_trials(sweep):
+            check_required(trial.config, exp_src)
     return sweep
 
 
