@@ -23,6 +23,11 @@ Run (2 cores; 33 minutes with the defaults, measured 2026-12-16)::
 
 Networks: ``--hidden`` for every TQC (64 by default, 2 layers; the thesis' 256 costs ~3x per update on
 this CPU), the encoder 64x64.
+
+What to expect (measured 2026-12-16 with the defaults, 33 minutes): headline success (start cell out)
+GC-pi 0.83 / 0.50 (seeds 0 / 1; 6/7 and 4/7 goals at >= 0.8: the target holds for seed 0 only), with
+trajectory subgoals 0.33 / 0.17, state reward 0.00 / 0.00, x,y reward 0.48 / 0.83. GC-pi is the only
+one to reach (0, 8) (seed 0); x,y ends 6.4-7.0 units from it, stuck at the block.
 """
 
 from __future__ import annotations
