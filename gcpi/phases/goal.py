@@ -13,7 +13,9 @@ Training goals: one evaluation goal, all of them (both for development only: suc
 dataset states and evaluation goals half and half. A dataset goal is taken at rest by default (its
 velocities set to zero, ``goal.goals_at_rest``): deviation from the thesis, which keeps every
 dimension, so that every goal is a state the agent can reach *and hold*, as the evaluation goals are;
-the moving pose of the dataset stays. The dataset states used are those of episodes that never
+the moving pose of the dataset stays. Measured on the demo (PointMaze U, 150k steps, seeds 0 and 1):
+headline success 0.83 / 0.50 at rest against 0.50 / 0.33 with the dataset's velocities (final distance
+0.94 / 1.06 against 1.57 / 1.76). The dataset states used are those of episodes that never
 escaped through a wall or turned over (:func:`gcpi.phases.guides.followable_rows`).
 
 Subgoals (``subgoals.method``): ``trajectory`` guides the agent along the dataset trajectory nearest to
