@@ -200,6 +200,23 @@ def test_a_run_on_dataset_goals_stores_encoder_rewards_of_its_own_rows(corridor)
     assert list(ctx.models) == ["policy"]
 
 
+def test_a_run_with_an_encoder_reward_resumes_from_its_checkpoint_to_the_end_of_an_uninterrupted_one(corridor):
+    """The encoder rides in the loop's auxiliary state, which a checkpoint does not hold: a resumed run gets
+    it back and ends where the uninterrupted run ends."""
+    ds, encoder_dir = corridor
+    config = goal_config(ds, encoder_dir)
+    whole = MemoryContext(seed=4)
+    goal.run(config, whole)
+    resumed = MemoryContext(seed=4)
+    resumed.checkpoints = [whole.checkpoints[0]]  # killed after step 120 of 240
+    goal.run(config, resumed)
+    assert [s for s, _ in resumed.checkpoints] == [120, 240]
+    _, _, reward = stored_rows(resumed)
+    _, _, expected = stored_rows(whole)
+    assert len(reward) == len(expected) == 240 and np.isfinite(reward).all()
+    np.testing.assert_array_equal(reward[:120], expected[:120])  # the part before the kill, restored
+
+
 def test_a_trajectory_guided_run_conditions_each_step_on_a_subgoal_of_the_dataset(corridor):
     ds, encoder_dir = corridor
     ctx = MemoryContext(seed=1)

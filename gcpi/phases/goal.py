@@ -349,10 +349,12 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent], config.tqc)
     evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
 
+    # the encoder rides in the loop's auxiliary state: a resumed snapshot must carry it too
+    aux = inputs.encoder if config.goal.reward == "encoder" else None
     saved = ctx.load_checkpoint()
     resume = None
     if saved is not None and "online" in saved:
-        resume = restore_snapshot(saved["online"], agent)
+        resume = restore_snapshot(saved["online"], agent, aux=aux)
         if visited is not None:
             visited.load(saved["visited"])
 
@@ -386,9 +388,7 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
         last_eval["step"] = step
         return evaluator(policy_of(agent))
 
-    aux_step = None
-    if config.goal.reward == "encoder":
-        aux_step = partial(encoder_reward_step, state_dim=state_dim, rule=config.goal.distance)
+    aux_step = None if aux is None else partial(encoder_reward_step, state_dim=state_dim, rule=config.goal.distance)
     guide: guides.TrajectoryGuide | guides.PolicyGuide | None = None
     try:
         guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)
@@ -398,7 +398,7 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
                       on_checkpoint=on_checkpoint, aux_step=aux_step,
                       view=guides.training_view(guide, envs, state_dim) if guide is not None else None)
         result = run_online(envs, agent, online_cfg, hooks, eval_every=eval_cfg.every, seed=seed, resume=resume,
-                            aux=inputs.encoder if aux_step is not None else None)
+                            aux=aux)
         metrics = dict(result.metrics)
         if last_eval["step"] != result.step:  # the final policy is always evaluated
             final = {f"eval/{k}": v for k, v in evaluator(policy_of(result.agent)).items()}
