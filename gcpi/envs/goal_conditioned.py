@@ -51,9 +51,9 @@ class GoalConditioned(gym.Wrapper):
     """Condition a maze env on a goal drawn at every reset; the reward is ``reward_fn(s', g)``.
 
     ``info`` gains ``goal`` and ``distance_xy`` (the x, y distance to the goal, for evaluation).
-    A goal can be fixed for one episode with ``reset(options={"goal": g})``. ``episode_goal`` is the
-    goal drawn at the reset; ``goal`` is the one observed and rewarded, the same until a guide sets it
-    to a subgoal (``vector_env.set_attr("goal", ...)``).
+    A goal can be fixed for one episode with ``reset(options={"goal": g})``. ``goal`` is the one
+    observed and rewarded: the one drawn at the reset, until a guide sets it to a subgoal
+    (``vector_env.set_attr("goal", ...)``).
     """
 
     def __init__(self, env: gym.Env, goal_sampler: GoalSampler, reward_fn: RewardFn = xy_distance_reward):
@@ -65,7 +65,6 @@ class GoalConditioned(gym.Wrapper):
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * self.state_dim,), dtype=np.float32)
         self.goal_sampler, self.reward_fn = goal_sampler, reward_fn
         self.goal = np.zeros(self.state_dim, dtype=np.float32)
-        self.episode_goal = self.goal
 
     def _observe(self, state: np.ndarray) -> np.ndarray:
         return np.concatenate([state, self.goal]).astype(np.float32)
@@ -83,7 +82,7 @@ class GoalConditioned(gym.Wrapper):
             goal = np.array(self.goal_sampler(self.np_random), dtype=np.float32)  # a copy: samplers may share
         if goal.shape != (self.state_dim,):
             raise ValueError(f"a goal must have shape ({self.state_dim},), got {goal.shape}")
-        self.goal = self.episode_goal = goal
+        self.goal = goal
         return self._observe(state), self._annotate(state, info)
 
     def step(self, action):
