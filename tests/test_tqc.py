@@ -231,6 +231,49 @@ def test_metrics_on_demand_do_not_change_the_update():
     np.testing.assert_allclose(float(m1["entropy"]), -np.asarray(log_prob).mean(), rtol=1e-5)
 
 
+def test_a_decaying_step_size_falls_linearly_to_its_final_share_then_holds():
+    """Adam's step on a constant gradient is the step size itself (m_hat / sqrt(v_hat) = 1): lr * (1 - 0.9 k / 10)."""
+    cfg = tqc.TQCConfig(learning_rate=1e-3, lr_final=0.1, decay_updates=10)
+    opt = tqc._optimiser(cfg)
+    params = {"w": jnp.zeros(3)}
+    opt_state = opt.init(params)
+    for k in range(14):
+        updates, opt_state = opt.update({"w": jnp.ones(3)}, opt_state, params)
+        expected = 1e-3 * (1.0 - 0.9 * min(k, 10) / 10)
+        np.testing.assert_allclose(-np.asarray(updates["w"]), expected, rtol=1e-4)
+    constant = tqc._optimiser(tqc.TQCConfig(learning_rate=1e-3))
+    updates, _ = constant.update({"w": jnp.ones(3)}, constant.init(params), params)
+    np.testing.assert_allclose(-np.asarray(updates["w"]), 1e-3, rtol=1e-4)
+    with pytest.raises(ValueError, match="decay_updates"):  # a decay needs its horizon
+        tqc.init(jax.random.PRNGKey(0), 4, 2, tqc.TQCConfig(lr_final=0.5))
+
+
+def test_a_step_size_decayed_to_zero_freezes_the_learner_after_its_horizon():
+    cfg = tqc.TQCConfig(hidden=(16,), batch_size=16, lr_final=0.0, decay_updates=3)
+    state = tqc.init(jax.random.PRNGKey(0), 4, 2, cfg)
+    rng = np.random.default_rng(0)
+    buf = replay.add(replay.init(64, 4, 2), {
+        "obs": rng.normal(size=(50, 4)), "action": rng.uniform(-1, 1, (50, 2)), "reward": rng.normal(size=50),
+        "next_obs": rng.normal(size=(50, 4)), "done": np.zeros(50)})
+    at_horizon, *_ = train(state, buf, n_updates=3)
+    later, *_ = train(at_horizon, buf, n_updates=4)
+    for name in ("actor_params", "critic_params", "log_alpha"):
+        moved = jax.tree.leaves(jax.tree.map(lambda a, b: bool(jnp.any(a != b)), getattr(state, name),
+                                             getattr(at_horizon, name)))
+        assert all(moved), name  # the first three updates learn
+        for a, b in zip(jax.tree.leaves(getattr(at_horizon, name)), jax.tree.leaves(getattr(later, name))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-9)  # step 0 from the 4th on
+    assert int(later.step) == 7
+
+
+def test_the_online_phases_fill_the_decay_horizon_with_the_runs_update_count():
+    config = online.OnlineConfig(total_steps=300, learning_starts=99, utd=0.5)
+    assert config.n_updates == 100
+    assert tqc.with_decay_horizon(tqc.TQCConfig(lr_final=0.2), config.n_updates).decay_updates == 100
+    assert tqc.with_decay_horizon(tqc.TQCConfig(lr_final=0.2, decay_updates=7), 100).decay_updates == 7
+    assert tqc.with_decay_horizon(tqc.TQCConfig(), 100).decay_updates == 0  # constant: nothing to fill
+
+
 def test_replay_ring_wraps_and_keeps_insertion_order():
     buf = replay.init(4, 1, 1)
     for i in range(6):

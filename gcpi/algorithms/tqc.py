@@ -16,6 +16,10 @@ insert, updates and action into one dispatch sits beside the online loop that ca
 * Critic and actor losses use the critics as they are before the step (the TQC authors' code does
   the same), so both gradients come from one backward pass.
 * Adam everywhere; Polyak averaging of the target critics after every update.
+* Optional beyond the thesis (constant step size): ``lr_final`` < 1 decays every Adam step size
+  linearly to ``lr_final * learning_rate`` over ``decay_updates`` updates (then holds it), so the
+  last policy is a settled one rather than a snapshot of a swinging one; the online phases fill
+  ``decay_updates`` with the run's own update count.
 * Every matrix product of ``update`` and ``act`` runs at ``matmul_precision`` (default full float32),
   pinned when they are traced (``pinned_precision``): on recent NVIDIA GPUs JAX's default lets float32
   dots run as TF32 (a 10-bit mantissa), so a GPU worker would otherwise not compute what the CPU tests
@@ -66,6 +70,12 @@ class TQCConfig:
     gamma: float = option(0.99, "discount", ge=0.0, le=1.0)
     polyak: float = option(0.005, "target-critic averaging rate", gt=0.0, le=1.0)
     learning_rate: float = option(3e-4, "Adam step size (actor, critics, alpha)", gt=0.0, le=1.0)
+    lr_final: float = option(
+        1.0, "step size at the end of a linear decay, a share of learning_rate; 1 = constant (the thesis)",
+        ge=0.0, le=1.0)
+    decay_updates: int = option(
+        0, "updates of the linear decay (then it holds); 0 = the run's own (filled by the phase)",
+        ge=0, le=10**12)
     batch_size: int = option(512, "replay batch per update", ge=1, le=65_536)
     init_alpha: float = option(1.0, "initial entropy temperature", gt=0.0)
     target_entropy: float | None = option(None, "entropy target; null = -|A|")
@@ -84,6 +94,8 @@ class TQCConfig:
         if not self.log_std_min < self.log_std_max:
             raise ValueError("need log_std_min < log_std_max")
         check_matmul_precision(self.matmul_precision)
+        if not 0 <= self.lr_final <= 1 or self.decay_updates < 0:
+            raise ValueError("need lr_final in [0, 1] and decay_updates >= 0")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
 
 
@@ -213,7 +225,21 @@ def _nets(config: TQCConfig, act_dim: int) -> tuple[Actor, CriticEnsemble]:
 
 
 def _optimiser(config: TQCConfig) -> optax.GradientTransformation:
-    return optax.adam(config.learning_rate)
+    """Adam at ``learning_rate``, or decayed linearly to ``lr_final`` of it (the count is Adam's own)."""
+    if config.lr_final == 1.0:
+        return optax.adam(config.learning_rate)
+    if config.decay_updates < 1:
+        raise ValueError("tqc.lr_final < 1 needs tqc.decay_updates >= 1 (the online phases fill it from "
+                         "train.total_steps, train.learning_starts and train.utd)")
+    return optax.adam(optax.linear_schedule(
+        config.learning_rate, config.learning_rate * config.lr_final, config.decay_updates))
+
+
+def with_decay_horizon(config: TQCConfig, n_updates: int) -> TQCConfig:
+    """``config`` with ``decay_updates = n_updates`` where it decays and left it 0 (the run's own)."""
+    if config.lr_final == 1.0 or config.decay_updates > 0:
+        return config
+    return dataclasses.replace(config, decay_updates=max(1, int(n_updates)))
 
 
 def init(key: jax.Array, obs_dim: int, act_dim: int, config: TQCConfig = TQCConfig()) -> TQCState:

@@ -244,7 +244,8 @@ def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
     elif motivation.uses_rnd(cfg.method) and online_cfg.learning_starts < rnd_cfg.warmup_steps:
         online_cfg = dataclasses.replace(online_cfg, learning_starts=rnd_cfg.warmup_steps)
 
-    agent = tqc.init(jax.random.PRNGKey(seed), obs_dim, act_dim, config.tqc)
+    agent = tqc.init(jax.random.PRNGKey(seed), obs_dim, act_dim,
+                     tqc.with_decay_horizon(config.tqc, online_cfg.n_updates))
     aux = None
     if cfg.method != "random":
         aux = motivation.init(jax.random.PRNGKey(seed + 7919), cfg.method, obs_dim, act_dim, n,

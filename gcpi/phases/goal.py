@@ -414,7 +414,8 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     envs = make_vector_env([
         lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)
     ])
-    agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent], config.tqc)
+    agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent],
+                     tqc.with_decay_horizon(config.tqc, online_cfg.n_updates))
     evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
 
     # the reward's parameters ride in the loop's auxiliary state: a resumed snapshot must carry them too

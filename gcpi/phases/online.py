@@ -60,6 +60,11 @@ class OnlineConfig:
         if self.n_envs < 1 or self.total_steps < 0 or self.learning_starts < 0 or self.utd < 0:
             raise ValueError("need n_envs >= 1 and non-negative total_steps, learning_starts, utd")
 
+    @property
+    def n_updates(self) -> int:
+        """Gradient updates the run makes: ``utd`` per env step from ``learning_starts`` on."""
+        return int(max(0, self.total_steps - self.learning_starts) * self.utd)
+
 
 @dataclasses.dataclass
 class Snapshot:
