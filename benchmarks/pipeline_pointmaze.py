@@ -85,6 +85,8 @@ def pipeline(args: argparse.Namespace, name: str) -> dict:
                       "checkpoint_every": 50_000}
     goal["evaluation"]["every"] = max(args.goal_steps // 5, 1)
     goal["goal"].pop("reward")
+    goal["goal"]["distance"] = args.distance
+    goal["tqc"]["lr_final"] = args.lr_final
     stages["goal"]["search"] = {"goal.reward": {"grid": REWARDS}}
     return {**sweep, "name": name, "seeds": list(range(args.seeds))}
 
@@ -95,7 +97,8 @@ def variant(args: argparse.Namespace, name: str, upstream: str, extra: str) -> d
     goal = pipeline(args, upstream)["stages"]["goal"]
     source = {"sweep": upstream, "select": "same-seed"}
     changes, subgoals = EXTRAS[extra]
-    experiment = {**goal["experiment"], "goal": {"goals": "dataset", "reward": "encoder", **changes},
+    experiment = {**goal["experiment"],
+                  "goal": {"goals": "dataset", "reward": "encoder", "distance": args.distance, **changes},
                   "subgoals": subgoals or {"method": "none"}}
     return {"name": name, "seeds": list(range(args.seeds)), "pipeline": ["goal"], "max_failures": 1,
             "stages": {"goal": {"resources": {"cpu": 1}, "experiment": experiment,
@@ -103,16 +106,16 @@ def variant(args: argparse.Namespace, name: str, upstream: str, extra: str) -> d
 
 
 def results(workdir: Path, names: list[str]) -> list[dict]:
-    """Per goal run of the sweeps: variant, seed, per-goal success and final distance, headline success."""
+    """Per goal run of the sweeps (``names[0]`` the main one, the others ``<main>-<extra>``): variant, seed,
+    per-goal success and final distance, headline success."""
     client = mlflow.MlflowClient(f"sqlite:///{workdir / 'mlflow.db'}")
     rows = []
-    experiments = [e.experiment_id for e in map(client.get_experiment_by_name, names) if e is not None]
-    for run in client.search_runs(experiments, "tags.`gcpi.phase` = 'goal' and tags.`gcpi.kind` = 'trial'"):
+    extra_of = {e.experiment_id: e.name[len(names[0]) + 1:]
+                for e in map(client.get_experiment_by_name, names) if e is not None}
+    for run in client.search_runs(list(extra_of), "tags.`gcpi.phase` = 'goal' and tags.`gcpi.kind` = 'trial'"):
         m, params = run.data.metrics, run.data.params
-        variant = params.get("goal.reward", "?")
-        variant += "+trajectory" if params.get("subgoals.method") == "trajectory" else ""
-        variant += "+hindsight" if float(params.get("goal.hindsight", 0)) > 0 else ""
-        variant += "+distance" if params.get("goal.distance") == "distance" else ""
+        extra = extra_of[run.info.experiment_id]
+        variant = params.get("goal.reward", "?") + (f"+{extra}" if extra else "")
         history = client.get_metric_history(run.info.run_id, "eval/success")
         late = [h.value for h in history if h.step >= int(params.get("train.total_steps", 0)) // 2]
         rows.append({"reward": variant, "seed": int(run.data.tags.get("gcpi.seed", -1)),
@@ -165,6 +168,11 @@ def main() -> None:
     parser.add_argument("--episode-steps", type=int, default=300)
     parser.add_argument("--hidden", type=int, default=64)
     parser.add_argument("--utd", type=float, default=1.0)
+    parser.add_argument("--distance", choices=["squared", "distance", "tldr"], default="squared",
+                        help="the goal stage's reward rule, for every reward (squared: eq. 2.11, the thesis)")
+    parser.add_argument("--lr-final", type=float, default=1.0,
+                        help="every goal run's step size at its end, a share of its start (linear decay; 1 = "
+                             "constant, the thesis)")
     parser.add_argument("--extra", nargs="*", choices=sorted(EXTRAS), default=[],
                         help="GC-pi variants to train after the main sweep, on its datasets and encoders")
     args = parser.parse_args()
@@ -181,7 +189,8 @@ def main() -> None:
     rows = results(args.out / "runs", list(sweeps))
     verdicts = [verdict(rows, args.seeds, v) for v in ("encoder", *(f"encoder+{x}" for x in args.extra))]
     ok = any(met for met, _ in verdicts)
-    print(f"\nGC-pi on PointMaze U-maze, dataset goals, {args.goal_steps} goal steps, TQC 2x{args.hidden}")
+    print(f"\nGC-pi on PointMaze U-maze, dataset goals, {args.goal_steps} goal steps, TQC 2x{args.hidden}, "
+          f"reward rule {args.distance}, step size decayed to {args.lr_final:g} of its start")
     print(table(rows))
     print("\n".join(line for _, lines in verdicts for line in lines))
     print(f"target {'MET' if ok else 'NOT met'}; wall {wall / 60:.1f} min (target 60)")

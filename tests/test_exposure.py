@@ -70,6 +70,19 @@ def test_a_new_workdir_is_private_and_a_shared_one_is_warned_of(tmp_path):
         Workdir.resolve(shared).create()  # not writable by others: no warning
 
 
+def test_a_shared_compilation_cache_serves_every_workdir_and_is_checked_like_one(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("GCPI_JAX_CACHE", str(cache))
+    first, second = Workdir.resolve(tmp_path / "a").create(), Workdir.resolve(tmp_path / "b").create()
+    assert first.jax_cache == second.jax_cache == cache.resolve()
+    assert stat.S_IMODE(cache.stat().st_mode) == 0o700 and not (tmp_path / "a" / "jax-cache").exists()
+    cache.chmod(0o777)  # compiled code others can write: warned of, as a workdir is
+    with pytest.warns(UnsafeWorkdirWarning, match=f"{cache.resolve()} is writable by other users"):
+        Workdir.resolve(tmp_path / "a").create()
+    monkeypatch.delenv("GCPI_JAX_CACHE")
+    assert Workdir.resolve(tmp_path / "a").jax_cache == (tmp_path / "a" / "jax-cache").resolve()
+
+
 def test_a_workdir_of_another_user_is_warned_of(tmp_path, monkeypatch):
     mine = tmp_path / "mine"
     mine.mkdir(mode=0o700)

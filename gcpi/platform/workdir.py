@@ -3,7 +3,8 @@
 ``./gcpi-runs`` (``--workdir``) holds ``mlflow.db`` (the SQLite tracking store), ``artifacts/``
 (MLflow artifact roots), ``tune/`` (Ray Tune storage, an absolute path), ``datasets/`` (directories
 runs publish, ``ctx.log_dataset``), ``cache/`` (published directories downloaded from the storage) and
-``jax-cache/`` (JAX's persistent compilation cache, shared by every trial and resumed run).
+``jax-cache/`` (JAX's persistent compilation cache, shared by every trial and resumed run; or the
+directory ``GCPI_JAX_CACHE`` names, one cache for every workdir).
 Any MLflow tracking URI (``--tracking-uri`` / ``MLFLOW_TRACKING_URI``: an ``mlflow server``,
 Postgres) and any Ray storage URI (``--storage`` / ``GCPI_STORAGE``: ``s3://...``) replace the
 embedded ones; a storage URI also receives published directories under ``<storage>/datasets/``
@@ -54,7 +55,9 @@ class Workdir:
 
     @property
     def jax_cache(self) -> Path:
-        return self.root / "jax-cache"
+        """``jax-cache/``, or ``$GCPI_JAX_CACHE`` (a cache shared across workdirs: each compiles once)."""
+        shared = os.environ.get("GCPI_JAX_CACHE")
+        return Path(shared).expanduser().resolve() if shared else self.root / "jax-cache"
 
     @property
     def runs(self) -> Path:
@@ -67,6 +70,7 @@ class Workdir:
         state from the storage and every trial runs compiled code from ``jax-cache/``, so whoever can
         write there can run code as the next user of the workdir."""
         roots = [self.root] + ([Path(self.storage)] if "://" not in self.storage else [])
+        roots += [self.jax_cache] if not self.jax_cache.is_relative_to(self.root) else []
         for root in roots:
             _private_dir(root)
         for path in (self.artifacts, self.datasets, self.jax_cache, self.runs):
