@@ -5,18 +5,23 @@ demo's (``sweeps/demo.yaml``) sized by the options: explore (RND, ``--explore-st
 temporal distance with random negatives) -> goal, for ``--seeds`` seeds, each seed's chain in order. The
 goal stage is searched over the reward: the encoder of the chain's represent run (GC-pi), the full state
 and x, y, each trained on *dataset goals* (never the evaluation goals) with the same budget
-(``--goal-steps``), the same networks and the same seeds. So the three rewards of a seed share one
-exploration dataset, and GC-pi's also its encoder. ``--extra trajectory hindsight distance`` then trains
-GC-pi once more per variant on each seed's dataset and encoder (a sweep each, inputs ``{sweep: ...,
-select: same-seed}``): with the thesis' trajectory subgoals (5.3.3, every 50th state), with hindsight goals
-(0.5), with the reward -||f(s') - f(g)|| instead of its square (``goal.distance: distance``).
+(``--goal-steps``), the same networks, the same reward rule (``--distance``), the same step-size schedule
+(``--lr-final``) and the same seeds. So the three rewards of a seed share one exploration dataset, and
+GC-pi's also its encoder. ``--extra trajectory hindsight distance`` then trains GC-pi once more per
+variant on each seed's dataset and encoder (a sweep each, inputs ``{sweep: ..., select: same-seed}``):
+with the thesis' trajectory subgoals (5.3.3, every 50th state), with hindsight goals (0.5), with the
+reward -||f(s') - f(g)||.
+
+Defaults: the reward rule -||f(s') - f(g)|| (``--distance distance``) and every step size decayed
+linearly to 0 over the run (``--lr-final 0``), the only setting measured to meet the target; the thesis'
+own (eq. 2.11's square at a constant step size) is ``--distance squared --lr-final 1``.
 
 What is printed. Per run (reward x seed), the final evaluation of the 7 U-maze goals (10 episodes
 each): success (x, y within 0.5 at any step from the first action on) and final x, y distance, the
 headline success (the start cell left out), and the mean headline success over the evaluations of the
-second half of training (one evaluation swings by +-0.3 from the next). Then the target of the issue:
-GC-pi's success >= 0.8 on at least 6 of the 7 goals in every seed, above the state reward on (4, 8) and
-(0, 8); and the wall time. Everything goes to ``<out>/results.json`` as well.
+second half of training (one evaluation swings by +-0.3 from the next at a constant step size). Then the
+target of the issue: GC-pi's success >= 0.8 on at least 6 of the 7 goals in every seed, above the state
+reward on (4, 8) and (0, 8); and the wall time. Everything goes to ``<out>/results.json`` as well.
 
 Run (2 cores)::
 
@@ -26,19 +31,23 @@ Run (2 cores)::
 Networks: ``--hidden`` for every TQC (64 by default, 2 layers; the thesis' 256 costs ~3x per update on
 this CPU), the encoder 64x64.
 
-What to expect (measured 2026-12-16, 2 cores). With 150k goal steps (33 minutes with the trajectory
-variant, then the default): headline success GC-pi 0.83 / 0.50 (seeds 0 / 1; 6/7 and 4/7 goals at >= 0.8),
-with trajectory subgoals 0.33 / 0.17, with hindsight goals 0.50 / 0.17, state reward 0.00 / 0.00, x,y
-reward 0.48 / 0.83. With 300k (the default now; the same settings, run as goal sweeps on the 150k run's
-datasets and encoders; two runs side by side, a goal run takes ~13 min with the encoder reward, ~10.5 with
-x,y or state, so ~37 minutes in all):
-GC-pi 0.67 / 0.67 (5/7 goals in both seeds: (8, 0) missed at 0.70 / 0.50 and (0, 8) at 0.79 / 1.06; 7/7 and
-6/7 at the 240k evaluation; second-half mean 0.64 / 0.67 against 0.56 / 0.44 at 150k), state 0.00 / 0.00,
-x,y 0.50 / 0.83 (never reaching (0, 8): 6.6 units off, stuck at the block). GC-pi is the only reward to
-reach (0, 8). GC-pi with ``goal.distance: distance`` at 300k: 0.67 / 0.83 (5/7 and 6/7 goals: the target
-holds for seed 1; seed 0 misses (4, 8) at 0.68 and (0, 8) at 0.74, and had 7/7 at 270k), second-half mean
-0.78 / 0.83 against 0.64 / 0.67 with the square, mean final distance 0.30 / 0.26 against 0.48 / 0.53 (a likely
-reason, not measured: the square's gradient vanishes at the goal, and the agent stops short of it).
+What to expect (measured 2026-12-16/17, 2 cores). The defaults, 300k goal steps, nothing else running:
+44.1 minutes in all (explore + represent ~2 min, then the six goal runs two at a time, ~14 min a pair).
+Per goal (0,0) (4,0) (8,0) (8,4) (8,8) (4,8) (0,8): GC-pi seed 0 1 1 1 0 1 1 1 ((8, 4) missed at 0.67),
+seed 1 1 1 1 1 1 1 1: 6/7 and 7/7 goals, headline 0.83 / 1.00, second-half mean 0.89 / 1.00, mean final
+distance 0.50 / 0.37 -- the target MET; state reward 0.00 / 0.00 (never past (0, 0); 6.4-6.5 units off
+(4, 8) and (0, 8)); x,y reward 0.83 / 0.83 (6/7 in both seeds: every goal but (0, 8), 1.35 / 6.50 off
+it). GC-pi is the only reward that reaches (0, 8), behind the U's block.
+
+Earlier settings, 300k goal steps (run as goal sweeps on one benchmark's datasets and encoders, which the
+defaults reproduce bit for bit): the square at a constant step size GC-pi 0.67 / 0.67 (5/7 goals in both
+seeds; 7/7 and 6/7 at the 240k evaluation; second-half mean 0.64 / 0.67), state 0.00 / 0.00, x,y 0.50 /
+0.83 (never reaching (0, 8): 6.6 units off, stuck at the block); ``distance`` at a constant step size
+0.67 / 0.83 (5/7 and 6/7; second half 0.78 / 0.83; mean final distance 0.30 / 0.26 against 0.48 / 0.53
+with the square: the square's gradient vanishes at the goal, a likely reason, not measured); the square
+decayed to 0: 0.33 / 0.33 (3/7 both; second half 0.47 / 0.53: it learns slower, and the decay stops it
+first). At 150k with the square: GC-pi 0.83 / 0.50, with trajectory subgoals 0.33 / 0.17, with hindsight
+goals 0.50 / 0.17.
 """
 
 from __future__ import annotations
@@ -168,9 +177,9 @@ def main() -> None:
     parser.add_argument("--episode-steps", type=int, default=300)
     parser.add_argument("--hidden", type=int, default=64)
     parser.add_argument("--utd", type=float, default=1.0)
-    parser.add_argument("--distance", choices=["squared", "distance", "tldr"], default="squared",
+    parser.add_argument("--distance", choices=["squared", "distance", "tldr"], default="distance",
                         help="the goal stage's reward rule, for every reward (squared: eq. 2.11, the thesis)")
-    parser.add_argument("--lr-final", type=float, default=1.0,
+    parser.add_argument("--lr-final", type=float, default=0.0,
                         help="every goal run's step size at its end, a share of its start (linear decay; 1 = "
                              "constant, the thesis)")
     parser.add_argument("--extra", nargs="*", choices=sorted(EXTRAS), default=[],

@@ -25,6 +25,14 @@ same datasets and encoders): success over the five evaluations 30k-150k 0.47 / 0
 without, mean final distance 0.92 / 1.08 against 0.97 / 1.30, final success 0.50 / 0.17 against
 0.83 / 0.50 (single evaluations swing by +-0.3 from one to the next): no clear gain at this scale.
 
+Reward rule and step size, measured on PointMaze U (``benchmarks/pipeline_pointmaze.py``: 300k steps,
+TQC 2x64, seeds 0 and 1, the same datasets and encoders; goals at >= 0.8 success of 7, then the mean
+headline success over the evaluations of the second half): the square (eq. 2.11) at a constant step
+size 5/7, 5/7 (0.64 / 0.67); ``distance`` 5/7, 6/7 (0.78 / 0.83); ``distance`` with every step size
+decayed linearly to 0 (``tqc.lr_final: 0``, beyond the thesis) 6/7, 7/7 (0.86 / 0.97); the square
+decayed to 0 3/7, 3/7 (0.47 / 0.53: it learns slower and the decay stops it first). So the thesis'
+settings stay the defaults, and the benchmark runs ``distance`` with the decay (the baselines too).
+
 Subgoals (``subgoals.method``): ``trajectory`` guides the agent along the dataset trajectory nearest to
 its goal (thesis 5.3.3, :mod:`gcpi.phases.guides`); ``policy`` asks a high-level policy pre-trained on
 (state, goal, subgoal) tuples of the dataset for a subgoal every step. The agent is then conditioned
