@@ -30,8 +30,10 @@ TQC 2x64, seeds 0 and 1, the same datasets and encoders; goals at >= 0.8 success
 headline success over the evaluations of the second half): the square (eq. 2.11) at a constant step
 size 5/7, 5/7 (0.64 / 0.67); ``distance`` 5/7, 6/7 (0.78 / 0.83); ``distance`` with every step size
 decayed linearly to 0 (``tqc.lr_final: 0``, beyond the thesis) 6/7, 7/7 (0.86 / 0.97); the square
-decayed to 0 3/7, 3/7 (0.47 / 0.53: it learns slower and the decay stops it first). So the thesis'
-settings stay the defaults, and the benchmark runs ``distance`` with the decay (the baselines too).
+decayed to 0 3/7, 3/7 (0.47 / 0.53: it learns slower and the decay stops it first). At the demo's 150k
+steps ``distance`` with the decay scored 0.50 / 0.67 (headline) against the square's 0.83 / 0.50. So the
+thesis' settings stay the defaults (and the demo's), and the benchmark runs ``distance`` with the decay
+(the baselines too).
 
 Subgoals (``subgoals.method``): ``trajectory`` guides the agent along the dataset trajectory nearest to
 its goal (thesis 5.3.3, :mod:`gcpi.phases.guides`); ``policy`` asks a high-level policy pre-trained on
