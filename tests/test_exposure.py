@@ -79,6 +79,10 @@ def test_a_shared_compilation_cache_serves_every_workdir_and_is_checked_like_one
     cache.chmod(0o777)  # compiled code others can write: warned of, as a workdir is
     with pytest.warns(UnsafeWorkdirWarning, match=f"{cache.resolve()} is writable by other users"):
         Workdir.resolve(tmp_path / "a").create()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("GCPI_JAX_CACHE", "cache")  # relative: the trials, elsewhere, inherit it absolute
+    Workdir.resolve(tmp_path / "a")
+    assert os.environ["GCPI_JAX_CACHE"] == str(cache.resolve())
     monkeypatch.delenv("GCPI_JAX_CACHE")
     assert Workdir.resolve(tmp_path / "a").jax_cache == (tmp_path / "a" / "jax-cache").resolve()
 

@@ -236,7 +236,7 @@ def _optimiser(config: TQCConfig) -> optax.GradientTransformation:
 
 
 def with_decay_horizon(config: TQCConfig, n_updates: int) -> TQCConfig:
-    """``config`` with ``decay_updates = n_updates`` where it decays and left it 0 (the run's own)."""
+    """``config`` with ``decay_updates = n_updates`` where it decays and ``decay_updates`` is 0 (the run's own)."""
     if config.lr_final == 1.0 or config.decay_updates > 0:
         return config
     return dataclasses.replace(config, decay_updates=max(1, int(n_updates)))

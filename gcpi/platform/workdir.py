@@ -34,10 +34,14 @@ class Workdir:
     @classmethod
     def resolve(cls, root: str | os.PathLike | None = None, tracking_uri: str | None = None,
                 storage: str | None = None) -> Workdir:
-        """The workdir at ``root`` (default ``./gcpi-runs``), with tracking/storage overrides or env vars."""
+        """The workdir at ``root`` (default ``./gcpi-runs``), with tracking/storage overrides or env vars (a
+        relative ``$GCPI_JAX_CACHE`` is made absolute in the environment)."""
         path = Path(root or os.environ.get("GCPI_WORKDIR") or DEFAULT_WORKDIR).expanduser().resolve()
         uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{path / 'mlflow.db'}"
         store = storage or os.environ.get("GCPI_STORAGE") or str(path / "tune")
+        shared_cache = os.environ.get("GCPI_JAX_CACHE")
+        if shared_cache:  # made absolute here: the trials inherit it and run in Ray's working directories
+            os.environ["GCPI_JAX_CACHE"] = str(Path(shared_cache).expanduser().resolve())
         return cls(root=path, tracking_uri=uri, storage=store)
 
     @property
