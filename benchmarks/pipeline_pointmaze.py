@@ -10,7 +10,7 @@ and x, y, each trained on *dataset goals* (never the evaluation goals) with the 
 GC-pi's also its encoder. ``--extra trajectory hindsight distance`` then trains GC-pi once more per
 variant on each seed's dataset and encoder (a sweep each, inputs ``{sweep: ..., select: same-seed}``):
 with the thesis' trajectory subgoals (5.3.3, every 50th state), with hindsight goals (0.5), with the
-reward -||f(s') - f(g)||.
+reward -||f(s') - f(g)|| (beside ``--distance squared``).
 
 Defaults: the reward rule -||f(s') - f(g)|| (``--distance distance``) and every step size decayed
 linearly to 0 over the run (``--lr-final 0``), the only setting measured to meet the target; the thesis'
