@@ -59,7 +59,9 @@ from gcpi.platform.sweep import LOOPBACK_ENV
 
 RAY = str(Path(sys.executable).with_name("ray"))
 PRODUCE, CONSUME = "produce", "consume"
-TOTAL, REPORT_EVERY, CHECKPOINT_EVERY = 1500, 100, 300
+# 2,600 steps left after the stop condition (~5 s here): with warm compiles (one JAX cache for the suite) a
+# trial of 1,500 steps once finished between the poll that saw step 400 and the SIGSTOP
+TOTAL, REPORT_EVERY, CHECKPOINT_EVERY = 3000, 100, 300
 PRIVATE = ("datasets", "cache", "resolved")  # what node B sees of the workdir: directories of its own
 
 EXPLORE = {
