@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -114,10 +116,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from gcpi._durable import FileCorrupt
     from gcpi.ownership import OwnedError
+    from gcpi.platform import status
     from gcpi.platform.config import ConfigError
 
     try:
-        return _dispatch(args)
+        if args.command not in ("run", "sweep", "resume"):
+            return _dispatch(args)
+        with status.stop_on_signals():  # SIGINT or SIGTERM: runs closed KILLED, the command to continue printed
+            return _dispatch(args)
+    except status.Stopped as err:  # a run or sweep stopped by SIGINT or SIGTERM: what to type to continue it
+        print(f"gcpi: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:  # stopped before anything was made that could continue
+        print(f"gcpi: stopped by {signal.Signals(status.last_signal()).name}", file=sys.stderr)
+        return 128 + status.last_signal()
     except ConfigError as err:
         print(f"gcpi: {err}", file=sys.stderr)
         return EXIT_CONFIG
@@ -128,6 +140,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OwnedError, FileCorrupt) as err:
         print(f"gcpi: {err}", file=sys.stderr)
         return 1
+
+
+def _resume_command(args: argparse.Namespace, run_id: str) -> str:
+    """The ``gcpi run`` command line that continues run ``run_id`` of ``args`` (same file, overrides, workdir)."""
+    words = ["gcpi", "run", args.file, *(w for o in args.overrides for w in ("--set", o)), "--resume", run_id]
+    words += [w for flag in ("workdir", "tracking_uri") if getattr(args, flag)
+              for w in (f"--{flag.replace('_', '-')}", getattr(args, flag))]
+    return shlex.join(words)
 
 
 def _workdir(args: argparse.Namespace) -> Workdir:
@@ -153,7 +173,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         config = cfg.load_run(args.file, args.overrides)
         workdir = _workdir(args)
         try:
-            run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume)
+            run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume,
+                                  resume_command=functools.partial(_resume_command, args))
         except ResumeError as err:
             print(f"gcpi: {err}", file=sys.stderr)
             return 1

@@ -34,7 +34,7 @@ from mlflow.entities import DatasetInput, InputTag
 
 from gcpi import _published
 from gcpi._durable import sha256_file
-from gcpi.platform import checkpoint, storage, tracking
+from gcpi.platform import checkpoint, status, storage, tracking
 from gcpi.platform.config import RunConfig, flatten, to_yaml
 from gcpi.platform.workdir import Workdir
 
@@ -68,7 +68,9 @@ class MlflowContext:
         return self._wall_base + time.monotonic() - self._started
 
     def progress(self, step: int, total: int, metrics: Mapping[str, float]) -> None:
+        """Note the step budget; stop here (KeyboardInterrupt) if this process was sent SIGINT or SIGTERM."""
         self.total_steps = total
+        status.check_stop()
 
     # -- artifacts ---------------------------------------------------------------------------------
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:

@@ -8,13 +8,14 @@ Ray's storage, a progress bar vs. the trial table).
 from __future__ import annotations
 
 import os
+import re
 import socket
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from gcpi.ownership import Ownership
 from gcpi.phases import PHASES
-from gcpi.platform import tracking
+from gcpi.platform import status, tracking
 from gcpi.platform.config import RunConfig, flatten, from_dict
 from gcpi.platform.context import COMPLETE_METRIC, RUN_ID, LocalContext, TuneContext
 from gcpi.platform.naming import run_name
@@ -65,11 +66,13 @@ def trial_identity(sweep: str, index: int, parent_run_id: str) -> dict[str, str]
     return {"gcpi.sweep": sweep, "gcpi.trial_index": str(index), "mlflow.parentRunId": parent_run_id}
 
 
-def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
-              resume_run: str | None = None) -> tuple[str, dict[str, float]]:
+def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True, resume_run: str | None = None,
+              resume_command: Callable[[str], str] | None = None) -> tuple[str, dict[str, float]]:
     """Run ``config`` in this process, logged to experiment ``runs``; returns (run_id, final metrics).
 
-    ``resume_run`` continues an earlier in-process run that crashed, from its last checkpoint.
+    ``resume_run`` (a run id or its unique start) continues an earlier in-process run that did not finish,
+    from its last checkpoint. Stopped by SIGINT or SIGTERM (under ``status.stop_on_signals``), the run is
+    closed KILLED and ``status.Stopped`` raised, its hint ``resume_command(run_id)``.
     """
     workdir.create()
     enable_compilation_cache(workdir.jax_cache)
@@ -77,18 +80,44 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True,
     experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifact_root)
     if resume_run is None:
         run_id = tracking.start_run(mlflow, experiment, run_name(config), run_tags(config, "run"))
-    elif not RUN_ID.fullmatch(resume_run):
-        raise ResumeError(f"{resume_run!r} is not a run id")
     else:
-        run_id = resume_run
-    with run_ownership(workdir, run_id):  # a second `--resume` of a live run is refused here
-        if resume_run is not None:
-            # Checked while owning the run: a run that finished just before would otherwise pass the
-            # check and be reopened with no checkpoint, emptying its dataset. Nothing is touched before.
-            check_resumable(mlflow, run_id, config)
-            _continue(mlflow, run_id, run_tags(config, "run"))
-        ctx = LocalContext(workdir, run_id, config.seed, config.name, show_progress=show_progress)
-        return run_id, _run_phase(config, ctx)
+        run_id = resolve_run_id(mlflow, resume_run)
+    try:
+        with run_ownership(workdir, run_id):  # a second `--resume` of a live run is refused here
+            if resume_run is not None:
+                # Checked while owning the run: a run that finished just before would otherwise pass the
+                # check and be reopened with no checkpoint, emptying its dataset. Nothing is touched before.
+                check_resumable(mlflow, run_id, config)
+                _continue(mlflow, run_id, run_tags(config, "run"))
+            ctx = LocalContext(workdir, run_id, config.seed, config.name, show_progress=show_progress)
+            return run_id, _run_phase(config, ctx)
+    except KeyboardInterrupt as err:
+        if mlflow.get_run(run_id).info.status == "RUNNING":  # stopped before its phase began
+            tracking.terminate(mlflow, run_id, status.settled(reached_end=False, failed=False))
+        hint = "closed KILLED" + (f"; `{resume_command(run_id)}` continues it from its last checkpoint"
+                                  if resume_command else "")
+        raise status.Stopped(f"run {run_id}", hint) from err
+
+
+RUN_ID_PREFIX = re.compile(r"[0-9a-f]{4,31}")
+"""The start of an MLflow run id (32 hex digits), as ``gcpi ledger`` prints it (8 of them)."""
+
+
+def resolve_run_id(mlflow: Any, given: str) -> str:
+    """The id of the run ``given`` names: a whole run id, or the unique start of one (``gcpi ledger``'s 8
+    digits). A prefix that names no run, or several, is a ResumeError listing what it matched."""
+    if not RUN_ID.fullmatch(given):
+        raise ResumeError(f"{given!r} is not a run id")
+    if not RUN_ID_PREFIX.fullmatch(given):
+        return given
+    experiments = [e.experiment_id for e in mlflow.search_experiments()]
+    found = mlflow.search_runs(experiments, f"attributes.run_id LIKE '{given}%'", max_results=4) if experiments else []
+    if not found:
+        raise ResumeError(f"no run id starts with {given!r}")
+    if len(found) > 1:
+        shown = ", ".join(r.info.run_id for r in found[:3]) + (", ..." if len(found) > 3 else "")
+        raise ResumeError(f"{given!r} starts several run ids ({shown}): give more of it")
+    return found[0].info.run_id
 
 
 def run_ownership(workdir: Workdir, run_id: str) -> Ownership:
@@ -145,13 +174,13 @@ def check_resumable(mlflow: Any, run_id: str, config: RunConfig) -> None:
     if not RUN_ID.fullmatch(run_id):
         raise ResumeError(f"{run_id!r} is not a run id")
     run = mlflow.get_run(run_id)
-    tags, status = run.data.tags, run.info.status
+    tags, state = run.data.tags, run.info.status
     if tags.get("gcpi.kind") != "run":
         if "gcpi.kind" not in tags:
             raise ResumeError(f"run {run_id} is not a gcpi run")
         hint = f"; `gcpi resume {tags['gcpi.sweep']}` resumes its sweep" if tags.get("gcpi.sweep") else ""
         raise ResumeError(f"run {run_id} is a {tags['gcpi.kind']}, not a `gcpi run`{hint}")
-    if status == "FINISHED":
+    if state == "FINISHED":
         raise ResumeError(f"run {run_id} finished: there is nothing to resume (start a new run instead)")
     if tags.get("gcpi.phase") != config.phase:
         raise ResumeError(f"run {run_id} is of phase {tags.get('gcpi.phase')!r}, the config of {config.phase!r}")
@@ -176,11 +205,8 @@ def _run_phase(config: RunConfig, ctx: LocalContext | TuneContext) -> dict[str, 
     ctx.log_config(config)
     try:
         metrics = dict(PHASES[config.phase].run(config.phase_config(), ctx))
-    except KeyboardInterrupt:
-        ctx.finish("KILLED")
+    except BaseException as err:
+        ctx.finish(status.settled(reached_end=False, failed=not status.is_stop(err)))
         raise
-    except BaseException:
-        ctx.finish("FAILED")
-        raise
-    ctx.finish("FINISHED")
+    ctx.finish(status.settled(reached_end=True, failed=False))
     return metrics

@@ -15,15 +15,17 @@ from __future__ import annotations
 import functools
 import ipaddress
 import json
+import logging
 import os
 import re
+import shlex
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from gcpi.ownership import Ownership
-from gcpi.platform import ledger, tracking
+from gcpi.platform import ledger, status, tracking
 from gcpi.platform.config import ConfigError, SweepConfig, TrialSpec, expand_trials, variant_label
 from gcpi.platform.context import COMPLETE_METRIC, worker_environment
 from gcpi.platform.models import NAME_PATTERN, Resources
@@ -104,6 +106,12 @@ def _quiet_tune() -> None:
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
     # A search's score comes with the phase's evaluations only; the reports between them lack it.
     os.environ.setdefault("TUNE_DISABLE_STRICT_METRIC_CHECKING", "1")
+    logging.getLogger("ray.tune.tune").addFilter(_no_restore_advice)
+
+
+def _no_restore_advice(record: logging.LogRecord) -> bool:
+    """Drop Tune's "Resume experiment with: Tuner.restore(...)": after a stop, gcpi prints its own command."""
+    return "Tuner.restore(" not in record.getMessage()
 
 
 def _trainable(cpu: float, gpu: float) -> Any:
@@ -174,35 +182,48 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
         **({"gcpi.pipeline": json.dumps(phases)} if is_pipeline else {}),
         **(_study_tags(sweep) if is_study else {}),
     })
+    try:
+        tuner = _tuner(sweep, trials, workdir, {"sweep": sweep.name, "experiment_id": experiment,
+                                                 "parent_run_id": parent}, external, address)
+        results, interrupted = status.graceful_fit(tuner)
+    except KeyboardInterrupt as err:
+        _stopped(mlflow, experiment, parent, sweep.name, workdir, getattr(err, "signum", None))
+    return _finish(results, mlflow, experiment, parent, sweep.name, workdir, interrupted)
+
+
+def _tuner(sweep: SweepConfig | PipelineConfig, trials: list, workdir: Workdir, identity: dict[str, str],
+           external: dict[int, dict[str, str]], address: str | None) -> Any:
+    """The parent run's params and sweep file, the local Ray (or the cluster joined), and the Tuner of the
+    sweep's kind: a grid of explicit trials, a pipeline's chain searcher, or an Optuna study."""
+    from ray import tune
+
+    is_pipeline, is_study = isinstance(sweep, PipelineConfig), isinstance(sweep, OptunaSweepConfig)
+    mlflow, parent = tracking.client(workdir.tracking_uri), identity["parent_run_id"]
+    largest = _largest([t.resources for t in trials] if is_pipeline else [sweep.resources])
     count = sweep.search.num_samples if is_study else len(trials)
     tracking.log_params(mlflow, parent, {"seeds": json.dumps(sweep.seeds), "trials": str(count),
                                          "search": json.dumps(_searched(sweep))})
     mlflow.log_artifact(parent, sweep.source)
-    common = {"sweep": sweep.name, "experiment_id": experiment, "parent_run_id": parent,
-              "workdir": str(workdir.root), "tracking_uri": workdir.tracking_uri, "storage": workdir.storage}
+    common = {**identity, "workdir": str(workdir.root), "tracking_uri": workdir.tracking_uri,
+              "storage": workdir.storage}
     payloads = [_payload(t, common, external.get(t.index, {}), sweep.resources if not is_pipeline else None)
                 for t in trials]
 
     _init_ray(address, largest["cpu"])
     trainable = _trainable(largest["cpu"], largest["gpu"])
     names = {"trial_name_creator": _trial_name, "trial_dirname_creator": _trial_name}
+    run_config = _run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop))
     if is_study:
-        tuner = _study_tuner(sweep, workdir, trainable, names, {
+        return _study_tuner(sweep, workdir, trainable, names, {
             **common, "seed": sweep.seeds[0], "resources": largest, "tags": {"search": "optuna"}})
-    elif is_pipeline:
+    if is_pipeline:
         from gcpi.platform.chains import ChainSearcher
 
         tune_config = tune.TuneConfig(search_alg=ChainSearcher(payloads), num_samples=len(payloads),
                                       max_concurrent_trials=sweep.max_concurrent or None, **names)
-        tuner = tune.Tuner(trainable, tune_config=tune_config,
-                           run_config=_run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop)))
-    else:
-        tuner = tune.Tuner(
-            trainable, param_space={"trial": tune.grid_search(payloads)},
-            tune_config=tune.TuneConfig(max_concurrent_trials=sweep.max_concurrent or None, **names),
-            run_config=_run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop)),
-        )
-    return _finish(tuner.fit(), mlflow, experiment, parent, sweep.name, workdir)
+        return tune.Tuner(trainable, tune_config=tune_config, run_config=run_config)
+    return tune.Tuner(trainable, param_space={"trial": tune.grid_search(payloads)}, run_config=run_config,
+                      tune_config=tune.TuneConfig(max_concurrent_trials=sweep.max_concurrent or None, **names))
 
 
 def _study_tags(sweep: OptunaSweepConfig) -> dict[str, str]:
@@ -302,9 +323,13 @@ def _restore(name: str, workdir: Workdir, address: str | None) -> list[dict[str,
     _check_cores(resources["cpu"], address)
     tracking.reopen(mlflow, parent)
     _init_ray(address, resources["cpu"])
-    tuner = tune.Tuner.restore(path, trainable=_trainable(resources["cpu"], resources["gpu"]),
-                               resume_unfinished=True, resume_errored=True)
-    return _finish(tuner.fit(), mlflow, found.experiment_id, parent, name, workdir)
+    try:
+        tuner = tune.Tuner.restore(path, trainable=_trainable(resources["cpu"], resources["gpu"]),
+                                   resume_unfinished=True, resume_errored=True)
+        results, interrupted = status.graceful_fit(tuner)
+    except KeyboardInterrupt as err:
+        _stopped(mlflow, found.experiment_id, parent, name, workdir, getattr(err, "signum", None))
+    return _finish(results, mlflow, found.experiment_id, parent, name, workdir, interrupted)
 
 
 def _check_cores(cpu_per_trial: float, address: str | None) -> None:
@@ -330,9 +355,17 @@ def _trial_name(trial: Any) -> str:
     return f"{spec['sweep']}-{spec['index']:03d}{stage}-s{spec['seed']}"
 
 
-def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir) -> list[dict]:
-    """Settle trial statuses in MLflow (a trial a scheduler stopped early is KILLED and tagged pruned), end
-    an Optuna study (its best trial on the parent run), plot the seed bands on the parent run, close it."""
+def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir,
+            interrupted: int | None = None) -> list[dict]:
+    """Settle trial statuses in MLflow, end an Optuna study (its best trial on the parent run), plot the seed
+    bands on the parent run, close it; returns the sweep's ledger rows.
+
+    A trial's run that its own process left RUNNING is settled by ``status.settled``: FINISHED only if its
+    last result says its phase reached its end, FAILED if it raised, else KILLED (the sweep was interrupted,
+    or a stop criterion ended it). A trial a pruning scheduler stopped early is KILLED and tagged pruned,
+    unless the sweep was interrupted (``interrupted``: the signal that stopped ``Tuner.fit``): then it may have
+    been stopped by the interrupt instead, and the next ``_finish`` settles it. An interrupted sweep's parent
+    is KILLED and ``status.Stopped`` raised, naming ``gcpi resume``."""
     failed = 0
     tags = mlflow.get_run(parent).data.tags
     spec = json.loads(tags["gcpi.search_spec"]) if tags.get("gcpi.search") == "optuna" else None
@@ -345,10 +378,12 @@ def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, 
             failed += 1
         if run_id is None:
             continue
-        if result.error is None and not complete and pruning:
+        if result.error is None and not complete and pruning and interrupted is None:
             mark_pruned(mlflow, run_id)
-        elif mlflow.get_run(run_id).info.status == "RUNNING":  # a trial stopped by a stop criterion, or killed
-            tracking.terminate(mlflow, run_id, "FAILED" if result.error is not None else "FINISHED")
+        elif mlflow.get_run(run_id).info.status == "RUNNING":  # its process was stopped or killed
+            tracking.terminate(mlflow, run_id, status.settled(reached_end=complete, failed=result.error is not None))
+    if interrupted is not None:
+        _stopped(mlflow, experiment, parent, name, workdir, interrupted)
     if spec is not None:
         _end_study(spec, mlflow, experiment, parent, name, workdir)
     if "gcpi.pipeline" in tags:
@@ -356,6 +391,26 @@ def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, 
     plot_sweep(mlflow, workdir.tracking_uri, parent, name)
     tracking.terminate(mlflow, parent, "FAILED" if failed else "FINISHED")
     return ledger.ledger_rows(workdir.tracking_uri, sweep=name)
+
+
+def _stopped(mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir,
+             signum: int | None = None) -> NoReturn:
+    """The sweep was stopped by a signal: its trials' runs still RUNNING and its parent run are KILLED (their
+    checkpoints kept), and ``status.Stopped`` names the command that continues it."""
+    from ray import tune
+
+    _kill_orphans(mlflow, experiment, parent, name)
+    tracking.terminate(mlflow, parent, status.KILLED)
+    if tune.Tuner.can_restore(_tune_path(workdir, name)):
+        hint = f"closed KILLED; `gcpi resume {name}{_where(workdir)}` continues it from its trials' last checkpoints"
+    else:  # stopped before Tune saved anything: a new `gcpi sweep` of the name starts it again
+        hint = "closed KILLED before any trial ran; `gcpi sweep` of the same file starts it again"
+    raise status.Stopped(f"sweep {name}", hint, signum)
+
+
+def _where(workdir: Workdir) -> str:
+    """`` --workdir DIR`` where the workdir is not the default one (what a printed command must add)."""
+    return "" if Workdir.resolve().root == workdir.root else f" --workdir {shlex.quote(str(workdir.root))}"
 
 
 def _end_study(raw: dict[str, Any], mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir) -> None:
