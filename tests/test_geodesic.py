@@ -1,5 +1,5 @@
 """Geodesic distances through the maze (exact, against hand-enumerated paths and the 8-connected grid),
-the states at grid points, and the scores: geodesic score, leakage and wall ratio."""
+the states at grid points, and the scores: geodesic score and its gain over raw x, y, leakage and wall ratio."""
 
 import itertools
 
@@ -14,6 +14,7 @@ from gcpi.analysis.geodesic import (
     NearestStates,
     _binned_median,
     geodesic_distance,
+    geodesic_gain,
     geodesic_score,
     leakage,
     representation_metrics,
@@ -196,6 +197,72 @@ def test_a_constant_representation_scores_zero(states):
     assert geodesic_score(flat, states)["geodesic_score"] == 0.0
     with pytest.raises(ValueError, match="shape"):
         geodesic_score(lambda a, b: np.ones(len(b)), states)
+
+
+# -- the geodesic gain ------------------------------------------------------------------------------
+
+
+def test_the_gain_is_zero_for_raw_xy_and_one_for_the_geodesic(states, umaze):
+    xy = representation_metrics(xy_distance, states)  # what the represent phase reports
+    assert xy["geodesic_score"] == pytest.approx(0.854, abs=1e-3)  # the high floor the gain removes
+    assert xy["geodesic_gain"] <= 0.05 and xy["geodesic_gain"] == 0.0
+    ideal = representation_metrics(geodesic_distance("umaze", umaze), states)
+    assert abs(ideal["geodesic_gain"] - 1.0) < 1e-9
+
+
+def test_random_tanh_networks_gain_nothing_over_xy(states):
+    """A fixed random tanh layer of the standardised 4-d states, five seeds: no better than x, y."""
+    scores, gains = [], []
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        w, b = rng.normal(size=(4, 64)), rng.normal(size=64)
+        f = lambda s, w=w, b=b: np.tanh((s - states.mean(0)) / states.std(0) @ w + b)
+        assert np.ptp(f(states)) > 0.5  # features that vary
+        m = representation_metrics(lambda a, c, f=f: np.linalg.norm(f(a)[:, None] - f(c)[None], axis=-1), states)
+        scores.append(m["geodesic_score"])
+        gains.append(m["geodesic_gain"])
+    assert max(gains) <= 0.05
+    assert 0.76 < min(scores) and max(scores) < 0.84  # the score: close below x, y's 0.854 (module doc)
+    assert -0.6 < min(gains) and max(gains) < -0.1  # the gain: plainly below 0
+
+
+# The seven cell centres of the U-maze, in order along the U; a representation that knows the U but
+# swaps (8,8) and (4,8): its distance is |u(a) - u(b)| for these u.
+U_CELLS = [(0, 0), (4, 0), (8, 0), (8, 4), (8, 8), (4, 8), (0, 8)]
+U_SWAPPED = dict(zip(U_CELLS, [0, 1, 2, 3, 5, 4, 6], strict=True))
+
+
+def _swapped_u(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    u = lambda s: np.array([U_SWAPPED.get((round(x), round(y)), np.nan) for x, y in s[:, :2]])
+    return np.abs(u(a)[:, None] - u(b)[None, :])
+
+
+def test_the_gain_by_hand_on_the_cell_centres(umaze):
+    """Grid = the 7 cell centres (resolution 4). Ranks along the U of each distance, by hand:
+
+    from (0,0): geodesic 0, 4, 8, sqrt40+sqrt8, 2 sqrt40, sqrt40+4+sqrt8, 2 sqrt40+4 (ranks 1..7); x, y
+    0, 4, 8, sqrt80, sqrt128, sqrt80, 8; the swapped U 0, 1, 2, 3, 5, 4, 6.
+    from (8,4): geodesic sqrt40+sqrt8, sqrt32, 4, 0, 4, sqrt32, sqrt40+sqrt8; x, y the same ranks (it sees
+    every cell's centre or ranks it as if: a reference x, y ranks perfectly); the swapped U 3, 2, 1, 0, 2, 1, 3.
+    """
+    cells = np.array(U_CELLS, dtype=float)
+    geo_00, geo_84 = np.arange(1.0, 8.0), np.array([6.5, 4.5, 2.5, 1, 2.5, 4.5, 6.5])
+    xy_00 = np.array([1, 2, 3.5, 5.5, 7, 5.5, 3.5])
+    rep_00, rep_84 = np.array([1.0, 2, 3, 4, 6, 5, 7]), np.array([6.5, 4.5, 2.5, 1, 4.5, 2.5, 6.5])
+    rho = lambda x, y: np.corrcoef(x, y)[0, 1]  # Spearman = Pearson of the (mid-)ranks
+    s_00, s_84, x_00 = rho(rep_00, geo_00), rho(rep_84, geo_84), rho(xy_00, geo_00)
+    assert (s_00, s_84, x_00) == pytest.approx((27 / 28, 45 / 53, 3 / np.sqrt(21)), rel=1e-12)
+    # pooled: (s_00 - x_00 + s_84 - 1) / (1 - x_00 + 1 - 1); (8,4) adds no headroom but charges its loss
+    expected = (27 / 28 - 3 / np.sqrt(21) + 45 / 53 - 1) / (1 - 3 / np.sqrt(21))
+    assert expected == pytest.approx(0.45951, abs=1e-5)
+
+    gain = lambda refs: geodesic_gain(_swapped_u, cells, references=refs, resolution=4.0, geodesic=umaze)
+    assert gain([(0, 0), (8, 4)])["geodesic_gain"] == pytest.approx(expected, rel=1e-9)
+    assert gain([(0, 0), (8, 4), (4, 4)])["geodesic_gain"] == pytest.approx(expected, rel=1e-9)  # (4,4): a wall
+    # x, y ranks every reference perfectly: no headroom, the gain is the plain difference s_84 - 1
+    assert gain([(8, 4)])["geodesic_gain"] == pytest.approx(45 / 53 - 1, rel=1e-9)
+    assert geodesic_gain(xy_distance, cells, references=[(0, 0), (8, 4)], resolution=4.0,
+                         geodesic=umaze)["geodesic_gain"] == 0.0
 
 
 # -- heatmaps ---------------------------------------------------------------------------------------

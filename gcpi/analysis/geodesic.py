@@ -1,5 +1,6 @@
 """Geodesic distances through a maze's free space, and the numbers that say whether a representation's
-distances bend around the walls: the geodesic score, the leakage and the wall ratio (issue 13).
+distances bend around the walls: the geodesic score and its gain over raw x, y (issue 25), the leakage and
+the wall ratio (issue 13).
 
 **Free space.** A point agent; the free space is the union of the layout's free cells, walls are the
 other cells (D4RL frame, 4-unit cells, the start cell's centre at (0, 0)). A point is free where
@@ -41,6 +42,22 @@ alone moved the wall ratio of a temporal distance from 1.4 (zero velocity, its h
   default), between the representation distance and the geodesic distance from each reference position
   ((0,0), (8,0), (8,4), (0,8) by default), and their mean. A constant representation ranks nothing:
   its score is 0 (scipy's would be NaN, which stops a search).
+* geodesic gain: how far the score goes from raw x, y's towards the geodesic's own, on the same grid,
+  ``sum_k (s_k - x_k) / sum_k (g_k - x_k)`` over the references ``k`` (``s`` the representation's score,
+  ``x`` raw x, y's, ``g`` the geodesic's: 1, or 0 for a reference in a wall, which then weighs nothing):
+  0 for x, y, 1 for the geodesic, below 0 for worse than x, y. The score has a high floor: raw x, y
+  scores 0.854 on the U-maze (0.711 from (0,0) and (0,8), 0.996 from (8,0), 0.999 from (8,4)), random
+  tanh networks 0.77-0.83 (gain -0.14 to -0.59 over five seeds; tests/test_geodesic.py), the temporal
+  distance of tests/test_represent_wall.py 0.93 (gain 0.52). Pooled,
+  not a mean of per-reference gains: it is their mean weighted by x, y's headroom ``g_k - x_k``, so a
+  reference x, y ranks almost perfectly weighs almost nothing instead of multiplying its rank noise by
+  ``1 / (g_k - x_k)`` (about 1400 at (8,4)); one x, y ranks perfectly adds nothing to the denominator but
+  still charges any rank a representation loses there. Where x, y ranks every reference as the geodesic
+  does (no wall in the way) the gain is the mean of ``s_k - x_k`` (0 for both; no NaN to stop a search).
+  x, y's scores depend on the grid alone (the grid points' x, y are exact), so on one maze the gain is an
+  increasing affine function of the score: a rank-based search (TPE, ASHA) picks the same trials; the
+  gain gives its objective a 0 that means "no better than x, y" and a 1 that means "the geodesic",
+  on every maze.
 * leakage: take all pairs ``i < j`` of free bin centres (1.0 units by default) and split them into
   *free-line* pairs (their straight segment is visible, so geodesic = straight-line distance) and
   *wall-crossing* pairs (their segment meets a wall). Bin the pairs by geodesic distance ``g`` in bins of
@@ -90,6 +107,7 @@ NEIGHBOURS = 8
 _SEAM = 1e-6  # widening of a wall box towards a wall neighbour / half-size of a pinch blocker
 _EPS_T = 1e-9  # segment parameter tolerance: touching a wall within this is grazing, not crossing
 _CHUNK = 1 << 17  # segments per vectorised block in the visibility test
+_MIN_HEADROOM = 1e-12  # x, y's headroom per reference below which it ranks as the geodesic does
 
 
 # -- the grid ---------------------------------------------------------------------------------------
@@ -366,10 +384,45 @@ def geodesic_score(
     near = states if isinstance(states, NearestStates) else NearestStates(states)
     refs, pts = _points(references), MazeGrid(maze, resolution).points
     geo = (geodesic or Geodesic(maze)).distances(refs, pts)  # (K, M)
-    rep = near.distances(distance, refs, pts)  # (K, M)
-    rho = np.array([_spearman(r, g) for r, g in zip(rep, geo, strict=True)])
+    rho = _reference_scores(distance, near, refs, pts, geo)
     out = {f"geodesic_score/{name}": float(v) for name, v in zip(_names(refs), rho, strict=True)}
     return {"geodesic_score": float(rho.mean()), **out}
+
+
+def geodesic_gain(
+    distance: Distance,
+    states: np.ndarray | NearestStates,
+    maze: str = "umaze",
+    references: Sequence[Sequence[float]] = REFERENCES,
+    resolution: float = 0.5,
+    geodesic: Geodesic | None = None,
+) -> dict[str, float]:
+    """``geodesic_gain``: the geodesic score's gain over raw x, y on the same states and grid, 0 for x, y and 1
+    for the geodesic (module doc), so that an optimiser's objective does not start at x, y's 0.85."""
+    near = states if isinstance(states, NearestStates) else NearestStates(states)
+    refs, pts = _points(references), MazeGrid(maze, resolution).points
+    geo = (geodesic or Geodesic(maze)).distances(refs, pts)  # (K, M)
+    score = _reference_scores(distance, near, refs, pts, geo)
+    baseline = _reference_scores(xy_distance, near, refs, pts, geo)
+    ideal = np.array([_spearman(g, g) for g in geo])  # the geodesic's own score: 1 (0 for a reference in a wall)
+    return {"geodesic_gain": normalised_gain(score, baseline, ideal)}
+
+
+def normalised_gain(score: np.ndarray, baseline: np.ndarray, ideal: np.ndarray) -> float:
+    """``sum(score - baseline) / sum(ideal - baseline)`` over per-reference scores: pooled, i.e. the per-reference
+    gains weighted by the baseline's headroom; the mean of ``score - baseline`` where there is no headroom."""
+    score, baseline, ideal = (np.asarray(v, dtype=np.float64) for v in (score, baseline, ideal))
+    headroom = float(np.maximum(ideal - baseline, 0.0).sum())
+    if headroom <= _MIN_HEADROOM * max(1, len(score)):
+        return float(np.mean(score - baseline))
+    return float(np.sum(score - baseline) / headroom)
+
+
+def _reference_scores(distance: Distance, near: NearestStates, refs: np.ndarray, pts: np.ndarray,
+                      geo: np.ndarray) -> np.ndarray:
+    """(K,) Spearman score of the representation distance against the geodesic ``geo`` (K, M) per reference."""
+    rep = near.distances(distance, refs, pts)  # (K, M)
+    return np.array([_spearman(r, g) for r, g in zip(rep, geo, strict=True)])
 
 
 def _spearman(rep: np.ndarray, geo: np.ndarray) -> float:
@@ -444,10 +497,11 @@ def representation_metrics(
     references: Sequence[Sequence[float]] = REFERENCES,
     neighbours: int = NEIGHBOURS,
 ) -> dict[str, float]:
-    """Geodesic score (per reference and mean), leakage and, on the U-maze, the wall ratio, in one dict;
-    each distance the mean over the ``neighbours`` nearest dataset states of its two points."""
+    """Geodesic score (per reference and mean), its gain over raw x, y, leakage and, on the U-maze, the wall
+    ratio, in one dict; each distance the mean over the ``neighbours`` nearest dataset states of its two points."""
     near, geo = NearestStates(states, k=neighbours), Geodesic(maze)
     out = geodesic_score(distance, near, maze, references, geodesic=geo)
+    out.update(geodesic_gain(distance, near, maze, references, geodesic=geo))
     out.update(leakage(distance, near, maze, geodesic=geo))
     if maze == "umaze":
         out["wall_ratio"] = wall_ratio(distance, near)

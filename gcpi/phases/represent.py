@@ -17,7 +17,8 @@ Reported, at the update count as the step: the learner's losses (``simclr_*``, `
 ``inverse_loss``, ``expectile_loss``...), ``steps_per_s`` (updates), ``samples_per_s`` (states encoded,
 all seeds) and ``epoch``. Every ``evaluate_every`` updates and at the end, the scores of
 :func:`gcpi.analysis.geodesic.representation_metrics` for the plain Euclidean distance
-``||f(a) - f(b)||``: ``geodesic_score`` (mean and per reference), ``leakage``, and on the U-maze
+``||f(a) - f(b)||``: ``geodesic_score`` (mean and per reference), ``geodesic_gain`` (the score's gain
+over raw x, y's: 0 = x, y, 1 = the geodesic; the search's objective), ``leakage``, and on the U-maze
 ``wall_ratio`` and ``wall_ratio_squared`` (of the squared distance the goal phase rewards), each
 distance the mean over the dataset states nearest the two points; the same scores of raw x, y once as
 ``xy/...`` (the bar to beat); and the heatmaps of figures 5.7-5.17 (other dimensions from the standing
@@ -429,14 +430,14 @@ def _log_encoders(config: RepresentSections, ctx: RunContext, ds: Dataset, learn
 PHASE = Phase(
     config=RepresentSections,
     run=run,
-    title="representation: geodesic score (Spearman, per reference), leakage, wall ratio, retention",
-    columns=(Column("geodesic_score", "geodesic", ".3f"),
+    title="representation: geodesic score (Spearman, per reference) and gain, leakage, wall ratio, retention",
+    columns=(Column("geodesic_score", "geodesic", ".3f"), Column("geodesic_gain", "geodesic gain", ".3f"),
              Column("geodesic_score/*", lambda m: m.split("/")[-1].replace("_", ","), ".3f"),
              Column("leakage", "leakage", ".3f"), Column("wall_ratio", "wall ratio", ".2f"),
              Column("wall_ratio_squared", "wall ratio d^2", ".2f"), Column("xy/geodesic_score", "x,y geodesic", ".3f"),
              Column("retention/test_mse", "retention mse", ".4f"), Column("gmm/bic", "GMM BIC", ".4g")),
-    headline=(Column("geodesic_score", "geodesic", ".3f"), Column("leakage", "leakage", ".3f"),
-              Column("wall_ratio", "wall ratio", ".2f")),
+    headline=(Column("geodesic_score", "geodesic", ".3f"), Column("geodesic_gain", "geodesic gain", ".3f"),
+              Column("leakage", "leakage", ".3f"), Column("wall_ratio", "wall ratio", ".2f")),
     description="offline representation on an exploration dataset (thesis 5.2)",
     label=("represent.method", "represent.negatives"),
     tags=run_tags,

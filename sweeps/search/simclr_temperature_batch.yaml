@@ -1,5 +1,6 @@
 # An Optuna search (TPE, seeded) over SimCLR's temperature (log-uniform 0.01-2) and batch size (512 to
-# 16384, powers of two) maximising the represent phase's geodesic score (thesis 5.2.1 ablated these one
+# 16384, powers of two) maximising the represent phase's geodesic gain, the geodesic score's gain over raw
+# x,y's (0 = x,y, 1 = the geodesic; x,y alone scores 0.85 on the score) (thesis 5.2.1 ablated these one
 # at a time, by hand). 3 seeds of each config train in one vmap; the trial's score is their mean. ASHA
 # stops a trial whose score after 200 updates (and 400, 800) is in the worse half. Give an explore run's dataset:
 #   gcpi sweep sweeps/search/pointmaze_explore.yaml    # a PointMaze U-maze RND dataset, ~3 min here
@@ -16,7 +17,7 @@ resources: {cpu: 1}
 max_concurrent: 1
 search:
   algorithm: optuna
-  metric: geodesic_score
+  metric: geodesic_gain
   mode: max
   num_samples: 12
   seed: 0
