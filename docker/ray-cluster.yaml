@@ -34,7 +34,15 @@
 #   * Network: the launcher's security group admits ssh (22) from anywhere and everything else only
 #     from the cluster's own nodes. MLflow binds 0.0.0.0 on the head because the trials on the
 #     workers log to it; outside the cluster it is reached through the ssh tunnel
-#     `ray dashboard -p 5000 --remote-port 5000 cluster.yaml`, never a public port.
+#     `ray dashboard -p 5000 --remote-port 5000 cluster.yaml`, never a public port. Its
+#     --allowed-hosts admits only the Host names the trials and the tunnel use (the head's private
+#     address, localhost, 127.0.0.1): a page that points another name at the head (DNS rebinding)
+#     is refused.
+#   * Secrets: the sweep driver passes its trials only gcpi's own variables that hold no secret
+#     (gcpi/platform/sweep.py, _init_ray), and gcpi refuses a tracking or storage URI with a password
+#     in it. A secret a trial needs is the worker node's own: the instance profile for the bucket, or
+#     a 0600 file in file_mounts that its client reads (~/.mlflow/credentials for an MLflow server
+#     with auth, ~/.pgpass for Postgres, ~/.aws/credentials); never a value in this file.
 # Ports on the head: 22 ssh (the only one open beyond the cluster); 6379 GCS (Ray's control plane,
 # every node and driver connects here); 8265 dashboard + job submission API (127.0.0.1 only);
 # 10001 Ray Client server (token-checked; gcpi does not use it); 8076 object manager (object
@@ -72,6 +80,8 @@ file_mounts:
   "~/.ray/auth_token": "~/.ray/auth_token"
   # Postgres tracking backend: one line, the SQLAlchemy URI (see above).
   # "~/.gcpi/mlflow-backend-store-uri": "~/.gcpi/mlflow-backend-store-uri"
+  # A secret the trials need, as a 0600 file every node gets (see Security above), e.g.:
+  # "~/.mlflow/credentials": "~/.mlflow/credentials"
 
 available_node_types:
   gcpi.head:
@@ -139,6 +149,7 @@ head_start_ray_commands:
     else export MLFLOW_BACKEND_STORE_URI="sqlite:///$HOME/gcpi-runs/mlflow.db"; WORKERS=1; fi;
     if [ -f ~/mlflow.pid ]; then kill "$(cat ~/mlflow.pid)" 2>/dev/null; sleep 2; fi;
     MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false nohup mlflow server --host 0.0.0.0 --port 5000
+    --allowed-hosts "$HEAD_IP:5000,$HEAD_IP,localhost:5000,localhost,127.0.0.1:5000,127.0.0.1"
     --workers "$WORKERS" --artifacts-destination "$GCPI_STORAGE/mlflow-artifacts"
     > ~/mlflow.log 2>&1 &
     echo $! > ~/mlflow.pid

@@ -271,27 +271,93 @@ def test_the_ledger_lists_the_sweep_runs_as_json(killed_sweep):
 # -- the driver killed: gcpi resume finishes the sweep in the same runs ------------------------------
 
 
-def test_after_the_driver_is_killed_resume_finishes_the_sweep_in_the_same_mlflow_runs(tmp_path):
-    total = 1500
-    path = write(tmp_path / "sweep.yaml", {"name": "dsweep", "seeds": [0, 1], "resources": {"cpu": 1},
+def stop_sweep_when(command: list[str], workdir: Path, name: str, ready, what: str,
+                    sig: int) -> subprocess.CompletedProcess:
+    """Start ``gcpi <command>``, wait until ``ready(mlflow)``, send ``sig`` to the driver alone (SIGKILL: to its
+    whole group, the local Ray with it), and return its exit code and what it printed (stdout and stderr)."""
+    proc = subprocess.Popen([*GCPI, *command, "--workdir", str(workdir)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        # Tune's directory comes after the store's tables: a client opened sooner races their creation
+        mlflow = wait_for(lambda: (workdir / "tune" / name).exists() and client(workdir), 120, "Tune", proc)
+        wait_for(lambda: ready(mlflow), 300, what, proc)
+        if sig == signal.SIGKILL:
+            os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            os.kill(proc.pid, sig)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    time.sleep(1)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, "")
+
+
+def test_a_sweep_stopped_by_sigterm_sigint_or_sigkill_never_reads_finished_and_resume_finishes_it(tmp_path):
+    """One sweep, stopped three times as a supervisor, a user and the OOM killer would stop it: SIGTERM to
+    `gcpi sweep` (after a SIGTERM to a trial's worker, which Tune retries), SIGINT to `gcpi resume`, SIGKILL of
+    the next `gcpi resume`'s process group. After each, no trial nor the sweep reads FINISHED, the driver
+    printed the one command that continues it; the last `gcpi resume` finishes every trial in its own run."""
+    total, name = 3000, "dsweep"
+    # one trial: a second would run on to its end while the first one's retry starts (the fixture
+    # killed_sweep has two trials, one of them SIGKILLed and retried)
+    path = write(tmp_path / "sweep.yaml", {"name": name, "seeds": [0], "resources": {"cpu": 1},
                                            "experiment": experiment(total)})
     workdir = tmp_path / "w"
-    mlflow = kill_sweep_when(
-        path, workdir, "dsweep",
-        lambda m: min(progress(m, "dsweep", i) for i in (0, 1)) >= CHECKPOINT_EVERY + REPORT_EVERY,
-        "both trials past a checkpoint")
-    before = {i: r.info.run_id for i, r in trial_runs(mlflow, "dsweep").items()}
-    assert max(progress(mlflow, "dsweep", i) for i in (0, 1)) < total
+    hint = f"`gcpi resume {name} --workdir {workdir}` continues it from its trials' last checkpoints"
 
-    result = gcpi("resume", "dsweep", workdir=workdir)
+    def past(step: int):
+        return lambda m: progress(m, name, 0) >= step
+
+    def unfinished(mlflow: MlflowClient, sweep_status: str) -> None:
+        runs = trial_runs(mlflow, name)
+        assert {r.info.status for r in runs.values()} <= {"KILLED", "FAILED", "RUNNING"}
+        assert max(r.data.metrics["env_step"] for r in runs.values()) < total
+        (parent,) = [r for r in runs_of(mlflow, name) if r.data.tags["gcpi.kind"] == "sweep"]
+        assert parent.info.status == sweep_status
+
+    def trial_sigterm_then_driver(mlflow: MlflowClient) -> bool:
+        if not past(CHECKPOINT_EVERY + REPORT_EVERY)(mlflow):
+            return False
+        victim = trial_runs(mlflow, name)[0]
+        if "gcpi.restarts" not in victim.data.tags:
+            if not trial_sigterm_then_driver.sent:
+                os.kill(int(victim.data.tags["gcpi.pid"]), signal.SIGTERM)  # Ray's worker exits: a failure
+                trial_sigterm_then_driver.sent = True
+            return False
+        return progress(mlflow, name, 0) >= 2 * CHECKPOINT_EVERY + REPORT_EVERY
+    trial_sigterm_then_driver.sent = False
+
+    stopped = stop_sweep_when(["sweep", str(path)], workdir, name, trial_sigterm_then_driver, "a trial retried", signal.SIGTERM)
+    assert stopped.returncode == 128 + signal.SIGTERM, stopped.stdout[-3000:]
+    assert stopped.stdout.splitlines()[-1] == f"gcpi: sweep {name} stopped by SIGTERM: closed KILLED; {hint}"
+    assert "Tuner.restore" not in stopped.stdout
+    mlflow = client(workdir)
+    before = {i: r.info.run_id for i, r in trial_runs(mlflow, name).items()}
+    assert trial_runs(mlflow, name)[0].data.tags["gcpi.restarts"] == "1"  # the trial's worker SIGTERMed: retried
+    unfinished(mlflow, "KILLED")
+
+    stopped = stop_sweep_when(["resume", name], workdir, name, past(3 * CHECKPOINT_EVERY + REPORT_EVERY), "resumed trials",
+                              signal.SIGINT)
+    assert stopped.returncode == 128 + signal.SIGINT, stopped.stdout[-3000:]
+    assert stopped.stdout.splitlines()[-1] == f"gcpi: sweep {name} stopped by SIGINT: closed KILLED; {hint}"
+    unfinished(mlflow, "KILLED")
+
+    stop_sweep_when(["resume", name], workdir, name, past(5 * CHECKPOINT_EVERY + REPORT_EVERY), "resumed trials",
+                    signal.SIGKILL)
+    unfinished(mlflow, "RUNNING")  # nothing could settle a SIGKILL: RUNNING, and resumable
+
+    result = gcpi("resume", name, workdir=workdir)
     assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
-    runs = trial_runs(mlflow, "dsweep")
+    runs = trial_runs(mlflow, name)
     assert {i: r.info.run_id for i, r in runs.items()} == before  # no new run
-    assert len(runs_of(mlflow, "dsweep")) == 3
+    assert len(runs_of(mlflow, name)) == 2
     for run in runs.values():
         assert run.info.status == "FINISHED" and run.data.metrics["env_step"] == total
-        assert int(run.data.tags["gcpi.restarts"]) >= 1
+        assert int(run.data.tags["gcpi.restarts"]) == 4  # its retry, then three resumes
         assert_complete_history(mlflow, run.info.run_id, total)
+    (parent,) = [r for r in runs_of(mlflow, name) if r.data.tags["gcpi.kind"] == "sweep"]
+    assert parent.info.status == "FINISHED"
 
 
 # -- the MLflow UI ------------------------------------------------------------------------------------
@@ -463,6 +529,42 @@ def test_a_killed_in_process_run_continues_from_its_checkpoint_with_gcpi_run_res
     again = gcpi("run", str(path), "--no-progress", "--resume", run.info.run_id, workdir=workdir)
     assert again.returncode == 1 and again.stderr == (
         f"gcpi: run {run.info.run_id} finished: there is nothing to resume (start a new run instead)\n")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_gcpi_run_stopped_by_sigint_or_sigterm_is_killed_and_its_printed_command_finishes_it(tmp_path, sig):
+    """Ctrl-C, or a supervisor's SIGTERM: the run closes KILLED at its loop's next step (not FINISHED, not left
+    RUNNING), gcpi prints one line with the command that continues it, and that command (with the ledger's
+    8-digit id for SIGTERM) finishes it in the same run."""
+    total = 3000
+    path = write(tmp_path / "exp.yaml", experiment(total))
+    workdir = tmp_path / "w"
+    proc = subprocess.Popen([*GCPI, "run", str(path), "--no-progress", "--workdir", str(workdir)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: any((workdir / "runs").glob("*/checkpoint/state.msgpack")), 300, "a checkpoint", proc)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    mlflow = client(workdir)
+    (run,) = runs_of(mlflow, "runs")
+    run_id = run.info.run_id
+    assert proc.returncode == 128 + sig
+    command = f"gcpi run {path} --resume {run_id} --workdir {workdir}"
+    assert err.splitlines()[-1] == (f"gcpi: run {run_id} stopped by {signal.Signals(sig).name}: closed KILLED; "
+                                    f"`{command}` continues it from its last checkpoint")
+    assert "Traceback" not in err
+    assert run.info.status == "KILLED" and run.data.metrics["env_step"] < total
+
+    given = run_id[:8] if sig == signal.SIGTERM else run_id
+    result = gcpi("run", str(path), "--no-progress", "--resume", given, workdir=workdir)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (after,) = runs_of(mlflow, "runs")
+    assert after.info.run_id == run_id and after.info.status == "FINISHED"
+    assert after.data.metrics["env_step"] == total and after.data.tags["gcpi.restarts"] == "1"
+    assert_complete_history(mlflow, run_id, total)
 
 
 def test_gcpi_ui_on_a_tracking_server_points_at_the_servers_own_ui(capsys, tmp_path):

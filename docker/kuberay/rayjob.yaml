@@ -19,11 +19,16 @@
 #     or 10001 without the token is refused;
 #   * the head Service is a ClusterIP (no LoadBalancer or NodePort): nothing outside the cluster
 #     reaches it;
-#   * the NetworkPolicy below admits to the job's Ray pods only this namespace's gcpi pods (the
-#     submitter, the other Ray pods) and the KubeRay operator's namespace.
-# Ports: 6379 GCS; 8265 dashboard + job API (operator, submitter; `kubectl port-forward` for you);
-# 10001 Ray Client server (unused by gcpi); 52365 dashboard agent; 8080 metrics; MLflow 5000 is the
-# tracking store's.
+#   * the NetworkPolicy below admits to the job's Ray pods only: the job's own Ray pods (our label
+#     app.kubernetes.io/instance on every pod template) on Ray's ports; its submitter (the label
+#     Kubernetes puts on a Job's pods, batch.kubernetes.io/job-name = the RayJob's name) and the
+#     KubeRay operator's namespace on 8265. No other pod, in this namespace or any, reaches them
+#     (Kubernetes >= 1.27 for that Job label and endPort, and a network plugin that enforces policies).
+# Ports, every one pinned in rayStartParams (the same in each group) so that the policy can list them:
+# 6379 GCS; 8265 dashboard + job API (operator, submitter; `kubectl port-forward` for you); 10001 Ray
+# Client server (unused by gcpi); 8076 object manager; 8077 node manager (raylet); 8078 runtime-env
+# agent; 8079 dashboard agent (gRPC); 52365 dashboard agent (HTTP); 8080 metrics; 10002-19999 Ray's
+# worker processes. MLflow's 5000 is the tracking store's, behind its own policy (raycluster.yaml).
 ---
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
@@ -35,10 +40,28 @@ spec:
     matchLabels: {app.kubernetes.io/part-of: gcpi, app.kubernetes.io/instance: gcpi-explore-methods}
   policyTypes: [Ingress]
   ingress:
-    # This namespace's pods: the job's own Ray pods and its submitter (KubeRay labels neither with
-    # ours, so the whole namespace: keep it to gcpi's workloads).
+    # The job's own Ray pods (head and workers, by our label), on the ports Ray listens on.
     - from:
-        - podSelector: {}
+        - podSelector:
+            matchLabels: {app.kubernetes.io/part-of: gcpi, app.kubernetes.io/instance: gcpi-explore-methods}
+      ports:
+        - {protocol: TCP, port: 6379}
+        - {protocol: TCP, port: 8265}
+        - {protocol: TCP, port: 10001}
+        - {protocol: TCP, port: 8076}
+        - {protocol: TCP, port: 8077}
+        - {protocol: TCP, port: 8078}
+        - {protocol: TCP, port: 8079}
+        - {protocol: TCP, port: 8080}
+        - {protocol: TCP, port: 52365}
+        - {protocol: TCP, port: 10002, endPort: 19999}
+    # The submitter (K8sJobMode: a Kubernetes Job named like the RayJob) submits and follows the job
+    # through the job API only.
+    - from:
+        - podSelector:
+            matchLabels: {batch.kubernetes.io/job-name: gcpi-explore-methods}
+      ports:
+        - {protocol: TCP, port: 8265}
     # The KubeRay operator (job status): set this to the namespace it was installed in.
     - from:
         - namespaceSelector:
@@ -76,6 +99,15 @@ spec:
         # The pod's address, for the operator and the submitter (see Security above).
         dashboard-host: "0.0.0.0"
         num-cpus: "0"
+        # Ray's ports, pinned for the NetworkPolicy (else it picks some at random); the workers' likewise.
+        object-manager-port: "8076"
+        node-manager-port: "8077"
+        runtime-env-agent-port: "8078"
+        dashboard-agent-grpc-port: "8079"
+        dashboard-agent-listen-port: "52365"
+        metrics-export-port: "8080"
+        min-worker-port: "10002"
+        max-worker-port: "19999"
       template:
         metadata:
           labels: {app.kubernetes.io/part-of: gcpi, app.kubernetes.io/component: ray,
@@ -116,7 +148,15 @@ spec:
         replicas: 0
         minReplicas: 0
         maxReplicas: 8
-        rayStartParams: {}
+        rayStartParams:
+          object-manager-port: "8076"
+          node-manager-port: "8077"
+          runtime-env-agent-port: "8078"
+          dashboard-agent-grpc-port: "8079"
+          dashboard-agent-listen-port: "52365"
+          metrics-export-port: "8080"
+          min-worker-port: "10002"
+          max-worker-port: "19999"
         template:
           metadata:
             labels: {app.kubernetes.io/part-of: gcpi, app.kubernetes.io/component: ray,

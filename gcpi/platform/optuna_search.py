@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from optuna.storages import RDBStorage
 from ray.tune.search.optuna import OptunaSearch
 
 from gcpi.platform import tracking
@@ -13,7 +14,41 @@ from gcpi.platform.context import COMPLETE_METRIC
 from gcpi.platform.expansion import variant_label
 from gcpi.platform.pipeline import with_values
 from gcpi.platform.runner import mark_pruned, trial_identity
-from gcpi.platform.search import OptunaSpec, decode
+from gcpi.platform.search import OptunaSpec, decode, resolve_storage
+
+
+class ReferencedStorage(RDBStorage):
+    """Optuna's RDB storage that pickles as its reference (``env:VAR``, or a URL free of credentials), never as
+    the URL it resolved: Tune pickles the searcher, with the study and its trials, into ``tuner.pkl`` and
+    ``searcher-state-*.pkl``. An unpickled one resolves the reference again, in the process that unpickled
+    it, on its first use (``gcpi resume``'s driver: the variable must be set there)."""
+
+    def __init__(self, reference: str, engine_kwargs: dict[str, Any] | None = None) -> None:
+        self._reference, self._engine_kwargs = reference, dict(engine_kwargs or {})
+        super().__init__(resolve_storage(reference), engine_kwargs=dict(self._engine_kwargs))
+
+    @property
+    def reference(self) -> str:
+        """What this storage is known by in pickles and messages: ``env:VAR``, or a credential-free URL."""
+        return self.__dict__["_reference"]
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"_reference": self.__dict__["_reference"], "_engine_kwargs": self.__dict__["_engine_kwargs"]}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)  # not connected: the first attribute RDBStorage needs connects (__getattr__)
+
+    def __getattr__(self, name: str) -> Any:
+        """Connect on the first use of an unpickled storage (only called for attributes it does not have yet)."""
+        state = self.__dict__
+        if name.startswith("__") or "_reference" not in state or state.get("_connecting"):
+            raise AttributeError(name)
+        state["_connecting"] = True
+        try:
+            RDBStorage.__init__(self, resolve_storage(state["_reference"]), engine_kwargs=dict(state["_engine_kwargs"]))
+        finally:
+            del state["_connecting"]
+        return object.__getattribute__(self, name)
 
 
 class GcpiOptunaSearch(OptunaSearch):

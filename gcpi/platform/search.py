@@ -35,6 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, m
 
 from gcpi._fields import ConfigKeyError
 from gcpi.platform.models import MAX_TRIALS, FiniteFloat, Search, Seed, SweepConfig, reserved_search_key
+from gcpi.platform.workdir import redacted, url_credential
 
 _SCALARS = (bool, int, float, str, type(None))
 
@@ -83,22 +84,23 @@ class OptunaSpec(BaseModel):
     @field_validator("storage")
     @classmethod
     def _no_secret(cls, storage: str | None) -> str | None:
-        """A password in the URL would be logged with the sweep (params, tags): it comes from the environment."""
-        if storage and not storage.startswith("env:") and re.search(r"//[^/@]*:[^/@]*@", storage):
-            raise ValueError("the URL holds a password, which the ledger would record: put the URL in an "
-                             "environment variable and give env:VAR_NAME")
+        """A credential in the URL would be logged with the sweep (params, tags, the sweep file) and pickled by
+        Tune: it comes from the environment (``env:VAR``), resolved only where the study is opened."""
+        if storage and storage.startswith("env:") and not re.fullmatch(r"env:[A-Za-z_][A-Za-z0-9_]*", storage):
+            raise ValueError(f"{storage!r} is no env:VAR_NAME reference (a variable name: letters, digits, _)")
+        if storage and not storage.startswith("env:") and (what := url_credential(storage)) is not None:
+            raise ValueError(f"the URL {redacted(storage)} holds {what}, which the ledger would record and Tune "
+                             "would pickle: put the URL in an environment variable and give env:VAR_NAME")
         return storage
+
+    def storage_reference(self, workdir_root: Path) -> str:
+        """What the study's storage is known by outside the process that opens it: ``env:VAR``, the URL given
+        (credential-free), or the workdir's SQLite URL."""
+        return self.storage if self.storage is not None else f"sqlite:///{workdir_root / 'optuna.db'}"
 
     def storage_url(self, workdir_root: Path) -> str:
         """The study's storage: the URL given, the one the ``env:`` variable holds, or the workdir's SQLite."""
-        if self.storage is None:
-            return f"sqlite:///{workdir_root / 'optuna.db'}"
-        if not self.storage.startswith("env:"):
-            return self.storage
-        name = self.storage.removeprefix("env:")
-        if not os.environ.get(name):
-            raise KeyError(f"search.storage is {self.storage}, but ${name} is not set in this environment")
-        return os.environ[name]
+        return resolve_storage(self.storage_reference(workdir_root))
 
     @model_validator(mode="after")
     def _all_grid_or_none(self) -> OptunaSpec:
@@ -136,6 +138,17 @@ class OptunaSweepConfig(SweepConfig):
             raise ConfigKeyError(("search", "num_samples"), f"the grid has {self.search.grid_size()} points, "
                                                             f"fewer than num_samples {self.search.num_samples}")
         return self
+
+
+def resolve_storage(reference: str) -> str:
+    """The URL a storage reference stands for: the value of ``$VAR`` for ``env:VAR`` (read now, in the process
+    that connects), else the reference itself. A KeyError names the variable when it is unset."""
+    if not reference.startswith("env:"):
+        return reference
+    name = reference.removeprefix("env:")
+    if not os.environ.get(name):
+        raise KeyError(f"search.storage is {reference}, but ${name} is not set in this environment")
+    return os.environ[name]
 
 
 def is_optuna(data: Any) -> bool:
@@ -192,19 +205,23 @@ def edge_variants(spec: OptunaSpec) -> list[dict[str, Any]]:
 
 def make_searcher(spec: OptunaSpec, study_name: str, storage_url: str, template: dict[str, Any],
                   base_config: dict[str, Any]) -> Any:
-    """The Tune searcher of ``spec``: an ``OptunaSearch`` that hands Tune complete gcpi trial specs."""
-    import optuna
-    from optuna.storages import RDBStorage
+    """The Tune searcher of ``spec``: an ``OptunaSearch`` that hands Tune complete gcpi trial specs.
 
-    from gcpi.platform.optuna_search import GcpiOptunaSearch
+    Its storage holds the reference (``spec.storage``: ``env:VAR``), never the URL ``storage_url`` it
+    resolved to: Tune pickles the searcher (``tuner.pkl``, ``searcher-state-*.pkl``), and a restored one
+    reads the variable again when it first connects (``optuna_search.ReferencedStorage``)."""
+    import optuna
+
+    from gcpi.platform.optuna_search import GcpiOptunaSearch, ReferencedStorage
 
     sampler = (optuna.samplers.GridSampler({k: [_encode(v) for v in d.grid or ()] for k, d in spec.space.items()},
                                            seed=spec.seed)
                if spec.is_grid else optuna.samplers.TPESampler(seed=spec.seed))
     sqlite = {"connect_args": {"timeout": 60}} if storage_url.startswith("sqlite") else {}
+    reference = spec.storage if spec.storage and spec.storage.startswith("env:") else storage_url
     return GcpiOptunaSearch(spec, template, base_config, space=distributions(spec), metric=spec.metric,
                             mode=spec.mode, sampler=sampler, study_name=study_name,
-                            storage=RDBStorage(storage_url, engine_kwargs=sqlite))
+                            storage=ReferencedStorage(reference, engine_kwargs=sqlite))
 
 
 def make_scheduler(spec: OptunaSpec) -> Any:

@@ -38,7 +38,7 @@ from mlflow.entities import Dataset as MlflowDataset
 
 from gcpi._durable import sha256_file
 from gcpi._published import CACHE, MANIFEST, PublishedCorrupt, local_copy, mismatch
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.workdir import Workdir, redacted
 
 DIGEST_CHARS = 36  # MLflow's limit on a dataset digest (mlflow.utils.validation.MAX_DATASET_DIGEST_SIZE)
 PRODUCED, TRAINING = "produced", "training"  # mlflow.data.context of the producer's and a consumer's input
@@ -94,7 +94,7 @@ def locate(workdir: Workdir, record: Mapping[str, Any]) -> Path:
     if not is_remote(workdir.storage):
         err = mismatch(workdir.root, record)
         if isinstance(err, FileNotFoundError):
-            err = FileNotFoundError(f"{err}, and this workdir's storage {workdir.storage!r} is no remote to "
+            err = FileNotFoundError(f"{err}, and this workdir's storage {redacted(workdir.storage)!r} is no remote to "
                                     "download it from (--storage / GCPI_STORAGE: the URI its run stored it under)")
         raise err
     return _download(workdir, record)
@@ -112,12 +112,13 @@ def _download(workdir: Workdir, record: Mapping[str, Any]) -> Path:
     try:
         if fs.get_file_info(f"{base}/{MANIFEST}").type != pyarrow.fs.FileType.File:
             raise FileNotFoundError(f"run {record['run_id']}'s {record['name']} is neither in the workdir "
-                                    f"({workdir.root / record['uri']}) nor in the storage ({source}/{MANIFEST})")
+                                    f"({workdir.root / record['uri']}) nor in the storage "
+                                    f"({redacted(f'{source}/{MANIFEST}')})")
         pyarrow.fs.copy_files(f"{base}/{MANIFEST}", str(incoming / MANIFEST), source_filesystem=fs,
                               destination_filesystem=local)
         actual = sha256_file(incoming / MANIFEST)
         if actual != record["sha256"]:
-            raise PublishedCorrupt(f"{source}/{MANIFEST}", f"has sha256 {actual}, but run {record['run_id']} "
+            raise PublishedCorrupt(redacted(f"{source}/{MANIFEST}"), f"has sha256 {actual}, but run {record['run_id']} "
                                                           f"published {record['sha256']}: not downloaded, not used")
         for info in fs.get_file_info(pyarrow.fs.FileSelector(base, recursive=True)):
             rel = info.path[len(base):].lstrip("/")
@@ -179,9 +180,10 @@ def tensor_schema(schema: Mapping[str, tuple[str, Sequence[int]]]) -> str:
 def dataset_entity(name: str, sha256: str, source: str, schema: Mapping[str, tuple[str, Sequence[int]]] | None,
                    profile: Mapping[str, Any] | None) -> MlflowDataset:
     """The MLflow dataset of a published directory: its manifest's sha256 (cut to MLflow's 36 digits; the
-    profile keeps it whole), ``source`` (a URI) as ``{"uri": ...}``, the schema and profile."""
+    profile keeps it whole), ``source`` (a URI, redacted: MLflow records it) as ``{"uri": ...}``, the schema
+    and profile."""
     return MlflowDataset(name=name, digest=sha256[:DIGEST_CHARS], source_type=_source_type(source),
-                         source=json.dumps({"uri": source}),
+                         source=json.dumps({"uri": redacted(source)}),
                          schema=tensor_schema(schema) if schema else None,
                          profile=json.dumps({**dict(profile or {}), "sha256": sha256}))
 

@@ -51,7 +51,10 @@ Ray sets itself on macOS and Windows) the node IP is 127.0.0.1 and every server 
 
 def _init_ray(address: str | None, cpus_per_trial: float) -> None:
     """Start a local Ray on loopback sized to the machine, or join ``address`` / ``RAY_ADDRESS`` (which
-    keeps its own network and auth settings, see the README); workers get the XLA env.
+    keeps its own network and auth settings, see the README); workers get the XLA env and the gcpi
+    variables that carry no secret (below): Ray keeps a job's ``runtime_env`` in its state, where anyone
+    who can reach the cluster reads it. A secret a trial needs comes from its worker's own environment
+    (set on the worker nodes) or a 0600 file there, never from the driver (docker/README.md, "Secrets").
 
     A cluster joined at a loopback address (``127.0.0.1:PORT``, ``localhost:PORT``: its nodes on this machine,
     listening on loopback only, as in ``tests/test_two_nodes.py``) gets ``LOOPBACK_ENV`` too: Ray would
@@ -63,10 +66,17 @@ def _init_ray(address: str | None, cpus_per_trial: float) -> None:
         _loopback_ray()
     import ray
 
+    from gcpi.platform.workdir import url_credential
+
     if ray.is_initialized():
         return
     env = worker_environment(cpus_per_trial)
-    env.update({k: v for k, v in os.environ.items() if k.startswith("GCPI_") or k == "JAX_PLATFORMS"})
+    # The driver's variables a trial honours, none a secret: workdir and compile-cache paths, the Ray
+    # storage URI (refused with a credential: workdir.url_credential), the tracking retry deadline, the
+    # XLA-defaults switch, JAX's platform. Every other variable (a password, a token) stays in the driver.
+    forwarded = ("GCPI_WORKDIR", "GCPI_STORAGE", "GCPI_JAX_CACHE", "GCPI_TRACKING_RETRY_S", "GCPI_XLA_DEFAULTS",
+                 "JAX_PLATFORMS")
+    env.update({k: os.environ[k] for k in forwarded if k in os.environ and url_credential(os.environ[k]) is None})
     options: dict[str, Any] = {"runtime_env": {"env_vars": env}, "include_dashboard": False,
                                "configure_logging": True, "logging_level": "WARNING"}
     if address:
@@ -321,6 +331,10 @@ def _restore(name: str, workdir: Workdir, address: str | None) -> list[dict[str,
     tags = mlflow.get_run(parent).data.tags
     resources = json.loads(tags["gcpi.resources"])
     _check_cores(resources["cpu"], address)
+    if tags.get("gcpi.search") == "optuna":  # an env: storage whose variable is unset here stops before Ray
+        from gcpi.platform.search import OptunaSpec
+
+        _study_storage(OptunaSpec.model_validate_json(tags["gcpi.search_spec"]), workdir)
     tracking.reopen(mlflow, parent)
     _init_ray(address, resources["cpu"])
     try:

@@ -44,6 +44,8 @@ from mlflow.protos.databricks_pb2 import (
     ErrorCode,
 )
 
+from gcpi.platform.workdir import redacted, redacted_text
+
 RUNS_EXPERIMENT = "runs"
 RETRY_ENV = "GCPI_TRACKING_RETRY_S"
 DEFAULT_RETRY_S = 120.0
@@ -106,8 +108,8 @@ def is_transient(err: BaseException) -> bool:
 
 
 def _redacted(uri: str) -> str:
-    """A tracking URI fit for an error message (no password)."""
-    return re.sub(r"//[^/@]*@", "//***@", uri)
+    """A tracking URI fit for an error message: no user info, no credential query value (``?token=***``)."""
+    return redacted(uri)
 
 
 def _retry(fn: Callable[[], T], store: str, call: str, recover: Callable[[], T | None] | None = None) -> T:
@@ -127,7 +129,8 @@ def _retry(fn: Callable[[], T], store: str, call: str, recover: Callable[[], T |
                 raise
             attempts += 1
             left = started + limit - time.monotonic()
-            reason = str(err).strip().splitlines()[0][:300] if str(err).strip() else type(err).__name__
+            text = redacted_text(str(err).strip())
+            reason = text.splitlines()[0][:300] if text else type(err).__name__
             if left <= 0:
                 raise TrackingUnavailable(
                     f"tracking store {_redacted(store)} still busy or unreachable: {call} failed {attempts} "
@@ -241,7 +244,7 @@ def experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None = 
             if found is None:
                 raise MlflowException(
                     f"experiment {name!r} could not be created in tracking store "
-                    f"{_redacted(mlflow.tracking_uri)} and is not there either: {err.message}",
+                    f"{_redacted(mlflow.tracking_uri)} and is not there either: {redacted_text(err.message)}",
                     error_code=err.error_code) from err
     if found.lifecycle_stage == "deleted":
         try:

@@ -9,6 +9,11 @@ Any MLflow tracking URI (``--tracking-uri`` / ``MLFLOW_TRACKING_URI``: an ``mlfl
 Postgres) and any Ray storage URI (``--storage`` / ``GCPI_STORAGE``: ``s3://...``) replace the
 embedded ones; a storage URI also receives published directories under ``<storage>/datasets/``
 (:mod:`gcpi.platform.storage`), so a trial on a node without this filesystem can download them.
+
+Neither URI may carry a credential (:func:`url_credential`): both are written into Tune's state, the
+trials' specs and messages. A password comes from the environment of the process that connects instead
+(``MLFLOW_TRACKING_PASSWORD`` / ``MLFLOW_TRACKING_TOKEN``, ``PGPASSWORD`` or ``~/.pgpass``, the cloud's
+own credentials).
 """
 
 from __future__ import annotations
@@ -16,11 +21,85 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import re
 import stat
 import warnings
 from pathlib import Path
+from urllib.parse import parse_qsl, urlsplit
+
+from gcpi.platform.yaml_source import ConfigError
 
 DEFAULT_WORKDIR = "gcpi-runs"
+
+CREDENTIAL_KEYS = ("password", "passwd", "pwd", "token", "secret", "access_key", "accesskey", "api_key", "apikey",
+                   "signature")
+"""Query parameters whose name contains one of these (case-insensitive, ``-`` read as ``_``) carry a credential."""
+CREDENTIAL_NAMES = ("key", "sig", "auth")
+"""Query parameters with exactly one of these names carry one too (an API key, a SAS signature)."""
+_HTTP = ("http", "https")
+_SQLALCHEMY_USERINFO = re.compile(r"(?P<user>[^:/?#@]*)(?::(?P<password>[^@]*))?@")  # SQLAlchemy's reading
+_URL_IN_TEXT = re.compile(r"\b[A-Za-z][A-Za-z0-9+.-]*://[^\s'\"<>()\[\]]+")
+_QUERY_PAIR = re.compile(r"(?P<lead>[?&;])(?P<key>[^=&;#]+)=(?P<value>[^&;#]*)")
+_TRACKING_FIX = ("give the credential through the environment instead: MLFLOW_TRACKING_USERNAME and "
+                 "MLFLOW_TRACKING_PASSWORD, or MLFLOW_TRACKING_TOKEN, for an MLflow server; PGPASSWORD or "
+                 "~/.pgpass (mode 0600) for Postgres, with the user name alone in the URL")
+_STORAGE_FIX = ("give the storage's credentials through its own environment instead (AWS_ACCESS_KEY_ID and "
+                "AWS_SECRET_ACCESS_KEY, ~/.aws/credentials, an instance profile or workload identity)")
+
+
+def is_credential_key(key: str) -> bool:
+    """Whether a URL query parameter named ``key`` carries a credential (``password=``, ``token=``, ...)."""
+    name = key.strip().lower().replace("-", "_")
+    return name in CREDENTIAL_NAMES or any(word in name for word in CREDENTIAL_KEYS)
+
+
+def url_credential(url: str) -> str | None:
+    """What credential ``url`` holds, in words (never its value), or None: a password in its user info, user
+    info at all in an http(s) URL (there the name is a token), or a credential query parameter."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        return None
+    netloc = re.split(r"[/?#]", rest, maxsplit=1)[0]
+    userinfo = netloc.rpartition("@")[0] if "@" in netloc else None
+    if scheme.lower() in _HTTP:
+        if userinfo is not None:
+            return ("a password in its user info (user:password@)" if ":" in userinfo
+                    else "user info (name@), which in an http(s) URL is a token")
+    elif (userinfo is not None and ":" in userinfo) or (
+            (found := _SQLALCHEMY_USERINFO.match(rest)) and found.group("password") is not None):
+        return "a password in its user info (user:password@)"
+    for key, _value in parse_qsl(urlsplit(url).query, keep_blank_values=True):
+        if is_credential_key(key):
+            return f"the query parameter {key!r}"
+    return None
+
+
+def redacted(url: str) -> str:
+    """``url`` fit for a message or a log: its user info and the values of credential query parameters ``***``."""
+    scheme, sep, rest = url.partition("://")
+    if sep:
+        found = None if scheme.lower() in _HTTP else _SQLALCHEMY_USERINFO.match(rest)
+        netloc = re.split(r"[/?#]", rest, maxsplit=1)[0]
+        if found:
+            rest = "***@" + rest[found.end():]
+        elif "@" in netloc:
+            rest = "***@" + rest[netloc.rindex("@") + 1:]
+        url = f"{scheme}{sep}{rest}"
+    return _QUERY_PAIR.sub(lambda m: f"{m['lead']}{m['key']}=***" if is_credential_key(m["key"]) else m[0], url)
+
+
+def redacted_text(text: str) -> str:
+    """``text`` (an error's message) with every URL in it :func:`redacted`."""
+    return _URL_IN_TEXT.sub(lambda m: redacted(m[0]), text)
+
+
+def check_url(url: str, where: str, fix: str) -> str:
+    """``url`` if it holds no credential, else a ConfigError at ``where`` (``--tracking-uri``, ``$VAR``) that
+    names the credential's form, not its value, and says where the credential goes instead (``fix``)."""
+    if (what := url_credential(url)) is not None:
+        raise ConfigError(where, None, "", f"the URL {redacted(url)} holds {what}, which gcpi would write into "
+                                           f"its ledger, Tune's state and messages: {fix}")
+    return url
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,10 +114,13 @@ class Workdir:
     def resolve(cls, root: str | os.PathLike | None = None, tracking_uri: str | None = None,
                 storage: str | None = None) -> Workdir:
         """The workdir at ``root`` (default ``./gcpi-runs``), with tracking/storage overrides or env vars (a
-        relative ``$GCPI_JAX_CACHE`` is made absolute in the environment)."""
+        relative ``$GCPI_JAX_CACHE`` is made absolute in the environment); a ConfigError if either URI holds
+        a credential (:func:`url_credential`)."""
         path = Path(root or os.environ.get("GCPI_WORKDIR") or DEFAULT_WORKDIR).expanduser().resolve()
         uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{path / 'mlflow.db'}"
         store = storage or os.environ.get("GCPI_STORAGE") or str(path / "tune")
+        check_url(uri, "--tracking-uri" if tracking_uri else "$MLFLOW_TRACKING_URI", _TRACKING_FIX)
+        check_url(store, "--storage" if storage else "$GCPI_STORAGE", _STORAGE_FIX)
         shared_cache = os.environ.get("GCPI_JAX_CACHE")
         if shared_cache:  # made absolute here: the trials inherit it and run in Ray's working directories
             os.environ["GCPI_JAX_CACHE"] = str(Path(shared_cache).expanduser().resolve())

@@ -1,0 +1,167 @@
+"""A status in the ledger means what it says (issue 25, section 1): the one rule, and each code path that settles
+a run by it — a phase in process, a trial Tune returned, a sweep Tune stopped — without starting Ray or JAX.
+
+The signals themselves (SIGINT, SIGTERM, SIGKILL of ``gcpi run``, of a sweep's driver and of its trial) are
+sent to real processes in ``tests/test_sweep.py``.
+"""
+
+from __future__ import annotations
+
+import signal
+from types import SimpleNamespace
+
+import pytest
+
+from gcpi.platform import runner, status, sweep, tracking
+from gcpi.platform.context import COMPLETE_METRIC
+from gcpi.platform.runner import ResumeError, resolve_run_id, trial_identity
+from gcpi.platform.workdir import Workdir
+
+
+def test_a_run_is_finished_only_when_its_phase_reached_its_end():
+    assert status.settled(reached_end=True, failed=False) == "FINISHED"
+    assert status.settled(reached_end=False, failed=False) == "KILLED"
+    assert status.settled(reached_end=False, failed=True) == "FAILED"
+
+
+@pytest.mark.parametrize(("err", "stop"), [
+    (KeyboardInterrupt(), True),  # SIGINT, or SIGTERM through status.check_stop
+    (SystemExit(0), True),  # what Ray Tune raises in tune.report of a trial it stops
+    (SystemExit(None), True),
+    (SystemExit(1), False),  # a worker told to die (Ray's own SIGTERM handler)
+    (RuntimeError("nan"), False),
+])
+def test_a_stop_is_told_apart_from_a_failure(err, stop):
+    assert status.is_stop(err) is stop
+
+
+class _RecordingContext:
+    """What ``_run_phase`` needs of a RunContext: the config logged, the status it closes the run with."""
+
+    def __init__(self) -> None:
+        self.closed: list[str] = []
+
+    def log_config(self, config: object) -> None:
+        pass
+
+    def finish(self, status: str = "FINISHED") -> None:
+        self.closed.append(status)
+
+
+@pytest.mark.parametrize(("outcome", "expected"), [
+    (None, "FINISHED"),
+    (KeyboardInterrupt, "KILLED"),
+    (SystemExit(0), "KILLED"),
+    (SystemExit(1), "FAILED"),
+    (FloatingPointError("nan loss"), "FAILED"),
+])
+def test_a_phase_run_in_process_or_in_a_trial_closes_its_run_by_the_rule(monkeypatch, outcome, expected):
+    def run(config: object, ctx: object) -> dict[str, float]:
+        if outcome is not None:
+            raise outcome
+        return {"done": 1.0}
+
+    monkeypatch.setattr(runner, "PHASES", {"fake": SimpleNamespace(run=run)})
+    config = SimpleNamespace(phase="fake", phase_config=lambda: None)
+    ctx = _RecordingContext()
+    if outcome is None:
+        assert runner._run_phase(config, ctx) == {"done": 1.0}
+    else:
+        with pytest.raises(type(outcome) if isinstance(outcome, BaseException) else outcome):
+            runner._run_phase(config, ctx)
+    assert ctx.closed == [expected]
+
+
+def test_a_stop_requested_by_signal_lands_at_the_next_check_and_a_second_signal_at_once():
+    with status.stop_on_signals():
+        status.check_stop()  # nothing asked yet
+        signal.raise_signal(signal.SIGTERM)  # recorded, not raised: a finaliser or an MLflow call is not cut
+        assert status.requested() == signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt):
+            status.check_stop()
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)  # the user insists
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    stopped = status.Stopped("run abc", "`gcpi run x.yaml --resume abc` continues it")
+    assert str(stopped) == "run abc stopped by SIGTERM: `gcpi run x.yaml --resume abc` continues it"
+    assert stopped.exit_code == 128 + signal.SIGTERM
+    status._requested.clear()
+
+
+# -- a sweep's trials as Tune returned them -----------------------------------------------------------------
+
+
+@pytest.fixture
+def sweep_store(tmp_path):
+    """A sweep's parent run and three trial runs, RUNNING as a stopped or killed trial process leaves them."""
+    workdir = Workdir.resolve(tmp_path / "w").create()
+    mlflow = tracking.client(workdir.tracking_uri)
+    experiment = tracking.experiment_id(mlflow, "s", workdir.artifact_root)
+    parent = tracking.start_run(mlflow, experiment, "s", {"gcpi.kind": "sweep", "gcpi.sweep": "s"})
+    trials = [tracking.start_run(mlflow, experiment, f"t{i}", {"gcpi.kind": "trial", "gcpi.phase": "goal",
+                                                               **trial_identity("s", i, parent)}, parent_id=parent)
+              for i in range(3)]
+    return SimpleNamespace(workdir=workdir, mlflow=mlflow, experiment=experiment, parent=parent, trials=trials)
+
+
+def _result(index: int, metrics: dict[str, float], error: Exception | None = None) -> SimpleNamespace:
+    """What ``_finish`` reads of a Ray Tune ``Result``."""
+    return SimpleNamespace(config={"trial": {"index": index}}, metrics=metrics, error=error)
+
+
+def _statuses(store) -> list[str]:
+    return [store.mlflow.get_run(r).info.status for r in [store.parent, *store.trials]]
+
+
+def test_an_interrupted_sweep_leaves_its_returned_trial_killed_and_resumable_never_finished(sweep_store):
+    """The bug: Tune returned a running trial without an error after Ctrl-C, and ``_finish`` called it FINISHED."""
+    s = sweep_store
+    tracking.terminate(s.mlflow, s.trials[0], "FINISHED")  # its phase reached its end before the stop
+    results = [_result(0, {"env_step": 3000.0, COMPLETE_METRIC: 1.0}), _result(1, {"env_step": 1000.0}),
+               _result(2, {"env_step": 400.0}, RuntimeError("worker died"))]
+    with pytest.raises(status.Stopped) as stopped:
+        sweep._finish(results, s.mlflow, s.experiment, s.parent, "s", s.workdir, interrupted=signal.SIGINT)
+    assert _statuses(s) == ["KILLED", "FINISHED", "KILLED", "FAILED"]  # stopped: KILLED; raised: FAILED
+    assert stopped.value.exit_code == 130
+    assert "sweep s stopped by SIGINT" in str(stopped.value) and "`gcpi sweep` of the same file" in str(stopped.value)
+
+
+def test_a_trial_tune_ended_without_its_phase_end_is_killed_not_finished(sweep_store):
+    """Not interrupted, no pruning scheduler: a stop criterion ended trial 1 early; trial 2 raised."""
+    s = sweep_store
+    tracking.terminate(s.mlflow, s.trials[0], "FINISHED")
+    results = [_result(0, {"env_step": 3000.0, COMPLETE_METRIC: 1.0}), _result(1, {"env_step": 1000.0}),
+               _result(2, {"env_step": 400.0}, RuntimeError("nan"))]
+    rows = sweep._finish(results, s.mlflow, s.experiment, s.parent, "s", s.workdir)
+    assert _statuses(s) == ["FAILED", "FINISHED", "KILLED", "FAILED"]
+    assert sorted(r["status"] for r in rows) == ["FAILED", "FINISHED", "KILLED"]
+
+
+# -- gcpi run --resume with the ledger's short id ----------------------------------------------------------
+
+
+def test_resume_takes_the_unique_start_of_a_run_id_as_the_ledger_prints_it(sweep_store):
+    s = sweep_store
+    run_id = s.trials[1]
+    assert resolve_run_id(s.mlflow, run_id) == run_id
+    assert resolve_run_id(s.mlflow, run_id[:8]) == run_id
+    with pytest.raises(ResumeError, match="no run id starts with 'ffffffff'"):
+        resolve_run_id(s.mlflow, "ffffffff" if not any(r.startswith("ffffffff") for r in s.trials) else "fffffff0")
+    with pytest.raises(ResumeError, match="is not a run id"):
+        resolve_run_id(s.mlflow, "../x")
+
+
+def test_a_run_id_start_shared_by_several_runs_is_refused_naming_them():
+    """Two runs whose ids share their first 8 digits (1 in 4 billion for two MLflow ids: a fake store)."""
+    ids = ["0123abcd" + "0" * 24, "0123abcd" + "1" * 24]
+    asked: list[str] = []
+
+    def search_runs(experiments: list[str], query: str, max_results: int) -> list[SimpleNamespace]:
+        asked.append(query)
+        return [SimpleNamespace(info=SimpleNamespace(run_id=i)) for i in ids if i.startswith(query.split("'")[1][:-1])]
+
+    store = SimpleNamespace(search_experiments=lambda: [SimpleNamespace(experiment_id="1")], search_runs=search_runs)
+    with pytest.raises(ResumeError, match=f"'0123abcd' starts several run ids \\({ids[0]}, {ids[1]}\\): give more"):
+        resolve_run_id(store, "0123abcd")
+    assert resolve_run_id(store, "0123abcd1") == ids[1]
+    assert asked == ["attributes.run_id LIKE '0123abcd%'", "attributes.run_id LIKE '0123abcd1%'"]
