@@ -118,6 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from gcpi.ownership import OwnedError
     from gcpi.platform import status
     from gcpi.platform.config import ConfigError
+    from gcpi.platform.workdir import WorkdirError
 
     try:
         if args.command not in ("run", "sweep", "resume"):
@@ -136,8 +137,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MlflowException as err:  # an unknown run id, a store that stayed unreachable
         print(f"gcpi: {err.message}", file=sys.stderr)
         return 1
-    # another live process owns the run, dataset or sweep (nothing touched); a damaged file, named
-    except (OwnedError, FileCorrupt) as err:
+    # another live process owns the run, dataset or sweep (nothing touched); a damaged file, named; a
+    # workdir missing, read-only or on a full disk
+    except (OwnedError, FileCorrupt, WorkdirError) as err:
         print(f"gcpi: {err}", file=sys.stderr)
         return 1
 

@@ -103,6 +103,10 @@ def check_url(url: str, where: str, fix: str) -> str:
 
 
 @dataclasses.dataclass(frozen=True)
+class WorkdirError(RuntimeError):
+    """A workdir the command cannot use as asked (missing, read-only, its disk full): one line, naming it."""
+
+
 class Workdir:
     """Where a run's ledger, artifacts, Ray storage, datasets and compile cache live."""
 
