@@ -232,7 +232,10 @@ def test_a_required_key_left_out_is_an_error_at_its_section(tmp_path):
     sweep = {"name": "s", "seeds": [0], "experiment": {"phase": "represent"}}
     err = error_of(load_sweep, write(tmp_path, "s.yaml", yaml.safe_dump(sweep)))
     assert err.key == "experiment.data.dataset"
-    sweep["search"] = {"data.dataset": {"grid": ["/a", "/b"]}}  # a sweep may search it instead
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text("{}")
+    sweep["search"] = {"data.dataset": {"grid": [str(tmp_path / "a"), str(tmp_path / "b")]}}  # searched instead
     assert len(expand_trials(load_sweep(write(tmp_path, "s2.yaml", yaml.safe_dump(sweep))))) == 2
 
 
@@ -444,10 +447,11 @@ def test_defaults_yaml_documents_and_round_trips(tmp_path):
         required = PHASES[phase].required  # the defaults file runs once they are given
         if callable(required):
             required = required(from_dict(yaml.safe_load(text)))
-        loaded = load_run(write(tmp_path, "defaults.yaml", text), [f"{s}.{k}=/given" for s, k in required])
+        given = {(s, k): f"run:0123abcd/{PHASES[phase].inputs.get(f'{s}.{k}', 'x')}" for s, k in required}
+        loaded = load_run(write(tmp_path, "defaults.yaml", text), [f"{s}.{k}={v}" for (s, k), v in given.items()])
         expected = experiment_model(phase)().model_dump()
-        for section, key in required:
-            expected[section][key] = "/given"
+        for (section, key), value in given.items():
+            expected[section][key] = value
         assert loaded.model_dump() == expected
         lines = text.splitlines()
         if "tqc" in experiment_model(phase).model_fields:

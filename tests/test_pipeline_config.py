@@ -14,7 +14,7 @@ from ray.tune.search import Searcher
 from gcpi.platform import search
 from gcpi.platform.chains import ChainSearcher, external_references
 from gcpi.platform.config import ConfigError, load_sweep
-from gcpi.platform.pipeline import expand_pipeline
+from gcpi.platform.pipeline import RunInput, expand_pipeline
 
 EXPLORE = "    experiment: {train: {total_steps: 500, learning_starts: 100}}\n"
 
@@ -210,7 +210,7 @@ search:
     simclr.batch_size: {choice: [512, 16384]}
 experiment:
   phase: represent
-  data: {dataset: /d}
+  data: {dataset: "run:0123abcd/dataset"}
   represent: {method: simclr}
 """
 
@@ -237,7 +237,7 @@ def test_an_override_reaches_the_optuna_space(tmp_path):
 
 def test_grid_values_that_are_lists_go_through_optuna_as_json_and_come_back(tmp_path):
     sweep = load_sweep(Path(__file__).parents[1] / "sweeps" / "search" / "gmm.yaml",
-                       ["experiment.data.dataset=/d"])
+                       ["experiment.data.dataset=run:0123abcd/dataset"])
     spec = sweep.search
     assert spec.is_grid and spec.grid_size() == 12
     distributions = search.distributions(spec)
@@ -328,3 +328,31 @@ def test_a_searched_value_that_makes_a_default_requirement_moot_loads(tmp_path):
     not: its trials are what counts, not the base experiment."""
     pipeline = load_sweep(write(tmp_path, explore_then_goal("{goal.reward: {grid: [state, xy]}}")))
     assert [t.stage for t in expand_pipeline(pipeline)] == ["explore", "goal", "goal"]
+
+
+PIPELINE_WITH_INPUT = """name: p
+pipeline: [explore, represent]
+seeds: [0]
+stages:
+  represent:
+    experiment: {phase: represent}
+    inputs: {data.dataset: explore}
+"""
+
+
+def test_a_dotted_input_or_search_key_of_a_stage_is_one_key_for_set_and_errors_name_what_the_user_wrote(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text(PIPELINE_WITH_INPUT)
+    pipeline = load_sweep(path, ["stages.represent.inputs.data.dataset={run: abc}"])
+    assert pipeline._wiring[1] == {"data.dataset": RunInput(run="abc")}
+    text = "stages.represent.inputs.data.datasett=explore"
+    with pytest.raises(ConfigError) as err:
+        load_sweep(path, [text])
+    assert str(err.value) == (f"--set: {text}: not an input of phase 'represent' "
+                              "(its inputs: data.dataset, represent.gmm_model)")
+    searched = load_sweep(path, ["stages.represent.search.simclr.temperature={grid: [0.1, 0.5]}"])
+    assert [t.config.simclr.temperature for t in expand_pipeline(searched) if t.stage == "represent"] == [0.1, 0.5]
+    text = "stages.represent.search.represent.gmm_model={grid: [a, b]}"
+    with pytest.raises(ConfigError) as err:
+        load_sweep(path, [text])
+    assert str(err.value) == f"--set: {text}: 'a' is neither run:<run id>/<artifact> nor an existing path"

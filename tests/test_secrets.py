@@ -40,7 +40,7 @@ search:
     simclr.temperature: {{loguniform: [0.01, 2.0]}}
 experiment:
   phase: represent
-  data: {{dataset: /d}}
+  data: {{dataset: "run:0123abcd/dataset"}}
   represent: {{method: simclr}}
 """
 

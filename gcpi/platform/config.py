@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import os
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -31,6 +31,7 @@ from gcpi.platform.models import (
     validate_experiment,
 )
 from gcpi.platform.pipeline import PipelineConfig, load_pipeline
+from gcpi.platform.references import check_references
 from gcpi.platform.search import OptunaSweepConfig, edge_variants, is_optuna
 from gcpi.platform.yaml_source import (
     ConfigError,
@@ -54,17 +55,25 @@ __all__ = [
 ]
 
 
-def load_run(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> RunConfig:
-    """The experiment file at ``path`` with ``--set`` overrides applied, validated."""
+Check = Callable[..., None]
+"""A further check of a validated experiment, ``check(config, src, searched=())``, raising a ConfigError at
+its key: ``references.LedgerCheck`` (its ``run:`` references exist in the ledger)."""
+
+
+def load_run(path: str | os.PathLike[str], overrides: Sequence[str] = (), check: Check | None = None) -> RunConfig:
+    """The experiment file at ``path`` with ``--set`` overrides applied, validated (then ``check``-ed)."""
     data, lines, file = read_mapping(path)
     src = Source(file, lines, overrides=apply_overrides(data, [(t, *parse_override(t)) for t in overrides]))
     config = validate_experiment(data, src)
     check_required(config, src)
+    check_references(config, src)
+    if check is not None:
+        check(config, src)
     return config
 
 
-def load_sweep(path: str | os.PathLike[str],
-               overrides: Sequence[str] = ()) -> SweepConfig | OptunaSweepConfig | PipelineConfig:
+def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = (),
+               check: Check | None = None) -> SweepConfig | OptunaSweepConfig | PipelineConfig:
     """The sweep file at ``path``, its experiment resolved and every trial validated; a file with a
     ``pipeline`` key is a chained pipeline (``gcpi.platform.pipeline``).
 
@@ -97,6 +106,9 @@ def load_sweep(path: str | os.PathLike[str],
     experiment = validate_experiment(exp_data, exp_src)
     if optuna:  # its trials are drawn as it runs; a grid's are checked one by one below
         check_required(experiment, exp_src, searched=list(space))
+        check_references(experiment, exp_src, searched=list(space))
+        if check is not None:
+            check(experiment, exp_src, searched=list(space))
     for key in space:  # a key outside the phase's sections would launch identical trials
         if problem := search_key_problem(key, type(experiment)):
             raise src.error((*where, key), problem)
@@ -106,8 +118,12 @@ def load_sweep(path: str | os.PathLike[str],
     if optuna:  # every value Optuna may draw makes a valid config
         _validate_edges(sweep, experiment, src)
     else:  # nothing runs on a bad config: every trial must validate, and have the keys its values require
+        searched = (list(space), (src, where))  # a searched reference is wrong at its search entry
         for trial in expand_trials(sweep):
             check_required(trial.config, exp_src)
+            check_references(trial.config, exp_src, *searched)
+            if check is not None:
+                check(trial.config, exp_src, *searched)
     return sweep
 
 

@@ -36,6 +36,7 @@ from gcpi import _published
 from gcpi._durable import sha256_file
 from gcpi.platform import checkpoint, status, storage, tracking
 from gcpi.platform.config import RunConfig, flatten, to_yaml
+from gcpi.platform.references import parse_run_reference
 from gcpi.platform.workdir import Workdir
 
 
@@ -201,13 +202,7 @@ def _legacy(local: Path, workdir: Workdir) -> Path:
 def _run_reference(reference: str) -> tuple[str, str]:
     """(run id, artifact path) of ``run:<id>/<path>``, checked before anything touches the disk: the id
     names one directory of ``resolved/`` and the path stays inside the run's artifacts."""
-    run_id, _, artifact = reference.removeprefix("run:").partition("/")
-    if not RUN_ID.fullmatch(run_id):
-        raise ValueError(f"reference {reference!r}: {run_id!r} is not a run id")
-    parts = Path(artifact).parts
-    if not artifact or Path(artifact).is_absolute() or ".." in parts or "\\" in artifact:
-        raise ValueError(f"reference {reference!r}: expected run:<run id>/<artifact path inside the run>")
-    return run_id, artifact
+    return parse_run_reference(reference)
 
 
 class LocalContext(MlflowContext):

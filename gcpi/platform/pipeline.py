@@ -60,6 +60,7 @@ from gcpi.platform.models import (
     unique_seeds,
     validate_experiment,
 )
+from gcpi.platform.references import check_references
 from gcpi.platform.yaml_source import (
     ConfigError,
     Source,
@@ -204,7 +205,9 @@ def load_pipeline(data: dict[str, Any], lines: dict, file: str,
                   parsed: Sequence[tuple[str, tuple[str, ...], Any]]) -> PipelineConfig:
     """The pipeline sweep ``data`` (read from ``file``) with overrides ``parsed``, every trial validated.
 
-    An override ``stages.<s>.experiment.<key>=...`` reaches into a stage experiment given as a file."""
+    An override ``stages.<s>.experiment.<key>=...`` reaches into a stage experiment given as a file; one of
+    ``stages.<s>.inputs.<dotted key>`` or ``stages.<s>.search.<dotted key>`` sets that one dotted key."""
+    parsed = [(text, _dotted_key_path(path), value) for text, path, value in parsed]
     into_files = [(t, p, v) for t, p, v in parsed if _into_stage_file(data, p)]
     src = Source(file, lines, overrides=apply_overrides(data, [o for o in parsed if o not in into_files]))
     pipeline = validate(PipelineConfig, data, src)
@@ -219,16 +222,27 @@ def load_pipeline(data: dict[str, Any], lines: dict, file: str,
                             seeds=pipeline.seeds, search=spec.search, num_samples=spec.num_samples,
                             search_seed=spec.search_seed, resources=spec.resources)
         sweep._experiment_config, sweep._experiment_file = experiment, exp_src.file
-        sweep._source = Source(file, lines, prefix=("stages", stage), overrides=src.overrides)
+        own = {path[2:]: text for path, text in src.overrides.items() if path[:2] == ("stages", stage)}
+        sweep._source = Source(file, lines, prefix=("stages", stage), overrides=own)  # override paths: relative
         # nothing runs on a bad config: every trial of every stage must validate, and have the keys its
         # values require (a wired input counts as given)
+        searched = [*wiring, *spec.search]  # a wired key is empty here; a searched one is wrong at its search entry
         for trial in expand_trials(sweep):
             check_required(trial.config, exp_src, searched=list(wiring))
+            check_references(trial.config, exp_src, searched, search=(sweep._source, ("search",)))
         pipeline._stages.append(sweep)
         pipeline._wiring.append(wiring)
     if (count := len(expand_pipeline(pipeline))) > MAX_TRIALS:
         raise src.error(("pipeline",), f"the pipeline expands to {count} trials, more than {MAX_TRIALS}")
     return pipeline
+
+
+def _dotted_key_path(path: tuple[str, ...]) -> tuple[str, ...]:
+    """An override's path with a stage's input or search key joined back into the one dotted key it is
+    (``stages.represent.inputs.data.dataset`` -> ``("stages", "represent", "inputs", "data.dataset")``)."""
+    if len(path) > 4 and path[0] == "stages" and path[2] in ("inputs", "search"):
+        return (*path[:3], ".".join(path[3:]))
+    return path
 
 
 def _into_stage_file(data: dict[str, Any], path: tuple[str, ...]) -> bool:
