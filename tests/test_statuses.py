@@ -165,3 +165,23 @@ def test_a_run_id_start_shared_by_several_runs_is_refused_naming_them():
         resolve_run_id(store, "0123abcd")
     assert resolve_run_id(store, "0123abcd1") == ids[1]
     assert asked == ["attributes.run_id LIKE '0123abcd%'", "attributes.run_id LIKE '0123abcd1%'"]
+
+
+def test_a_crashed_gcpi_run_is_failed_and_its_traceback_ends_with_the_command_that_continues_it(tmp_path,
+                                                                                                  monkeypatch):
+    from gcpi.platform.config import experiment_model
+
+    def crash(config: object, ctx: object) -> dict[str, float]:
+        ctx.finish("FAILED")  # as _run_phase closes a run whose phase raised
+        raise FloatingPointError("nan loss")
+
+    monkeypatch.setattr(runner, "_run_phase", crash)
+    workdir = Workdir.resolve(tmp_path / "w")
+    with pytest.raises(FloatingPointError) as err:
+        runner.run_local(experiment_model("baseline")(), workdir, show_progress=False,
+                         resume_command=lambda run_id: f"gcpi run x.yaml --resume {run_id}")
+    mlflow = tracking.client(workdir.tracking_uri)
+    (run,) = mlflow.search_runs([mlflow.get_experiment_by_name(tracking.RUNS_EXPERIMENT).experiment_id])
+    assert run.info.status == "FAILED"
+    assert err.value.__notes__ == [f"gcpi: run {run.info.run_id} FAILED; `gcpi run x.yaml --resume "
+                                   f"{run.info.run_id}` continues it from its last checkpoint"]

@@ -97,6 +97,11 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True, r
         hint = "closed KILLED" + (f"; `{resume_command(run_id)}` continues it from its last checkpoint"
                                   if resume_command else "")
         raise status.Stopped(f"run {run_id}", hint) from err
+    except Exception as err:  # a crash is a stop too: say, under its traceback, how to continue the run
+        if resume_command is not None:
+            err.add_note(f"gcpi: run {run_id} FAILED; `{resume_command(run_id)}` continues it from its last "
+                         "checkpoint")
+        raise
 
 
 RUN_ID_PREFIX = re.compile(r"[0-9a-f]{4,31}")
