@@ -36,9 +36,8 @@ to the reward's encoder as any goal). :func:`loss` and :func:`predict` are pure:
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any
 
 import flax.serialization
 import jax
@@ -47,34 +46,14 @@ import numpy as np
 import optax
 from flax import struct
 
-from gcpi._fields import MAX_STEPS, option, widths
-from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
+from gcpi.algorithms.configs import HighLevelConfig
+from gcpi.algorithms.tqc import MLP, pinned_precision
 
 MIN_STD = 1e-8
 """A dataset std below this is replaced by 1 (the dimension is constant in the dataset)."""
 
 BATCH_KEYS = ("state", "goal", "subgoal")
 """The arrays of a training batch, each ``(B, state_dim)``."""
-
-
-@dataclasses.dataclass(frozen=True)
-class HighLevelConfig:
-    """The high-level policy pi(sg | s, g) (the ``high_level`` section): 3x256 ReLU, Adam 3e-4, batch 512 (5.3.3)."""
-
-    hidden: tuple[int, ...] = widths((256,) * 3, "hidden widths of the high-level policy network")
-    learning_rate: float = option(3e-4, "Adam step size", gt=0.0, le=1.0)
-    batch_size: int = option(512, "(state, goal, subgoal) tuples per update", ge=1, le=65_536)
-    train_tuples: int = option(
-        50_000_000, "size of the training set of (state, goal, subgoal) tuples (thesis: 50M)", ge=1, le=MAX_STEPS)
-    test_tuples: int = option(
-        5_000_000, "size of the held-out test set of tuples (thesis: 5M); 0 = no test loss", ge=0, le=MAX_STEPS)
-    epochs: int = option(1, "passes over the training set (thesis: 1)", ge=1, le=10_000)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
-        "float32", "precision of the network's matrix products; float32 = as on a CPU")
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        check_matmul_precision(self.matmul_precision)
 
 
 @struct.dataclass

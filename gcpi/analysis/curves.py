@@ -12,10 +12,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.ticker import EngFormatter
-
-from gcpi.analysis.maps import save_figure
 
 Series = Sequence[tuple[int, float]]
 
@@ -48,6 +44,13 @@ def plot_goal_distances(
 ) -> Path:
     """One subplot per evaluation goal: per variant, the mean final x, y distance over seeds against
     env steps, with a ± std band; saves a PNG (dpi 100) and returns its path."""
+    # matplotlib here, not at the top: the phases' tables title goals with goal_title, and a config is
+    # validated (gcpi run bad.yaml) without loading matplotlib
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import EngFormatter
+
+    from gcpi.analysis.maps import save_figure
+
     goals = list(dict.fromkeys(m for runs in histories.values() for run in runs for m in run))
     if not goals:
         raise ValueError("no goal histories to plot")

@@ -16,18 +16,17 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from gcpi._fields import MAX_WIDTH, option, section, widths
-from gcpi.algorithms.tqc import TQCConfig
+from gcpi.algorithms.configs import TQCConfig
 from gcpi.analysis.curves import goal_title
 from gcpi.envs import EnvConfig
 from gcpi.phases import goal
+from gcpi.phases.configs import EvaluationConfig, OnlineConfig
 from gcpi.phases.context import RunContext
-from gcpi.phases.evaluation import EvaluationConfig
-from gcpi.phases.online import OnlineConfig
 from gcpi.phases.phase import Column, Phase
 
 
@@ -65,8 +64,11 @@ class BaselineSections:
 # -- the preset ------------------------------------------------------------------------------------
 
 
-RandomRepresentation = goal.RandomRepresentation
-VisitedStates = goal.VisitedStates
+def __getattr__(name: str) -> Any:
+    """``RandomRepresentation`` and ``VisitedStates`` are the goal phase's, imported with its run on first use."""
+    if name in ("RandomRepresentation", "VisitedStates"):
+        return getattr(goal, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def goal_config(config: BaselineConfig) -> goal.GoalConfig:

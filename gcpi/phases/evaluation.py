@@ -20,15 +20,14 @@ any step t >= 1) and flips (ant only) are counted over all episodes.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 
 import jax
 import numpy as np
 
-from gcpi._fields import MAX_STEPS, option
 from gcpi.algorithms import tqc
 from gcpi.envs import EnvConfig, is_flipped
+from gcpi.phases.configs import EvaluationConfig
 from gcpi.phases.online import scale_action
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -37,20 +36,6 @@ action an (N, act_dim) host array in [-1, 1] (mapped onto the env's action box b
 
 START_XY = np.zeros(2, dtype=np.float32)
 """Where every episode starts (up to the reset noise): the centre of the maze's first cell, (0, 0)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class EvaluationConfig:
-    """When and how the goal policy is evaluated (the platform's ``evaluation`` section)."""
-
-    every: int = option(100_000, "env steps between evaluations; 0 = only at the end", ge=0, le=MAX_STEPS)
-    # goals x episodes envs are built at once: 10 per goal in the thesis
-    episodes: int = option(10, "episodes per evaluation goal", ge=1, le=100)
-    # under a cell (4 units): a neighbouring cell's goal never lies within it of the start
-    success_radius: float = option(
-        0.5, "success: x, y within this distance at any step from the first action on", gt=0.0, lt=4.0)
-    max_episode_steps: int = option(
-        0, "steps per evaluation episode; 0 = the env's time limit", ge=0, le=100_000)
 
 
 def goal_label(goal: np.ndarray) -> str:

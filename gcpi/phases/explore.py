@@ -34,41 +34,16 @@ step once.)
 from __future__ import annotations
 
 import dataclasses
-import tempfile
-from pathlib import Path
 from typing import Any, Literal
 
-import flax.serialization
-import jax
-import numpy as np
-
 from gcpi._fields import MAX_STEPS, ConfigKeyError, option, section
-from gcpi.algorithms import replay, tqc
-from gcpi.algorithms.intrinsic import motivation
-from gcpi.algorithms.intrinsic.e3b import E3BConfig
-from gcpi.algorithms.intrinsic.noveld import NovelDConfig
-from gcpi.algorithms.intrinsic.rnd import RNDConfig
-from gcpi.algorithms.tqc import TQCConfig
-from gcpi.analysis.coverage import Coverage
-from gcpi.analysis.maps import coverage_curve, plot_density, plot_visitation
-from gcpi.data.store import Dataset, DatasetWriter, schema
-from gcpi.envs import ACT_DIM, OBS_DIM, EnvConfig
-from gcpi.envs.layouts import CELL, Layout
-from gcpi.envs.maze import is_flipped
+from gcpi.algorithms.configs import TQCConfig
+from gcpi.algorithms.intrinsic.configs import E3BConfig, NovelDConfig, RNDConfig
+from gcpi.envs import EnvConfig
+from gcpi.envs.layouts import CELL
+from gcpi.phases.configs import OnlineConfig
 from gcpi.phases.context import RunContext
-from gcpi.phases.online import (
-    Batch,
-    Hooks,
-    OnlineConfig,
-    Snapshot,
-    buffer_from_rows,
-    make_vector_env,
-    restore_snapshot,
-    run_online,
-    snapshot_state,
-)
 from gcpi.phases.phase import Column, Phase
-from gcpi.phases.schedule import Schedule
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,249 +92,14 @@ REWARD_FIELD = {
 """What the dataset's ``reward`` field holds, per method (also written into the manifest)."""
 
 
-# -- bookkeeping on the host ----------------------------------------------------------------------
-
-
-class EpisodeFlags:
-    """Which episode each env is in, and the escapes and flips counted over episodes and steps."""
-
-    def __init__(self, n_envs: int) -> None:
-        self.next_episode = n_envs
-        self.env_episode = np.arange(n_envs, dtype=np.int64)
-        self.escaped_now = np.zeros(n_envs, bool)  # this env's current episode escaped already
-        self.flipped_now = np.zeros(n_envs, bool)
-        self.counts = {"escapes": 0, "flips": 0, "escaped_steps": 0, "flipped_steps": 0}
-
-    def step(self, escaped: np.ndarray, flipped: np.ndarray, done: np.ndarray) -> None:
-        """Count one env step's flags; the envs where ``done`` start a new episode."""
-        self.counts["escapes"] += int(np.count_nonzero(escaped & ~self.escaped_now))
-        self.counts["flips"] += int(np.count_nonzero(flipped & ~self.flipped_now))
-        self.counts["escaped_steps"] += int(np.count_nonzero(escaped))
-        self.counts["flipped_steps"] += int(np.count_nonzero(flipped))
-        self.escaped_now |= escaped
-        self.flipped_now |= flipped
-        for i in np.flatnonzero(done):
-            self.env_episode[i] = self.next_episode
-            self.next_episode += 1
-            self.escaped_now[i] = self.flipped_now[i] = False
-
-    def restart(self) -> None:
-        """All envs start new episodes (a resume)."""
-        n = len(self.env_episode)
-        self.env_episode = self.next_episode + np.arange(n, dtype=np.int64)
-        self.next_episode += n
-        self.escaped_now[:] = self.flipped_now[:] = False
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"next_episode": self.next_episode, **self.counts}
-
-    def load(self, state: dict[str, Any]) -> None:
-        self.next_episode = int(state["next_episode"])
-        self.counts = {k: int(state[k]) for k in self.counts}
-        self.restart()
-
-
-class MeansSinceReport:
-    """Means of named per-step values (the intrinsic reward, RND's novelty, ...) since the last report."""
-
-    def __init__(self) -> None:
-        self.sums: dict[str, float] = {}
-        self.counts: dict[str, int] = {}  # values per key (RND's novelty starts after its warm-up)
-
-    def add(self, values: dict[str, np.ndarray]) -> None:
-        for k, v in values.items():
-            self.sums[k] = self.sums.get(k, 0.0) + float(np.sum(v))
-            self.counts[k] = self.counts.get(k, 0) + int(np.size(v))
-
-    def drain(self, prefix: str) -> dict[str, float]:
-        """``{prefix + key: mean}`` since the last call."""
-        means = {f"{prefix}{k}": v / max(self.counts[k], 1) for k, v in self.sums.items()}
-        self.sums, self.counts = {}, {}
-        return means
-
-
-def _aux_state_dict(learners: motivation.Motivation) -> dict[str, Any]:
-    """The learners' trained state for a checkpoint (each env's C^-1 is not kept: the envs restart)."""
-    parts = {"rnd": learners.rnd, "e3b": learners.e3b}
-    return {k: flax.serialization.to_state_dict(v) for k, v in parts.items() if v is not None}
-
-
-def _aux_restore(template: motivation.Motivation, state: dict[str, Any]) -> motivation.Motivation:
-    parts = {k: flax.serialization.from_state_dict(getattr(template, k), state[k]) for k in state}
-    return motivation.new_episodes(template.replace(**parts))  # the envs restart: fresh episodic C^-1
-
-
-def _buffer_from_tail(root: Path, capacity: int, obs_dim: int, act_dim: int) -> replay.ReplayBuffer:
-    """The replay buffer of a resumed run: the dataset's last ``capacity`` transitions."""
-    ds = Dataset(root, verify="lazy")  # its own data: hash only the tail shards the buffer reads
-    index = np.arange(max(len(ds) - capacity, 0), len(ds))
-    rows = {k: ds.gather(k, index) for k in ("obs", "action", "next_obs", "reward")}
-    rows["done"] = ds.gather("terminated", index).astype(np.float32)
-    return buffer_from_rows(capacity, obs_dim, act_dim, rows)
-
-
-def _open_dataset(root: Path, saved: dict[str, Any] | None, config: ExploreSections,
-                  ctx: RunContext) -> DatasetWriter:
-    """The run's dataset: new; emptied (a start that died before its first checkpoint); or rolled back to
-    the checkpoint ``saved``, with the episodes unfinished there written as truncated (the envs restart)."""
-    env_cfg = config.env
-    obs_dim, act_dim = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent]
-    if saved is None:
-        if (root / "manifest.json").exists():
-            return DatasetWriter.open(root, keep_shards=0)
-        return DatasetWriter(
-            root, obs_dim, act_dim, shard_size=config.explore.shard_size,
-            env_spec={**dataclasses.asdict(env_cfg), "obs_dim": obs_dim, "act_dim": act_dim},
-            run={"run_id": ctx.run_id, "phase": "explore", "method": config.explore.method, "seed": ctx.seed,
-                 "name": ctx.name, "reward": REWARD_FIELD[config.explore.method]})
-    writer = DatasetWriter.open(root, keep_shards=int(saved["dataset"]["shards"]))
-    for episode in saved["running"].values():
-        episode = {k: np.array(v) for k, v in episode.items()}
-        episode["truncated"][-1] = True
-        writer.add_episode(episode)
-    writer.flush()
-    step = int(saved["online"]["step"])
-    if writer.n_transitions != step:
-        raise RuntimeError(f"dataset {root} holds {writer.n_transitions} transitions but the checkpoint is at "
-                           f"step {step}: the two do not belong together")
-    return writer
-
-
-def dataset_root(ctx: RunContext) -> Path:
-    """Where a run's dataset lives: ``<workdir>/datasets/<run id>`` (stable across resumes)."""
-    return Path(ctx.workdir) / "datasets" / ctx.run_id
-
-
 # -- the phase --------------------------------------------------------------------------------------
 
 
 def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
     """Explore the maze with intrinsic motivation (or at random), recording every transition."""
-    env_cfg, cfg, seed = config.env, config.explore, ctx.seed
-    online_cfg: OnlineConfig = config.train
-    obs_dim, act_dim, n = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent], online_cfg.n_envs
-    rnd_cfg = config.rnd
-    if cfg.method == "random":  # the control: uniform actions throughout, no learner, no buffer to speak of
-        online_cfg = dataclasses.replace(online_cfg, learning_starts=online_cfg.total_steps, buffer_size=n)
-    elif motivation.uses_rnd(cfg.method) and online_cfg.learning_starts < rnd_cfg.warmup_steps:
-        online_cfg = dataclasses.replace(online_cfg, learning_starts=rnd_cfg.warmup_steps)
+    from gcpi.phases import explore_run  # JAX and MuJoCo load here, not when a config is validated
 
-    agent = tqc.init(jax.random.PRNGKey(seed), obs_dim, act_dim,
-                     tqc.with_decay_horizon(config.tqc, online_cfg.n_updates))
-    aux = None
-    if cfg.method != "random":
-        aux = motivation.init(jax.random.PRNGKey(seed + 7919), cfg.method, obs_dim, act_dim, n,
-                              rnd_cfg, config.noveld, config.e3b)
-    layout = Layout.get(env_cfg.maze)
-    coverage = Coverage(env_cfg.maze, cfg.resolution)
-    flags, intrinsic = EpisodeFlags(n), MeansSinceReport()
-    history: dict[str, list[float]] = {"step": [], "coverage": [], "cells": []}
-    root = dataset_root(ctx)
-
-    resume: Snapshot | None = None
-    saved = ctx.load_checkpoint()
-    writer = _open_dataset(root, saved, config, ctx)
-    try:
-        if saved is not None:
-            buffer = _buffer_from_tail(root, online_cfg.buffer_size, obs_dim, act_dim)
-            restored_aux = _aux_restore(aux, saved["aux"]) if aux is not None else None
-            resume = restore_snapshot(saved["online"], agent, buffer=buffer, aux=restored_aux)
-            coverage = Coverage.from_state(env_cfg.maze, saved["coverage"])
-            flags.load(saved["flags"])
-            history = {k: [float(x) for x in np.atleast_1d(v)] for k, v in saved["history"].items()}
-    except BaseException:
-        writer.abandon()  # as below: the dataset is free at once for the next try
-        raise
-
-    clock = {"step": resume.step if resume is not None else 0}  # env steps taken, for the RND warm-up
-    latest: dict[str, float] = {}
-
-    def observe(learners: motivation.Motivation, batch: Batch) -> tuple[motivation.Motivation, np.ndarray]:
-        done = np.logical_or(batch["terminated"], batch["truncated"])
-        # host arrays straight into the jit: its C++ dispatch copies them (jnp.asarray costs a dispatch each)
-        learners, out = motivation.observe(learners, batch["obs"], batch["next_obs"], done,
-                                           warm=clock["step"] >= rnd_cfg.warmup_steps)
-        out = jax.device_get(out)  # one transfer: the stored reward and the metrics
-        clock["step"] += n
-        intrinsic.add({k: v for k, v in out.items() if k != "stored"})
-        return learners, out["stored"]
-
-    def on_transition(batch: Batch) -> None:
-        next_obs = batch["next_obs"]
-        escaped = ~np.asarray(layout.is_free(next_obs[:, :2]), bool)
-        flipped = is_flipped(next_obs) if env_cfg.agent == "ant" else np.zeros(n, bool)
-        writer.add({"obs": batch["obs"], "action": batch["action"], "next_obs": next_obs,
-                    "reward": batch["reward"], "terminated": batch["terminated"], "truncated": batch["truncated"],
-                    "escaped": escaped, "flipped": flipped})
-        coverage.add(next_obs[:, :2], flags.env_episode)
-        flags.step(escaped, flipped, np.logical_or(batch["terminated"], batch["truncated"]))
-
-    def log_plots(step: int) -> None:
-        title = f"{ctx.name} ({cfg.method}, seed {seed}), {step:,} steps"
-        with tempfile.TemporaryDirectory(prefix="gcpi-maps-") as tmp:
-            plot_visitation(coverage, Path(tmp) / "visitation.png", title)
-            plot_density(coverage, Path(tmp) / "density.png", title)
-            coverage_curve(history["step"], history["coverage"], history["cells"], Path(tmp) / "coverage.png",
-                           coverage.cells_total(), title)
-            for name in ("visitation.png", "density.png", "coverage.png"):
-                ctx.log_artifact(Path(tmp) / name, "plots")
-
-    def log_dataset(final: bool = False) -> None:
-        manifest = writer.manifest  # the sealed part, as manifest.json on disk says
-        ctx.log_dataset(root, "dataset", schema=schema(obs_dim, act_dim), final=final,
-                        profile={"n_transitions": manifest["n_transitions"], "n_episodes": manifest["n_episodes"],
-                                 "n_shards": len(manifest["shards"]), "obs_dim": obs_dim, "act_dim": act_dim})
-
-    plots = Schedule(start=clock["step"], plot=cfg.plot_every)
-
-    def on_report(metrics: dict[str, float], step: int) -> None:
-        summary = coverage.summary()
-        history["step"].append(float(step))
-        history["coverage"].append(summary["coverage"])
-        history["cells"].append(summary["cells_reached"])
-        metrics = {**metrics, **{f"explore/{k}": v for k, v in summary.items() if k != "cells_total"},
-                   **{f"explore/{k}": float(v) for k, v in flags.counts.items()},
-                   **intrinsic.drain("intrinsic/"), "dataset/transitions": float(writer.n_transitions + writer.n_running)}
-        ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
-        ctx.report(metrics, step)
-        latest.update(metrics)
-        if plots.due("plot", step):
-            log_plots(step)
-            log_dataset()
-
-    def on_checkpoint(snapshot: Snapshot) -> None:
-        writer.flush()  # the dataset's sealed part now ends exactly at this step, but for running episodes
-        state = {
-            "online": snapshot_state(snapshot, with_buffer=False),
-            "aux": _aux_state_dict(snapshot.aux) if snapshot.aux is not None else {},
-            "dataset": writer.position(),
-            "running": {str(i): ep for i, ep in writer.running_episodes().items()},
-            "coverage": coverage.state_dict(),
-            "flags": flags.state_dict(),
-            "history": {k: np.asarray(v, np.float64) for k, v in history.items()},
-        }
-        ctx.save_checkpoint(state, snapshot.step)
-
-    envs = None
-    try:
-        envs = make_vector_env([env_cfg.make for _ in range(n)])
-        hooks = Hooks(observe=observe if aux is not None else None,
-                      aux_step=motivation.on_batch if aux is not None else None,
-                      on_transition=on_transition, on_report=on_report, on_checkpoint=on_checkpoint)
-        result = run_online(envs, agent, online_cfg, hooks, seed=seed, aux=aux, resume=resume,
-                            checkpoint_buffer=False)
-        writer.close()  # episodes still running at the end are written as they are
-        log_plots(result.step)
-        log_dataset(final=True)
-        if cfg.method != "random":
-            ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
-    except BaseException:
-        writer.abandon()  # the dataset is free at once for a retry (a crash leaves the same torn shard)
-        raise
-    finally:
-        if envs is not None:
-            envs.close()
-    return {**result.metrics, **latest}
+    return explore_run.run(config, ctx)
 
 
 PHASE = Phase(
@@ -374,3 +114,13 @@ PHASE = Phase(
     label=("explore.method",),
     outputs=("dataset",),
 )
+
+
+def __getattr__(name: str) -> Any:
+    """The rest of the phase (``EpisodeFlags``, ``dataset_root``, the loop...) from
+    :mod:`gcpi.phases.explore_run`, imported on first use: ``explore.dataset_root`` works as ever."""
+    if name.startswith("__"):
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from gcpi.phases import explore_run
+
+    return getattr(explore_run, name)

@@ -35,35 +35,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcpi._fields import MAX_STEPS, option
 from gcpi.algorithms import replay, tqc
+from gcpi.phases.configs import OnlineConfig
 from gcpi.phases.schedule import Schedule
 
 Batch = dict[str, np.ndarray]
-
-
-@dataclasses.dataclass(frozen=True)
-class OnlineConfig:
-    """Loop settings; the defaults are the thesis' single-env setup."""
-
-    total_steps: int = option(1_000_000, "env steps to train, summed over envs", ge=0, le=MAX_STEPS)
-    n_envs: int = option(1, "parallel envs (gymnasium vector env)", ge=1, le=1024)
-    learning_starts: int = option(
-        5_000, "env steps of uniform random actions before the first update", ge=0, le=MAX_STEPS)
-    utd: float = option(1.0, "gradient updates per env step", ge=0.0, le=1024.0)
-    # 10^8 transitions of the goal-conditioned agent (2 x 58 + 8 + 3 float32: t included) are 51 GB of device memory
-    buffer_size: int = option(1_000_000, "replay buffer capacity, transitions", ge=1, le=100_000_000)
-    report_every: int = option(1_000, "env steps between reports", ge=1, le=MAX_STEPS)
-    checkpoint_every: int = option(0, "env steps between checkpoints; 0 = never", ge=0, le=MAX_STEPS)
-
-    def __post_init__(self) -> None:
-        if self.n_envs < 1 or self.total_steps < 0 or self.learning_starts < 0 or self.utd < 0:
-            raise ValueError("need n_envs >= 1 and non-negative total_steps, learning_starts, utd")
-
-    @property
-    def n_updates(self) -> int:
-        """Gradient updates the run makes: ``utd`` per env step from ``learning_starts`` on."""
-        return int(max(0, self.total_steps - self.learning_starts) * self.utd)
 
 
 @dataclasses.dataclass

@@ -112,13 +112,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from gcpi.platform.context import worker_environment
 
         os.environ.update(worker_environment(args.threads))  # before JAX starts its backend
-    from mlflow.exceptions import MlflowException
-
     from gcpi._durable import FileCorrupt
     from gcpi.ownership import OwnedError
     from gcpi.platform import status
-    from gcpi.platform.config import ConfigError
     from gcpi.platform.workdir import WorkdirError
+    from gcpi.platform.yaml_source import ConfigError  # not .config: the ledger needs no config models
 
     try:
         if args.command not in ("run", "sweep", "resume"):
@@ -134,14 +132,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print(f"gcpi: {err}", file=sys.stderr)
         return EXIT_CONFIG
-    except MlflowException as err:  # an unknown run id, a store that stayed unreachable
-        print(f"gcpi: {err.message}", file=sys.stderr)
-        return 1
     # another live process owns the run, dataset or sweep (nothing touched); a damaged file, named; a
     # workdir missing, read-only or on a full disk
     except (OwnedError, FileCorrupt, WorkdirError) as err:
         print(f"gcpi: {err}", file=sys.stderr)
         return 1
+    except Exception as err:
+        if not _is_mlflow_error(err):
+            raise
+        print(f"gcpi: {err.message}", file=sys.stderr)  # an unknown run id, a store that stayed unreachable
+        return 1
+
+
+def _is_mlflow_error(err: BaseException) -> bool:
+    """``err`` is an ``MlflowException``, told without importing MLflow (seconds): only a command that imported
+    it can raise one, and a config is validated (``gcpi run bad.yaml``, ``gcpi defaults``) without it."""
+    exceptions = sys.modules.get("mlflow.exceptions")
+    return exceptions is not None and isinstance(err, exceptions.MlflowException)
 
 
 def _resume_command(args: argparse.Namespace, run_id: str) -> str:
@@ -157,10 +164,11 @@ def _workdir(args: argparse.Namespace) -> Workdir:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
-    from gcpi.platform import config as cfg
-
+    # each command imports what it needs: the config models are not the ledger's (half a second), and JAX,
+    # Ray and MLflow load only after a config is validated
     if args.command == "defaults":
         from gcpi.phases import PHASES
+        from gcpi.platform import config as cfg
 
         if args.phase is not None and args.phase not in PHASES:
             print(f"gcpi: defaults: unknown phase {args.phase!r} (expected one of: {', '.join(PHASES)})",
@@ -169,10 +177,12 @@ def _dispatch(args: argparse.Namespace) -> int:
         print(cfg.defaults_yaml(args.phase), end="")
         return 0
     if args.command == "run":
+        from gcpi.platform import config as cfg
+        config = cfg.load_run(args.file, args.overrides)
+        # the runner (JAX, MLflow) loads once the config is good: a bad one is told in well under a second
         from gcpi.platform.report import print_results
         from gcpi.platform.runner import ResumeError, run_local
 
-        config = cfg.load_run(args.file, args.overrides)
         workdir = _workdir(args)
         try:
             run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume,
@@ -183,13 +193,15 @@ def _dispatch(args: argparse.Namespace) -> int:
         print_results(workdir, run_ids=[run_id])
         return 0
     if args.command in ("sweep", "resume"):
+        if args.command == "sweep":  # validated before Ray, MLflow and JAX load, as a run is
+            from gcpi.platform import config as cfg
+            sweep = cfg.load_sweep(args.file, args.overrides)
         from gcpi.platform.report import print_results
         from gcpi.platform.sweep import SweepError, resume_sweep, run_sweep
 
         workdir = _workdir(args)
         try:
             if args.command == "sweep":
-                sweep = cfg.load_sweep(args.file, args.overrides)
                 rows = run_sweep(sweep, workdir, address=args.address)
             else:
                 rows = resume_sweep(args.name, workdir, address=args.address)

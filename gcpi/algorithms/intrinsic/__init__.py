@@ -27,7 +27,18 @@ The off-policy rule. The replay learner (TQC) trains on old transitions, so:
 * NovelD + E3B multiplies the fresh NovelD term by the stored, scaled E3B bonus at sampling time.
 """
 
-from gcpi.algorithms.intrinsic import e3b, normalizer, noveld, rnd
-from gcpi.algorithms.intrinsic.noveld import combined_reward
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __all__ = ["combined_reward", "e3b", "normalizer", "noveld", "rnd"]
+
+
+def __getattr__(name: str) -> Any:
+    """The learners on first use (they import JAX; their configs, in ``configs``, do not)."""
+    if name == "combined_reward":
+        return importlib.import_module(f"{__name__}.noveld").combined_reward
+    if name in __all__:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -48,37 +48,15 @@ current predictor (RND, NovelD) are recomputed on each sampled batch instead.
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Literal
-
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gcpi._fields import option, widths
 from gcpi.algorithms.intrinsic import normalizer
+from gcpi.algorithms.intrinsic.configs import E3BConfig
 from gcpi.algorithms.intrinsic.normalizer import RunningMeanStd
-from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
-
-
-@dataclasses.dataclass(frozen=True)
-class E3BConfig:
-    """E3B (the ``e3b`` section): encoder size and ridge are the thesis' (5.1)."""
-
-    hidden: tuple[int, ...] = widths((256, 256), "hidden widths of the encoder phi")
-    # each env holds a d x d float32 matrix: 64 MiB at d = 4096
-    feature_dim: int = option(256, "size d of phi(s), and of the per-env d x d inverse matrix", ge=1, le=4096)
-    inverse_hidden: tuple[int, ...] = widths((256,), "hidden widths of the inverse-dynamics head")
-    ridge: float = option(0.1, "lambda: C starts at lambda I", gt=0.0)
-    learning_rate: float = option(3e-4, "Adam step size of encoder and inverse-dynamics head", gt=0.0, le=1.0)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
-        "float32", "precision of the matrix products of embed, update and episodic_bonus; float32 = as on a CPU")
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        object.__setattr__(self, "inverse_hidden", tuple(int(h) for h in self.inverse_hidden))
-        check_matmul_precision(self.matmul_precision)
+from gcpi.algorithms.tqc import MLP, pinned_precision
 
 
 @struct.dataclass

@@ -17,21 +17,11 @@ sampling time from the fresh NovelD term and the stored E3B bonus scaled by the 
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 
-from gcpi._fields import option
 from gcpi.algorithms.intrinsic import rnd
-
-
-@dataclasses.dataclass(frozen=True)
-class NovelDConfig:
-    """NovelD (the ``noveld`` section): the NovelD paper's constants, as the thesis uses them."""
-
-    alpha: float = option(0.5, "weight of the current state's novelty subtracted from the next's", ge=0.0)
-    beta: float = option(0.0, "lower clamp of the novelty difference")
+from gcpi.algorithms.intrinsic.configs import NovelDConfig  # noqa: F401 (re-exported)
 
 
 @jax.jit

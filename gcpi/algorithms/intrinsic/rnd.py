@@ -23,41 +23,15 @@ opposite: computed when the step is taken and stored with the transition.
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Literal
-
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gcpi._fields import MAX_STEPS, MAX_WIDTH, option, widths
 from gcpi.algorithms.intrinsic import normalizer
+from gcpi.algorithms.intrinsic.configs import RNDConfig
 from gcpi.algorithms.intrinsic.normalizer import RunningAverage, RunningMeanStd
-from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
-
-
-@dataclasses.dataclass(frozen=True)
-class RNDConfig:
-    """RND (the ``rnd`` section): network sizes and warm-up are the thesis' (5.1), the rest the RND paper's."""
-
-    target_hidden: tuple[int, ...] = widths((256,) * 4, "hidden widths of the fixed random target network")
-    predictor_hidden: tuple[int, ...] = widths((256,) * 6, "hidden widths of the trained predictor network")
-    feature_dim: int = option(512, "output size of target and predictor", ge=1, le=MAX_WIDTH)
-    learning_rate: float = option(1e-4, "Adam step size of the predictor", gt=0.0, le=1.0)
-    obs_clip: float = option(5.0, "normalised observations are clipped to [-obs_clip, obs_clip]", gt=0.0)
-    scale_decay: float = option(
-        0.99, "per-update decay of the running average of the novelty that scales the reward", ge=0.0, lt=1.0)
-    warmup_steps: int = option(
-        100, "random env steps the phase takes first, to warm up the observation statistics", ge=0,
-        le=MAX_STEPS)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
-        "float32", "precision of the networks' matrix products; float32 = as on a CPU")
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "target_hidden", tuple(int(h) for h in self.target_hidden))
-        object.__setattr__(self, "predictor_hidden", tuple(int(h) for h in self.predictor_hidden))
-        check_matmul_precision(self.matmul_precision)
+from gcpi.algorithms.tqc import MLP, pinned_precision
 
 
 @struct.dataclass

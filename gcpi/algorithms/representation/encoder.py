@@ -17,7 +17,6 @@ state, as HILP's 32-d ``phi``).
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import jax
@@ -25,23 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from gcpi._fields import MAX_WIDTH, option, widths
+from gcpi.algorithms.representation.configs import EncoderConfig
 from gcpi.algorithms.tqc import MLP
 
 MIN_STD = 1e-8
 """A dataset std below this is replaced by 1 (the dimension is constant in the dataset)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class EncoderConfig:
-    """The encoder f(s) (the ``encoder`` section): 3x256 ReLU (thesis 4.2), linear to ``z_dim``, optional tanh."""
-
-    hidden: tuple[int, ...] = widths((256,) * 3, "hidden widths of the encoder f")
-    z_dim: int = option(32, "size of the representation z = f(s)", ge=1, le=MAX_WIDTH)
-    tanh: bool = option(False, "squash z into [-1, 1] with tanh (thesis 4.2: keeps SimCLR's z from growing)")
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
 
 
 @struct.dataclass

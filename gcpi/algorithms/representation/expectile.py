@@ -50,9 +50,8 @@ Deviations from the authors' code, and why:
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -60,46 +59,14 @@ import numpy as np
 import optax
 from flax import struct
 
-from gcpi._fields import MAX_WIDTH, option, widths
-from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
+from gcpi.algorithms.representation.configs import ExpectileConfig
+from gcpi.algorithms.tqc import MLP, pinned_precision
 
 N_VALUES = 2
 """The double V of the authors' code: two ``phi`` networks (and two targets)."""
 _MIN_SQUARED = 1e-6  # the floor under ||phi(s) - phi(g)||^2 in the authors' code
 MIN_STD = 1e-8
 """A dataset std below this is replaced by 1 (a constant dimension), the rule of ``representation.encoder``."""
-
-
-@dataclasses.dataclass(frozen=True)
-class ExpectileConfig:
-    """HILP's expectile temporal distance (the ``expectile`` section): defaults are the HILP code's."""
-
-    hidden: tuple[int, ...] = widths((512, 512, 512), "hidden widths of each phi network")
-    latent_dim: int = option(32, "size of the representation z = phi(s)", ge=1, le=MAX_WIDTH)
-    expectile: float = option(0.95, "expectile tau of the TD loss; near 1 = shortest paths in the data",
-                              gt=0.0, lt=1.0)
-    discount: float = option(
-        0.99, "discount gamma: -V saturates past ~1/(1-gamma) steps, so pick 1/(1-gamma) above the "
-        "longest path (in env steps) the distance must order; also the geometric goal offsets' gamma",
-        gt=0.0, lt=1.0)
-    polyak: float = option(
-        0.005, "target-network averaging rate; a k-step distance needs roughly k / polyak updates",
-        gt=0.0, le=1.0)
-    learning_rate: float = option(3e-4, "Adam step size", gt=0.0, le=1.0)
-    batch_size: int = option(1024, "transitions per update", ge=1, le=65_536)
-    p_trajgoal: float = option(0.625, "share of goals from the same episode's future", ge=0.0, le=1.0)
-    p_randomgoal: float = option(0.375, "share of goals drawn uniformly from the dataset", ge=0.0, le=1.0)
-    p_currgoal: float = option(0.0, "share of goals equal to the state itself (reached)", ge=0.0, le=1.0)
-    geometric_goals: bool = option(
-        True, "episode goals k ~ Geometric(1 - discount) steps ahead (HILP); false = uniform over the rest")
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
-        "float32", "precision of the networks' matrix products; float32 = as on a CPU")
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        if abs(self.p_trajgoal + self.p_randomgoal + self.p_currgoal - 1.0) > 1e-6:
-            raise ValueError("p_trajgoal + p_randomgoal + p_currgoal must be 1")
-        check_matmul_precision(self.matmul_precision)
 
 
 @struct.dataclass

@@ -29,45 +29,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from typing import Any, Literal, get_args
+from typing import Any
 
 import numpy as np
 from sklearn.mixture import GaussianMixture
 
-from gcpi._fields import option
+from gcpi.algorithms.representation.configs import COVARIANCE_TYPES, CovarianceType, GMMConfig  # noqa: F401 (re-exported)
 
-CovarianceType = Literal["full", "spherical", "diag", "tied"]
-COVARIANCE_TYPES: tuple[str, ...] = get_args(CovarianceType)
 _CHUNK = 1 << 22  # floats of the (rows, K, D) intermediate of one scoring chunk (32 MiB in float64)
-
-
-@dataclasses.dataclass(frozen=True)
-class GMMConfig:
-    """The GMM grid of the thesis (section 5.2): components x covariance types, ranked by BIC."""
-
-    n_components: tuple[int, ...] = option(
-        (100, 300, 500), "mixture sizes of the grid", ge=1, le=100_000, max_length=64)
-    covariance_types: tuple[CovarianceType, ...] = option(
-        ("full", "spherical", "diag", "tied"), "covariance types of the grid", max_length=4)
-    max_iter: int = option(200, "EM iterations per fit at most", ge=1, le=100_000)
-    max_samples: int = option(1_000_000, "dataset states the mixture is fitted to, at most", ge=1,
-                              le=10**9)
-    tol: float = option(1e-3, "EM stops when the lower bound gains less than this", gt=0.0)
-    reg_covar: float = option(1e-6, "added to the covariances' diagonal", ge=0.0)
-    n_init: int = option(1, "EM restarts per grid point (the best is kept)", ge=1, le=100)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "n_components", tuple(int(k) for k in self.n_components))
-        object.__setattr__(self, "covariance_types", tuple(self.covariance_types))
-        if not self.n_components or not self.covariance_types:
-            raise ValueError("the grid needs at least one n_components and one covariance type")
-        unknown = set(self.covariance_types) - set(COVARIANCE_TYPES)
-        if unknown:
-            raise ValueError(f"unknown covariance type(s) {sorted(unknown)}; expected {COVARIANCE_TYPES}")
-
-    def grid(self) -> list[tuple[int, str]]:
-        """Every ``(n_components, covariance_type)`` pair, in the order given."""
-        return [(k, c) for k in self.n_components for c in self.covariance_types]
 
 
 # -- the stored model -------------------------------------------------------------------------------

@@ -10,33 +10,15 @@
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Literal
-
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gcpi._fields import option, widths
 from gcpi.algorithms.representation import encoder
+from gcpi.algorithms.representation.configs import InverseDynamicsConfig
 from gcpi.algorithms.representation.encoder import EncoderConfig, EncoderParams
-from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
-
-
-@dataclasses.dataclass(frozen=True)
-class InverseDynamicsConfig:
-    """Inverse dynamics (the ``inverse_dynamics`` section): the ICM head's size, the thesis' step size."""
-
-    head_hidden: tuple[int, ...] = widths((256,), "hidden widths of the head g([z_t, z_t+1]) -> a_t")
-    learning_rate: float = option(3e-4, "Adam step size of encoder and head", gt=0.0, le=1.0)
-    batch_size: int = option(512, "transitions per update (the thesis' batch everywhere)", ge=1, le=65_536)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
-        "float32", "precision of the networks' matrix products; float32 = as on a CPU")
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "head_hidden", tuple(int(h) for h in self.head_hidden))
-        check_matmul_precision(self.matmul_precision)
+from gcpi.algorithms.tqc import MLP, pinned_precision
 
 
 @struct.dataclass

@@ -41,7 +41,6 @@ Deviations from the authors' code (google-research/simclr, ``objective.py``), an
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Literal
 
 import jax
@@ -49,38 +48,14 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gcpi._fields import MAX_WIDTH, option, widths
 from gcpi.algorithms.representation import encoder
+from gcpi.algorithms.representation.configs import MAX_BATCH, SimCLRConfig  # noqa: F401 (re-exported)
 from gcpi.algorithms.representation.encoder import EncoderConfig, EncoderParams
-from gcpi.algorithms.tqc import MLP, check_matmul_precision, pinned_precision
-
-MAX_BATCH = 16_384
-"""The largest batch of positive pairs: the thesis' 16382, rounded up (the 2N x 2N matrix is 4 GiB)."""
+from gcpi.algorithms.tqc import MLP, pinned_precision
 
 Similarity = Literal["cosine", "euclidean"]
 
 _CONSTANT_SHIFT_MIN_TAU = 0.025  # exp(-2 / tau) stays a normal float32 (> 1.2e-38) from here up
-
-
-@dataclasses.dataclass(frozen=True)
-class SimCLRConfig:
-    """SimCLR (the ``simclr`` section): batch, temperature and head are the thesis' (4.2, 5.2.1)."""
-
-    temperature: float = option(0.1, "tau of NT-Xent (thesis 4.2's best: 0.1; its final model: 1.5)", gt=0.0, le=100.0)
-    similarity: Literal["cosine", "euclidean"] = option("cosine", "sim of NT-Xent: cosine (eq. 2.12) or negative Euclidean distance")
-    batch_size: int = option(512, "positive pairs N per update, 2N states (thesis: 512 to 16382)", ge=2, le=MAX_BATCH)
-    max_k: int = option(1, "positives (s_t, s_t+k) with k uniform in 1..max_k (thesis: 1 to 4)", ge=1, le=1000)
-    projection_hidden: tuple[int, ...] = widths((256,), "hidden widths of the projection head g (thesis: 1x256)")
-    projection_dim: int = option(128, "output size of the projection head g (SimCLR paper: 128)", ge=1, le=MAX_WIDTH)
-    learning_rate: float = option(3e-4, "Adam step size of encoder and head", gt=0.0, le=1.0)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
-        "float32", "precision of the networks' and the loss's matrix products; float32 = as on a CPU")
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "projection_hidden", tuple(int(h) for h in self.projection_hidden))
-        if self.similarity not in ("cosine", "euclidean"):
-            raise ValueError(f"similarity must be 'cosine' or 'euclidean', got {self.similarity!r}")
-        check_matmul_precision(self.matmul_precision)
 
 
 @struct.dataclass

@@ -29,8 +29,7 @@
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, Literal
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -38,32 +37,10 @@ import numpy as np
 import optax
 from flax import struct
 
-from gcpi._fields import option
 from gcpi.algorithms.representation import encoder
+from gcpi.algorithms.representation.configs import MAX_STATES, TemporalDistanceConfig  # noqa: F401 (re-exported)
 from gcpi.algorithms.representation.encoder import EncoderConfig, EncoderParams
-from gcpi.algorithms.tqc import check_matmul_precision, pinned_precision
-
-MAX_STATES = 16_384
-"""The most states of one batch (the L x L matrix is 1 GiB in float32 at this size)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class TemporalDistanceConfig:
-    """Temporal distance (the ``temporal_distance`` section): one episode per batch, negatives at 1000 (5.2.2)."""
-
-    n_states: int = option(
-        1000, "states per batch, all from one episode (thesis: the whole 1000-step episode)", ge=2, le=MAX_STATES)
-    negative_distance: float = option(
-        1000.0, "target squared distance from every episode state to every negative (thesis: 1000, its "
-        "episode length; keep it above the longest episode)", gt=0.0)
-    negative_weight: float = option(
-        1.0, "scale of the negatives' terms (1 = the thesis: each matrix entry one term)", ge=0.0, le=1e6)
-    learning_rate: float = option(3e-4, "Adam step size of the encoder", gt=0.0, le=1.0)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
-        "float32", "precision of the encoder's and the distances' matrix products; float32 = as on a CPU")
-
-    def __post_init__(self) -> None:
-        check_matmul_precision(self.matmul_precision)
+from gcpi.algorithms.tqc import pinned_precision
 
 
 @struct.dataclass

@@ -1,0 +1,366 @@
+"""The goal phase's run (:mod:`gcpi.phases.goal`): its rewards, goal samplers and training loop.
+
+Apart from the phase's module so that the config it validates imports neither JAX nor MuJoCo: ``goal.run``
+imports this module when a run starts, and every name here is also ``gcpi.phases.goal.<name>``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tempfile
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcpi.algorithms import replay, tqc
+from gcpi.algorithms.representation.encoder import EncoderParams, encode
+from gcpi.data.artifacts import load_encoder
+from gcpi.data.store import Dataset
+from gcpi.envs import (
+    ACT_DIM,
+    OBS_DIM,
+    POSITION_DIMS,
+    EnvConfig,
+    GoalConditioned,
+    at_rest,
+    state_distance_reward,
+    uniform_goals,
+    xy_distance_reward,
+)
+from gcpi.phases import guides
+from gcpi.phases.context import RunContext
+from gcpi.phases.evaluation import GoalEvaluator, Policy, tqc_policy
+from gcpi.phases.goal import GoalConfig, GoalSections, required_keys
+from gcpi.phases.online import (
+    Hooks,
+    Snapshot,
+    make_vector_env,
+    restore_snapshot,
+    run_online,
+    snapshot_state,
+)
+
+# -- rewards ---------------------------------------------------------------------------------------
+
+
+RandomRepresentation = tqc.MLP
+"""The thesis' random representation: ReLU layers ``repr_hidden`` then a linear ``repr_dim`` head (3x256 by
+default), randomly initialised and never trained."""
+
+Reward = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""``reward(state, next_state, goal) -> (N,)`` on host arrays."""
+
+
+def distance_rule(kind: str, z: Any, z_next: Any, z_goal: Any, xp: Any = np) -> Any:
+    """The reward of ``kind`` from the representations of s, s' and g (``xp``: numpy or jax.numpy)."""
+    if kind == "squared":
+        diff = z_next - z_goal  # (N, d)
+        return -xp.sum(diff * diff, axis=-1)  # (N,) eq. 2.11
+    if kind == "distance":
+        return -xp.linalg.norm(z_next - z_goal, axis=-1)  # (N,)
+    # TLDR: how much closer to the goal the step came
+    return xp.linalg.norm(z_goal - z, axis=-1) - xp.linalg.norm(z_goal - z_next, axis=-1)  # (N,)
+
+
+Features = Callable[[Any, jax.Array], jax.Array]
+"""``features(params, states) -> f(states)``: a reward space's map, hashable (a static argument of jit)."""
+
+
+def xy_features(params: None, states: jax.Array) -> jax.Array:
+    """The x, y position (the first two dimensions)."""
+    return states[..., :2]
+
+
+def state_features(params: None, states: jax.Array) -> jax.Array:
+    """The full state."""
+    return states
+
+
+def representation(kind: str, state_dim: int, config: GoalConfig, seed: int,
+                   encoder: EncoderParams | None) -> tuple[Features, Any]:
+    """The map ``f`` of a reward space and its parameters (None for x,y and the state)."""
+    if kind == "xy":
+        return xy_features, None
+    if kind == "state":
+        return state_features, None
+    if kind == "random":
+        net = RandomRepresentation(tuple(config.repr_hidden), config.repr_dim)
+        return net.apply, net.init(jax.random.PRNGKey(seed + 7919), jnp.zeros((1, state_dim)))
+    if encoder is None:
+        raise ValueError("goal.reward = encoder needs goal.encoder")
+    return encode, encoder
+
+
+def make_reward(config: GoalConfig, state_dim: int, seed: int, encoder: EncoderParams | None = None) -> Reward:
+    """``r(s, s', g)`` of the config's reward space and rule (thesis eq. 2.10/2.11), on host arrays."""
+    kind, rule = config.reward, config.distance
+    if kind in ("xy", "state"):
+        if rule == "squared":  # the baseline's functions, bit for bit
+            simple = xy_distance_reward if kind == "xy" else state_distance_reward
+            return lambda s, s_next, g: simple(s_next, g)
+        cut = 2 if kind == "xy" else state_dim
+        return lambda s, s_next, g: distance_rule(rule, s[..., :cut], s_next[..., :cut], g[..., :cut], np)
+    features, params = representation(kind, state_dim, config, seed, encoder)
+    f = partial(features, params)
+    # one jit over (s, s', g): f(s) is dead code (removed) unless the rule is TLDR's
+    reward = jax.jit(lambda s, s_next, g: distance_rule(rule, f(s), f(s_next), f(g), jnp))
+    return lambda s, s_next, g: np.asarray(reward(s, s_next, g))  # host arrays straight into the jit
+
+
+def reward_step(aux: Any, batch: dict[str, jax.Array], *, state_dim: int, rule: str,
+                features: Features) -> tuple[Any, dict[str, jax.Array], dict[str, jax.Array]]:
+    """The :data:`~gcpi.algorithms.tqc.AuxStep` that rewards a sampled batch on the device: the reward of
+    (s, s', g) read from the batch's own observations, in the space ``features(aux, .)`` (``aux``: the
+    frozen encoder or random net's parameters, never trained)."""
+    s, goal = batch["obs"][:, :state_dim], batch["obs"][:, state_dim:]  # (B, D) each
+    s_next = batch["next_obs"][:, :state_dim]  # (B, D)
+    z, z_next, z_goal = (features(aux, x) for x in (s, s_next, goal))  # (B, z_dim) each
+    reward = distance_rule(rule, z, z_next, z_goal, jnp)  # (B,)
+    return aux, {**batch, "reward": reward}, {}
+
+
+def hindsight_sample(buffer: replay.ReplayBuffer, key: jax.Array, batch_size: int, *, share: float, stride: int,
+                     horizon: int, state_dim: int, rest_from: int | None) -> dict[str, jax.Array]:
+    """A :data:`~gcpi.algorithms.tqc.Sampler`: uniform rows, a ``share`` of them relabelled with a goal
+    reached later in their own episode (HER's "future" strategy, Andrychowicz et al. 2017; the reward
+    is recomputed by :func:`reward_step` after it). ``rest_from``: the first velocity dimension, zeroed in
+    the relabelled goals (None: kept), so that they are poses at rest like the dataset goals."""
+    k_rows, k_future, k_share = jax.random.split(key, 3)
+    idx = replay.sample_rows(buffer, k_rows, batch_size)  # (B,)
+    batch = replay.gather(buffer, idx)
+    later = replay.future_rows(buffer, k_future, idx, stride, horizon)  # (B,)
+    reached = buffer.data["next_obs"][later, :state_dim]  # (B, D) a state the episode went on to reach
+    if rest_from is not None:
+        reached = reached.at[:, rest_from:].set(0.0)
+    relabel = jax.random.uniform(k_share, (batch_size, 1)) < share  # (B, 1)
+    goal = jnp.where(relabel, reached, batch["obs"][:, state_dim:])  # (B, D)
+    return {**batch, "obs": batch["obs"].at[:, state_dim:].set(goal),
+            "next_obs": batch["next_obs"].at[:, state_dim:].set(goal)}
+
+
+# -- goals -----------------------------------------------------------------------------------------
+
+
+class VisitedStates:
+    """Goals drawn from the states visited so far: a uniform reservoir sample of fixed capacity."""
+
+    def __init__(self, capacity: int, state_dim: int, rng: np.random.Generator) -> None:
+        self.states = np.zeros((capacity, state_dim), np.float32)
+        self.seen, self.rng = 0, rng
+
+    def add(self, states: np.ndarray) -> None:
+        for s in states:  # reservoir sampling (Algorithm R): every visited state kept with equal chance
+            slot = self.seen if self.seen < len(self.states) else int(self.rng.integers(self.seen + 1))
+            if slot < len(self.states):
+                self.states[slot] = s
+            self.seen += 1
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return self.states[rng.integers(min(self.seen, len(self.states)))].copy()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"states": self.states[: min(self.seen, len(self.states))].copy(), "seen": self.seen,
+                "rng": json.dumps(self.rng.bit_generator.state)}
+
+    def load(self, state: dict[str, Any]) -> None:
+        kept = np.asarray(state["states"])
+        self.states[: len(kept)] = kept
+        self.seen = int(state["seen"])
+        self.rng.bit_generator.state = json.loads(state["rng"])
+
+
+def dataset_goals(ds: Dataset, rows: np.ndarray, agent: str, rest: bool) -> Callable[[np.random.Generator], np.ndarray]:
+    """A sampler of full dataset states (of ``rows``), at rest if ``rest``."""
+
+    def sample(rng: np.random.Generator) -> np.ndarray:
+        state = ds.gather("obs", rows[rng.integers(len(rows))][None])[0]
+        return at_rest(agent, state) if rest else state
+
+    return sample
+
+
+def mixed(first: Callable[[np.random.Generator], np.ndarray], second: Callable[[np.random.Generator], np.ndarray]
+          ) -> Callable[[np.random.Generator], np.ndarray]:
+    """Half the goals from each sampler."""
+    return lambda rng: first(rng) if rng.random() < 0.5 else second(rng)
+
+
+# -- the phase -------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Inputs:
+    """What the run reads before it trains: the dataset, its followable rows and the encoder."""
+
+    dataset: Dataset | None = None
+    rows: np.ndarray | None = None
+    encoder: EncoderParams | None = None
+
+
+def open_inputs(config: GoalSections, ctx: RunContext) -> Inputs:
+    """The dataset and encoder the config needs (see :func:`required_keys`), checked against the env.
+
+    The dataset's maze and state size are checked before its shards are hashed (minutes at 10^8 rows)."""
+    for part, key in required_keys(config):
+        if getattr(getattr(config, part), key) == "":
+            raise ValueError(f"{part}.{key} is required by these settings")
+    inputs = Inputs()
+    state_dim = OBS_DIM[config.env.agent]
+    if config.data.dataset:
+        ds = Dataset(ctx.resolve(config.data.dataset), verify=False)
+        maze = (ds.manifest.get("env") or {}).get("maze")
+        if ds.obs_dim != state_dim or maze != config.env.maze:
+            raise ValueError(f"data.dataset: {ds.obs_dim}-d states of maze {maze}, but the env is "
+                             f"{config.env.agent} ({state_dim}-d) in {config.env.maze}")
+        if len(ds) == 0:
+            raise ValueError(f"data.dataset: {ds.root} holds no transitions")
+        if config.data.verify:
+            ds.verify()
+        inputs.dataset, inputs.rows = ds, guides.followable_rows(ds)
+    if config.goal.encoder:
+        inputs.encoder, _ = load_encoder(ctx.resolve(config.goal.encoder))
+        if inputs.encoder.mean.shape[-1] != state_dim:
+            raise ValueError(f"goal.encoder: an encoder of {inputs.encoder.mean.shape[-1]}-d states, the env's are "
+                             f"{state_dim}-d")
+    return inputs
+
+
+def goal_sampler(config: GoalSections, inputs: Inputs, eval_goals: np.ndarray, visited: VisitedStates | None):
+    """The training goals' sampler of the config (see :class:`GoalConfig`)."""
+    env_cfg, cfg = config.env, config.goal
+    if cfg.goals == "eval_goal":
+        return uniform_goals(env_cfg.goal_state(*cfg.goal)[None])
+    if cfg.goals == "eval_goals":
+        return uniform_goals(eval_goals)
+    if cfg.goals == "visited":
+        assert visited is not None
+
+        def sampler(rng: np.random.Generator) -> np.ndarray:
+            # Before anything was visited the only known state is the start: the first goal is "stay".
+            return visited.sample(rng) if visited.seen else env_cfg.goal_state(0.0, 0.0)
+
+        return sampler
+    from_data = dataset_goals(inputs.dataset, inputs.rows, env_cfg.agent, cfg.goals_at_rest)
+    return from_data if cfg.goals == "dataset" else mixed(from_data, uniform_goals(eval_goals))
+
+
+def device_reward(config: GoalSections, inputs: Inputs, seed: int) -> tuple[tqc.AuxStep | None, Any, tqc.Sampler | None]:
+    """``(aux_step, aux, sampler)`` of the update batches: the reward recomputed on the device (always for an
+    encoder; for every space once goals are relabelled) and the hindsight sampler (None when off).
+
+    Without relabelling, the x,y, state and random rewards stored with each transition stand: the
+    baseline's updates stay those it always made."""
+    cfg, env_cfg = config.goal, config.env
+    state_dim = OBS_DIM[env_cfg.agent]
+    sampler = None
+    if cfg.hindsight > 0:
+        sampler = partial(hindsight_sample, share=cfg.hindsight, stride=config.train.n_envs,
+                          horizon=env_cfg.max_episode_steps, state_dim=state_dim,
+                          rest_from=POSITION_DIMS[env_cfg.agent] if cfg.goals_at_rest else None)
+    elif cfg.reward != "encoder":
+        return None, None, None
+    features, params = representation(cfg.reward, state_dim, cfg, seed, inputs.encoder)
+    return partial(reward_step, state_dim=state_dim, rule=cfg.distance, features=features), params, sampler
+
+
+def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, float]:
+    """The phase's run, its final agent logged as the model ``model_name``."""
+    env_cfg, eval_cfg, online_cfg, seed = config.env, config.evaluation, config.train, ctx.seed
+    state_dim = OBS_DIM[env_cfg.agent]
+    eval_goals = env_cfg.evaluation_goals()
+    inputs = open_inputs(config, ctx)
+    reward = make_reward(config.goal, state_dim, seed, inputs.encoder)
+    visited = (VisitedStates(config.goal.goal_buffer_size, state_dim, np.random.default_rng(seed + 1))
+               if config.goal.goals == "visited" else None)
+    sampler = goal_sampler(config, inputs, eval_goals, visited)
+    envs = make_vector_env([
+        lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)
+    ])
+    agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent],
+                     tqc.with_decay_horizon(config.tqc, online_cfg.n_updates))
+    evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
+
+    # the reward's parameters ride in the loop's auxiliary state: a resumed snapshot must carry them too
+    aux_step, aux, sample = device_reward(config, inputs, seed)
+    saved = ctx.load_checkpoint()
+    resume = None
+    if saved is not None and "online" in saved:
+        resume = restore_snapshot(saved["online"], agent, aux=aux)
+        if visited is not None:
+            visited.load(saved["visited"])
+
+    def reward_fn(batch: dict[str, np.ndarray]) -> np.ndarray:
+        obs, next_obs = batch["obs"], batch["next_obs"]
+        return reward(obs[:, :state_dim], next_obs[:, :state_dim], next_obs[:, state_dim:])
+
+    def on_transition(batch: dict[str, np.ndarray]) -> None:
+        if visited is not None:
+            visited.add(batch["next_obs"][:, :state_dim])
+
+    def on_report(metrics: dict[str, float], step: int) -> None:
+        ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
+        ctx.report(metrics, step)
+
+    def on_checkpoint(snapshot: Snapshot) -> None:
+        state = {"online": snapshot_state(snapshot)}
+        if visited is not None:
+            state["visited"] = visited.state_dict()
+        if guide is not None:
+            state.update(guide.state_dict())
+        ctx.save_checkpoint(state, snapshot.step)
+
+    def policy_of(agent: tqc.TQCState) -> Policy:
+        policy = tqc_policy(agent)
+        return guides.guided(guide, policy, state_dim) if guide is not None else policy
+
+    last_eval = {"step": -1}
+
+    def evaluate(agent: tqc.TQCState, step: int) -> dict[str, float]:
+        last_eval["step"] = step
+        return evaluator(policy_of(agent))
+
+    guide: guides.TrajectoryGuide | guides.PolicyGuide | None = None
+    try:
+        guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)
+        if resume is None and eval_cfg.every:  # the curves start from the initial (random) policy
+            ctx.report({f"eval/{k}": v for k, v in evaluate(agent, 0).items()}, 0)
+        hooks = Hooks(reward=reward_fn, on_transition=on_transition, evaluate=evaluate, on_report=on_report,
+                      on_checkpoint=on_checkpoint, aux_step=aux_step, sample=sample,
+                      view=guides.training_view(guide, envs, state_dim) if guide is not None else None)
+        result = run_online(envs, agent, online_cfg, hooks, eval_every=eval_cfg.every, seed=seed, resume=resume,
+                            aux=aux)
+        metrics = dict(result.metrics)
+        if last_eval["step"] != result.step:  # the final policy is always evaluated
+            final = {f"eval/{k}": v for k, v in evaluator(policy_of(result.agent)).items()}
+            ctx.report(final, result.step)
+            metrics.update(final)
+        ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, model_name)
+        if isinstance(guide, guides.TrajectoryGuide) and config.subgoals.plot:
+            _log_subgoal_figures(guide, lambda: policy_of(result.agent), env_cfg, eval_goals, ctx)
+    finally:
+        envs.close()
+        evaluator.close()
+    return metrics
+
+
+def _log_subgoal_figures(guide: guides.TrajectoryGuide, policy: Callable[[], Policy], env_cfg: EnvConfig, eval_goals: np.ndarray,
+                         ctx: RunContext) -> None:
+    """Figure 5.31 per evaluation goal: the chosen trajectory, its pruned subgoals, a guided rollout."""
+    from gcpi.analysis.subgoal_maps import plot_subgoal_rollout
+
+    with tempfile.TemporaryDirectory(prefix="gcpi-subgoals-") as tmp:  # the workdir is every run's
+        for goal in eval_goals[1:]:  # the start cell's goal has no way to show
+            trajectory, subgoals = guide.explain(goal)
+            rollout = guides.rollout(env_cfg, policy(), goal)
+            label = "_".join(f"{v:g}" for v in goal[:2])
+            path = plot_subgoal_rollout(env_cfg.maze, trajectory, subgoals, rollout, goal,
+                                        Path(tmp) / f"subgoals_{label}.png",
+                                        title=f"goal ({label.replace('_', ', ')})")
+            ctx.log_artifact(path, "subgoals")
