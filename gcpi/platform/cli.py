@@ -213,15 +213,19 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "ledger":
         from gcpi.platform import ledger
 
-        rows = ledger.ledger_rows(_workdir(args).tracking_uri, sweep=args.sweep, phase=args.phase,
+        # a workdir or ledger that is not there is named, never made (MLflow would create both)
+        rows = ledger.ledger_rows(_workdir(args).require_ledger().tracking_uri, sweep=args.sweep, phase=args.phase,
                                   status=args.status)
         print((ledger.format_summary if args.summary else ledger.format_rows)(rows, args.format).rstrip("\n"))
         return 0
     if args.command == "report":
         from gcpi.platform.sweep_report import ReportError, describe, write_report
 
+        workdir = _workdir(args).require_ledger()  # never made by a report
+        if not args.no_log:  # before the figures are drawn: logging the report on its sweep writes the ledger
+            workdir.check_writable("logging the report on its sweep (--no-log only writes the file)")
         try:
-            made = write_report(_workdir(args), args.name, args.out, pdf=args.pdf, log=not args.no_log,
+            made = write_report(workdir, args.name, args.out, pdf=args.pdf, log=not args.no_log,
                                 max_images=args.max_images)
         except ReportError as err:
             print(f"gcpi: {err}", file=sys.stderr)

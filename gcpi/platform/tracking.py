@@ -10,11 +10,17 @@ Many writers share one store (Ray Tune trials on one SQLite file, or one trackin
 ``client()`` returns a ``RetryingClient``: every call it makes is retried on a transient store error
 (a locked or busy database, a lost connection) until ``GCPI_TRACKING_RETRY_S`` seconds have passed,
 and then fails with one ``TrackingUnavailable`` naming the store and the call.
+
+A full disk is not busy: SQLite's "database or disk is full" (or its "disk I/O error" while the disk is nearly
+full) and an OSError ENOSPC/EDQUOT from artifact logging stop the call at once with one ``WorkdirError`` naming
+the directory and its free space; so does a write refused by a read-only workdir or ledger. MLflow's own
+traceback of such an error is not logged (see ``_ReportedByGcpi``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import functools
 import inspect
@@ -22,6 +28,7 @@ import logging
 import os
 import random
 import re
+import shutil
 import socket
 import sqlite3
 import subprocess
@@ -44,7 +51,16 @@ from mlflow.protos.databricks_pb2 import (
     ErrorCode,
 )
 
-from gcpi.platform.workdir import redacted, redacted_text
+from gcpi.platform.workdir import (
+    DISK_FULL_ERRNOS,
+    NOT_WRITABLE_ERRNOS,
+    WorkdirError,
+    disk_full,
+    os_error,
+    redacted,
+    redacted_text,
+    sqlite_path,
+)
 
 RUNS_EXPERIMENT = "runs"
 RETRY_ENV = "GCPI_TRACKING_RETRY_S"
@@ -61,7 +77,15 @@ _TRANSIENT_TEXT = re.compile(
     r"|connection (refused|reset|aborted)|max retries exceeded|timed out|remote end closed|too many \d+ error",
     re.IGNORECASE,
 )
-_PERMANENT_TEXT = re.compile(r"no such (table|column)|syntax error|readonly database", re.IGNORECASE)
+_PERMANENT_TEXT = re.compile(r"no such (table|column)|syntax error|readonly database|database or disk is full",
+                             re.IGNORECASE)
+_DISK_FULL_TEXT = re.compile(r"database or disk is full", re.IGNORECASE)
+_DISK_IO_TEXT = re.compile(r"disk I/O error", re.IGNORECASE)
+_READ_ONLY_TEXT = re.compile(r"attempt to write a readonly database", re.IGNORECASE)
+LOW_SPACE_BYTES = 64 * 2**20
+"""Below this much free space, SQLite's "disk I/O error" is read as the disk being full (SQLite reports an
+ENOSPC while writing its journal or a quota exceeded so, and the space may be back by the time it is looked at)."""
+_SQLITE_DIRS: set[Path] = set()  # the directories of the SQLite stores this process opened
 _IN_CALL = threading.local()  # set while a retried call runs: calls it makes itself are not retried again
 
 
@@ -107,6 +131,86 @@ def is_transient(err: BaseException) -> bool:
     return False
 
 
+def _causes(err: BaseException) -> Iterator[BaseException]:
+    """``err`` and what it was raised from or while handling (MLflow wraps SQLAlchemy, which wraps sqlite3)."""
+    seen: set[int] = set()
+    link: BaseException | None = err
+    while link is not None and id(link) not in seen:
+        seen.add(id(link))
+        yield link
+        link = link.__cause__ or link.__context__
+
+
+def _low_space(directory: Path) -> bool:
+    try:
+        return shutil.disk_usage(directory).free < LOW_SPACE_BYTES
+    except OSError:
+        return False
+
+
+def _fault(err: BaseException, db_dir: Path | None) -> tuple[str, str, str | None] | None:
+    """``("full", reason, filename)`` when ``err`` is the disk of the store (``db_dir``: a SQLite store's
+    directory) or of an artifact being full, ``("read-only", reason, filename)`` when it is a write the
+    workdir or ledger refused, else None."""
+    if isinstance(err, (WorkdirError, TrackingUnavailable)):
+        return None
+    dirs = [db_dir] if db_dir is not None else sorted(_SQLITE_DIRS)
+    for link in _causes(err):
+        if isinstance(link, OSError) and not isinstance(link, ConnectionError):
+            if link.errno in DISK_FULL_ERRNOS:
+                return "full", link.strerror or str(link), link.filename
+            # a path in the workdir this process may not write (not, say, an unreadable file to log)
+            if link.errno in NOT_WRITABLE_ERRNOS and link.filename is not None and (
+                    link.errno == errno.EROFS or any(Path(link.filename).is_relative_to(d) for d in dirs)):
+                return "read-only", link.strerror or str(link), link.filename
+    text = str(err)
+    if _DISK_FULL_TEXT.search(text):
+        return "full", "database or disk is full", None
+    if _READ_ONLY_TEXT.search(text):
+        return "read-only", "attempt to write a readonly database", None
+    if _DISK_IO_TEXT.search(text) and any(_low_space(d) for d in dirs):
+        return "full", "disk I/O error", None
+    return None
+
+
+def workdir_error(err: BaseException, store: str, call: str) -> WorkdirError | None:
+    """The one-line ``WorkdirError`` for ``err``, met in ``call`` on tracking store ``store``, if it is a full disk
+    or a read-only workdir (nothing to retry: see ``_fault``); else None. It names the SQLite store's directory
+    (``workdir`` when the file is its ``mlflow.db``), or the artifact's, and the free space."""
+    db = sqlite_path(store)
+    db = db.absolute() if db is not None else None
+    found = _fault(err, db.parent if db is not None else None)
+    if found is None:
+        return None
+    kind, reason, filename = found
+    doing = call.removesuffix("()")
+    if db is not None and (filename is None or Path(filename).is_relative_to(db.parent)):
+        where, is_workdir = db.parent, db.name == "mlflow.db"
+    elif filename is not None:
+        where, is_workdir = Path(filename).parent, False
+    else:  # a store that is no SQLite file (a server) reported it
+        return WorkdirError(f"tracking store {_redacted(store)} is {'full' if kind == 'full' else 'read-only'}: "
+                            f"{reason} during {doing}")
+    if kind == "full":
+        return disk_full(where, doing, reason, workdir=is_workdir)
+    label = f"workdir {where}" if is_workdir else str(where)
+    named = f" ({filename})" if filename is not None else ""
+    return WorkdirError(f"{label} is read-only for this user: {reason}{named} during {doing}; give a --workdir "
+                        "you can write to")
+
+
+class _ReportedByGcpi(logging.Filter):
+    """Drops MLflow's own traceback of a store error that gcpi turns into one line (a full disk, a read-only
+    ledger): MLflow logs one per failed session ("SQLAlchemy database error"), before gcpi raises."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        err = record.exc_info[1] if record.exc_info else None
+        return err is None or _fault(err, None) is None
+
+
+logging.getLogger("mlflow.store.db.utils").addFilter(_ReportedByGcpi())
+
+
 def _redacted(uri: str) -> str:
     """A tracking URI fit for an error message: no user info, no credential query value (``?token=***``)."""
     return redacted(uri)
@@ -125,6 +229,8 @@ def _retry(fn: Callable[[], T], store: str, call: str, recover: Callable[[], T |
                 return found
             return fn()
         except Exception as err:
+            if (stop := workdir_error(err, store, call)) is not None:  # a full disk, a read-only workdir: no retry
+                raise stop from err
             if not is_transient(err):
                 raise
             attempts += 1
@@ -168,6 +274,8 @@ class RetryingClient(MlflowClient):
 
     def __init__(self, tracking_uri: str) -> None:
         self._store_uri = tracking_uri
+        if (db := sqlite_path(tracking_uri)) is not None:
+            _SQLITE_DIRS.add(db.absolute().parent)
         with _creation_lock(tracking_uri):
             self._retried("MlflowClient", lambda: MlflowClient.__init__(self, tracking_uri))
 
@@ -214,12 +322,21 @@ def _creation_lock(tracking_uri: str) -> Iterator[None]:
     """For a SQLite store, an exclusive OS lock beside the database while a client opens it: opening
     creates and migrates the schema, and two processes doing that at once on a new file fail ("table
     ... already exists", an alembic version mismatch). Other stores guard themselves."""
-    if not tracking_uri.startswith("sqlite:///"):
+    path = sqlite_path(tracking_uri)
+    if path is None:
         yield
         return
-    path = Path(tracking_uri.removeprefix("sqlite:///"))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".open-lock"), "a") as lock:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock = open(path.with_name(path.name + ".open-lock"), "a")  # noqa: SIM115 (closed below)
+    except OSError as err:
+        if not (err.errno in NOT_WRITABLE_ERRNOS and path.is_file()):
+            raise os_error(err, path.parent, "opening the ledger") from err
+        lock = None  # a ledger in a read-only workdir: it can be read, and no one can create its schema there
+    if lock is None:
+        yield
+        return
+    with lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process dies
         yield
 

@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import os
 import re
+import shutil
 import stat
 import warnings
 from pathlib import Path
@@ -102,11 +104,49 @@ def check_url(url: str, where: str, fix: str) -> str:
     return url
 
 
-@dataclasses.dataclass(frozen=True)
 class WorkdirError(RuntimeError):
     """A workdir the command cannot use as asked (missing, read-only, its disk full): one line, naming it."""
 
 
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+"""An OSError with one of these is a full disk (or quota): nothing to retry, nothing the store can wait out."""
+NOT_WRITABLE_ERRNOS = (errno.EACCES, errno.EPERM, errno.EROFS)
+"""An OSError with one of these is a path this process may not write (mode, owner, a read-only mount)."""
+
+
+def free_space(path: str | os.PathLike) -> str:
+    """The free space of the filesystem that holds ``path`` (or its nearest existing parent), in words:
+    ``12.0 MB free``."""
+    probe = Path(path)
+    with contextlib.suppress(OSError):
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        free = shutil.disk_usage(probe).free
+        return f"{free / 1e9:.1f} GB free" if free >= 1e9 else f"{free / 1e6:.1f} MB free"
+    return "free space unknown"
+
+
+def disk_full(where: str | os.PathLike, doing: str, reason: str, *, workdir: bool = True) -> WorkdirError:
+    """The one line for a write refused because the disk of ``where`` (a workdir, else a directory) is full."""
+    return WorkdirError(f"the disk of {'workdir ' if workdir else ''}{where} is full ({free_space(where)}): "
+                        f"{reason} during {doing}")
+
+
+def os_error(err: OSError, root: Path, doing: str) -> WorkdirError:
+    """The one line for an OSError met while ``doing`` something in workdir ``root``: its disk full, a path in it
+    this process may not write, a file where a directory should be, or else the error itself, named."""
+    where = f" ({err.filename})" if err.filename is not None else ""
+    if err.errno in DISK_FULL_ERRNOS:
+        return disk_full(root, doing, f"{err.strerror}{where}")
+    if err.errno in NOT_WRITABLE_ERRNOS:
+        return WorkdirError(f"workdir {root} cannot be written: {err.strerror}{where} during {doing}; give a "
+                            "--workdir you can write to")
+    if err.errno in (errno.ENOTDIR, errno.EEXIST):
+        return WorkdirError(f"workdir {root} cannot be made: {err.filename or root} is a file, not a directory")
+    return WorkdirError(f"workdir {root}: {err.strerror or err}{where} during {doing}")
+
+
+@dataclasses.dataclass(frozen=True)
 class Workdir:
     """Where a run's ledger, artifacts, Ray storage, datasets and compile cache live."""
 
@@ -135,6 +175,48 @@ class Workdir:
         return self.root / "artifacts"
 
     @property
+    def sqlite_path(self) -> Path | None:
+        """The SQLite file of a ``sqlite:///`` tracking URI (the workdir's ``mlflow.db``, or another), else None."""
+        return sqlite_path(self.tracking_uri)
+
+    def require_ledger(self) -> Workdir:
+        """This workdir, if its ledger is there to read; else a WorkdirError: no workdir (a typo), no ledger in
+        it, or a ledger this process may not read. It creates nothing: what read-only commands (``gcpi ledger``,
+        ``report``, ``ui``) call before they open the store, which MLflow would create (directories, the
+        database, its tables). A tracking server or Postgres answers for itself."""
+        db = self.sqlite_path
+        if db is None:
+            return self
+        try:
+            if db.is_file():
+                if not os.access(db, os.R_OK):
+                    raise WorkdirError(f"the ledger {db} cannot be read: permission denied")
+                return self
+            own = db == self.root / "mlflow.db"
+            if own and not self.root.exists():
+                raise WorkdirError(f"no workdir {self.root} (no ledger at {db}; give the --workdir of earlier runs, "
+                                   "or set $GCPI_WORKDIR)")
+            if own and not self.root.is_dir():
+                raise WorkdirError(f"workdir {self.root} is a file, not a directory (no ledger there)")
+        except OSError as err:  # a parent this process may not search
+            raise WorkdirError(f"the ledger {db} cannot be read: {err.strerror}") from err
+        if own:
+            raise WorkdirError(f"no ledger in workdir {self.root} (no mlflow.db there: nothing has run with this "
+                               "--workdir yet)")
+        raise WorkdirError(f"no ledger at {db} (the SQLite file of the tracking URI does not exist)")
+
+    def check_writable(self, doing: str) -> Workdir:
+        """This workdir, if this process may write in it (and to its ``mlflow.db``, if there): else a WorkdirError
+        naming what it cannot write. A workdir not made yet passes (``create`` makes it)."""
+        paths = [self.root] + ([db] if (db := self.sqlite_path) is not None and db.parent == self.root else [])
+        for path in paths:
+            if path.exists() and not os.access(path, os.W_OK | (os.X_OK if path.is_dir() else 0)):
+                raise WorkdirError(f"workdir {self.root} is read-only for this user ({path} is mode "
+                                   f"{stat.filemode(path.stat().st_mode)}): {doing} writes there; give a "
+                                   "--workdir you can write to")
+        return self
+
+    @property
     def artifact_root(self) -> Path | None:
         """Where new MLflow experiments keep artifacts: the workdir's for the embedded store, else the server's."""
         return self.artifacts if self.tracking_uri.startswith("sqlite:") else None
@@ -158,19 +240,32 @@ class Workdir:
         """Make the local directories, the workdir (and a local Ray storage) private to this user (0700);
         warns if an existing one is another user's, or group- or world-writable. Why: ``gcpi resume`` unpickles Tune's
         state from the storage and every trial runs compiled code from ``jax-cache/``, so whoever can
-        write there can run code as the next user of the workdir."""
+        write there can run code as the next user of the workdir. A workdir this user may not write (or its
+        ``mlflow.db``: checked first), a file in its path or a full disk is one WorkdirError."""
         roots = [self.root] + ([Path(self.storage)] if "://" not in self.storage else [])
         roots += [self.jax_cache] if not self.jax_cache.is_relative_to(self.root) else []
-        for root in roots:
-            _private_dir(root)
-        for path in (self.artifacts, self.datasets, self.jax_cache, self.runs):
-            path.mkdir(parents=True, exist_ok=True)
+        try:
+            self.check_writable("a run")
+            for root in roots:
+                _private_dir(root)
+            for path in (self.artifacts, self.datasets, self.jax_cache, self.runs):
+                path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:  # a file in its path, a parent not ours, a full disk: one line, no traceback
+            raise os_error(err, self.root, "making its directories") from err
         return self
 
     def environment(self) -> dict[str, str]:
         """Env vars that point a worker process at this workdir."""
         return {"GCPI_WORKDIR": str(self.root), "MLFLOW_TRACKING_URI": self.tracking_uri,
                 "GCPI_STORAGE": self.storage}
+
+
+def sqlite_path(tracking_uri: str) -> Path | None:
+    """The file a ``sqlite:///PATH`` tracking URI opens (None for another store, or an in-memory database)."""
+    if not tracking_uri.startswith("sqlite:///"):
+        return None
+    path = tracking_uri.removeprefix("sqlite:///").split("?", 1)[0]
+    return Path(path) if path and path != ":memory:" else None
 
 
 class UnsafeWorkdirWarning(UserWarning):
