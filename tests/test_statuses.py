@@ -183,5 +183,5 @@ def test_a_crashed_gcpi_run_is_failed_and_its_traceback_ends_with_the_command_th
     mlflow = tracking.client(workdir.tracking_uri)
     (run,) = mlflow.search_runs([mlflow.get_experiment_by_name(tracking.RUNS_EXPERIMENT).experiment_id])
     assert run.info.status == "FAILED"
-    assert err.value.__notes__ == [f"gcpi: run {run.info.run_id} FAILED; `gcpi run x.yaml --resume "
-                                   f"{run.info.run_id}` continues it from its last checkpoint"]
+    assert err.value.__notes__ == [(f"gcpi: run {run.info.run_id} FAILED; `gcpi run x.yaml --resume "
+                                   f"{run.info.run_id}` continues it from its last checkpoint")]

@@ -178,12 +178,14 @@ def _dispatch(args: argparse.Namespace) -> int:
         return 0
     if args.command == "run":
         from gcpi.platform import config as cfg
-        config = cfg.load_run(args.file, args.overrides)
+        from gcpi.platform.references import LedgerCheck
+
+        workdir = _workdir(args)
+        config = cfg.load_run(args.file, args.overrides, check=LedgerCheck(workdir))
         # the runner (JAX, MLflow) loads once the config is good: a bad one is told in well under a second
         from gcpi.platform.report import print_results
         from gcpi.platform.runner import ResumeError, run_local
 
-        workdir = _workdir(args)
         try:
             run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume,
                                   resume_command=functools.partial(_resume_command, args))
@@ -193,13 +195,15 @@ def _dispatch(args: argparse.Namespace) -> int:
         print_results(workdir, run_ids=[run_id])
         return 0
     if args.command in ("sweep", "resume"):
+        workdir = _workdir(args)
         if args.command == "sweep":  # validated before Ray, MLflow and JAX load, as a run is
             from gcpi.platform import config as cfg
-            sweep = cfg.load_sweep(args.file, args.overrides)
+            from gcpi.platform.references import LedgerCheck
+
+            sweep = cfg.load_sweep(args.file, args.overrides, check=LedgerCheck(workdir))
         from gcpi.platform.report import print_results
         from gcpi.platform.sweep import SweepError, resume_sweep, run_sweep
 
-        workdir = _workdir(args)
         try:
             if args.command == "sweep":
                 rows = run_sweep(sweep, workdir, address=args.address)
@@ -209,7 +213,13 @@ def _dispatch(args: argparse.Namespace) -> int:
             print(f"gcpi: {err}", file=sys.stderr)
             return 1
         print_results(workdir, rows=rows)
-        return 0 if all(r["status"] in ("FINISHED", "PRUNED") for r in rows) else 1  # pruned: stopped on purpose
+        if all(r["status"] in ("FINISHED", "PRUNED") for r in rows):  # pruned: stopped on purpose
+            return 0
+        name = rows[0]["sweep"] if rows else getattr(args, "name", None)
+        if any(r["status"] == "FAILED" for r in rows):
+            print(f"gcpi: sweep {name} ended with failed trials: `gcpi resume {name}` retries them from their "
+                  "last checkpoints", file=sys.stderr)
+        return 1
     if args.command == "ledger":
         from gcpi.platform import ledger
 
