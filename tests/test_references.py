@@ -60,8 +60,9 @@ def test_gcpi_run_with_a_bad_reference_stops_with_exit_2_at_its_line_and_creates
     result = subprocess.run([*GCPI, "run", str(path), "--workdir", str(workdir)], capture_output=True, text=True,
                             timeout=120, check=False)
     assert result.returncode == 2
-    assert result.stderr.splitlines() == [(f"gcpi: {path}:{line_of(path, 'encoder:')}: goal.encoder: reference 'run:0123abcd/../x': expected "
-                                          "run:<run id>/<artifact path inside the run>")]
+    where = f"{path}:{line_of(path, 'encoder:')}: goal.encoder"
+    assert result.stderr.splitlines() == [
+        f"gcpi: {where}: reference 'run:0123abcd/../x': expected run:<run id>/<artifact path inside the run>"]
     assert not workdir.exists()
 
 
