@@ -391,7 +391,7 @@ def test_a_sweep_whose_trials_finished_or_were_pruned_exits_0(lineage_store, tmp
     stub = types.SimpleNamespace(SweepError=RuntimeError, resume_sweep=None,
                                  run_sweep=lambda sweep, workdir, address=None: list(outcome))
     monkeypatch.setitem(sys.modules, "gcpi.platform.sweep", stub)
-    monkeypatch.setattr(cfg, "load_sweep", lambda path, overrides: None)
+    monkeypatch.setattr(cfg, "load_sweep", lambda path, overrides, check=None: None)
     argv = ["sweep", "s.yaml", "--workdir", str(tmp_path / "w")]
     assert cli.main(argv) == 0
     outcome.append(rows["a-killed"])  # killed without the pruned tag: a trial that did not finish

@@ -350,9 +350,10 @@ def test_a_dotted_input_or_search_key_of_a_stage_is_one_key_for_set_and_errors_n
         load_sweep(path, [text])
     assert str(err.value) == (f"--set: {text}: not an input of phase 'represent' "
                               "(its inputs: data.dataset, represent.gmm_model)")
-    searched = load_sweep(path, ["stages.represent.search.simclr.temperature={grid: [0.1, 0.5]}"])
-    assert [t.config.simclr.temperature for t in expand_pipeline(searched) if t.stage == "represent"] == [0.1, 0.5]
-    text = "stages.represent.search.represent.gmm_model={grid: [a, b]}"
+    searched = load_sweep(path, ["stages.represent.search.temporal_distance.n_states={grid: [100, 200]}"])
+    assert [t.config.temporal_distance.n_states for t in expand_pipeline(searched) if t.stage == "represent"] == [
+        100, 200]
+    text = "stages.represent.search.data.dataset={grid: [a, b]}"
     with pytest.raises(ConfigError) as err:
         load_sweep(path, [text])
     assert str(err.value) == f"--set: {text}: 'a' is neither run:<run id>/<artifact> nor an existing path"

@@ -60,6 +60,9 @@ class Phase:
     inputs: Mapping[str, str] = dataclasses.field(default_factory=dict)
     # the artifacts a run leaves that a later phase may take as input (``dataset``, ``encoder``, ``gmm``)
     outputs: tuple[str, ...] = ()
+    # what a configuration of the phase does not read: dotted keys or whole sections -> why (a sweep that
+    # searches one of them would launch trials that differ in nothing but their names)
+    ignores: Callable[[Any], Mapping[str, str]] | None = None
 
     def __post_init__(self) -> None:
         if not dataclasses.is_dataclass(self.config):

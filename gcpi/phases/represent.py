@@ -110,6 +110,29 @@ class RepresentSections:
                                  f"negatives are for method temporal_distance, not {cfg.method}")
 
 
+LEARNER_SECTIONS = ("simclr", "temporal_distance", "inverse_dynamics", "expectile")
+"""The sections of the learners ``represent.method`` picks from (each read by its own method only)."""
+
+
+def ignored(config: RepresentSections) -> dict[str, str]:
+    """The keys and sections this configuration does not read, each with why (``Phase.ignores``)."""
+    cfg, out = config.represent, {}
+    for name in LEARNER_SECTIONS:
+        if cfg.method != name:
+            out[name] = f"read by represent.method {name} only, not {cfg.method}"
+    if cfg.negatives == "none":
+        out["represent.n_negatives"] = "read with negatives only (represent.negatives is none)"
+    if cfg.negatives != "gmm":
+        out["represent.gmm_model"] = f"read by gmm negatives only, not represent.negatives {cfg.negatives}"
+        out["represent.negatives_keep"] = f"read by gmm negatives only, not represent.negatives {cfg.negatives}"
+    if cfg.negatives not in ("uniform", "gmm"):
+        out["represent.negatives_widen"] = f"read by uniform and gmm negatives only, not {cfg.negatives}"
+    if cfg.method != "gmm" and (cfg.negatives != "gmm" or cfg.gmm_model):
+        why = "a GMM given by represent.gmm_model" if cfg.gmm_model else f"represent.method {cfg.method}"
+        out["gmm"] = f"the GMM grid is fitted for method gmm or gmm negatives without a gmm_model, not with {why}"
+    return out
+
+
 def run_tags(config: RepresentSections) -> dict[str, str]:
     """Cheated negatives read the layout: the run is privileged (for diagnosis, not a result)."""
     return {"privileged": "true"} if config.represent.negatives in negatives.PRIVILEGED else {}
@@ -142,6 +165,7 @@ PHASE = Phase(
     required=(("data", "dataset"),),
     inputs={"data.dataset": "dataset", "represent.gmm_model": "gmm"},
     outputs=("encoder", "gmm"),
+    ignores=ignored,
 )
 
 

@@ -20,7 +20,13 @@ from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
 from gcpi.phases import DEFAULT_PHASE, PHASES
-from gcpi.platform.expansion import TrialSpec, check_required, expand_trials, variant_label
+from gcpi.platform.expansion import (
+    TrialSpec,
+    check_required,
+    check_searched_keys_read,
+    expand_trials,
+    variant_label,
+)
 from gcpi.platform.models import (
     RunConfig,
     Search,
@@ -116,10 +122,12 @@ def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = (),
     sweep._experiment_file = exp_src.file
     sweep._source = src
     if optuna:  # every value Optuna may draw makes a valid config
-        _validate_edges(sweep, experiment, src)
+        check_searched_keys_read([experiment, *_validate_edges(sweep, experiment, src)], list(space), src, where)
     else:  # nothing runs on a bad config: every trial must validate, and have the keys its values require
         searched = (list(space), (src, where))  # a searched reference is wrong at its search entry
-        for trial in expand_trials(sweep):
+        trials = expand_trials(sweep)
+        check_searched_keys_read([t.config for t in trials], list(space), src, where)
+        for trial in trials:
             check_required(trial.config, exp_src)
             check_references(trial.config, exp_src, *searched)
             if check is not None:
@@ -136,20 +144,22 @@ def _search_path(path: tuple[str, ...], optuna: bool) -> tuple[str, ...]:
     return ("search", ".".join(path[1:]))
 
 
-def _validate_edges(sweep: OptunaSweepConfig, experiment: RunConfig, src: Source) -> None:
-    """Each choice and each end of each range of an Optuna space, applied alone, makes a valid config."""
-    base = experiment.model_dump(mode="json")
+def _validate_edges(sweep: OptunaSweepConfig, experiment: RunConfig, src: Source) -> list[RunConfig]:
+    """Each choice and each end of each range of an Optuna space, applied alone, makes a valid config;
+    returns those configs."""
+    base, edges = experiment.model_dump(mode="json"), []
     for variant in edge_variants(sweep.search):
         (key, value), = variant.items()
         data = copy.deepcopy(base)
         set_path(data, key.split("."), copy.deepcopy(value))
         try:
-            type(experiment).model_validate(data)
+            edges.append(type(experiment).model_validate(data))
         except ValidationError as exc:
             err = exc.errors()[0]
             loc = error_loc(err)
             raise src.error(("search", "space", key),
                             f"{value!r}: {'.'.join(map(str, loc))}: {error_message(err, type(experiment), loc)}") from None
+    return edges
 
 
 def from_dict(data: dict[str, Any], file: str = "<dict>") -> RunConfig:

@@ -94,3 +94,20 @@ def check_required(config: RunConfig, src: Source, searched: Sequence[str] = ())
             continue
         field = type(getattr(config, section)).model_fields[key]
         raise src.error((section, key), f"required key missing: {field.description or key}")
+
+
+def check_searched_keys_read(configs: Sequence[RunConfig], searched: Sequence[str], src: Source,
+                             where: tuple[str, ...] = ("search",)) -> None:
+    """A searched key that the phase reads in none of ``configs`` (its trials, or a study's base and edge
+    configs: ``Phase.ignores``) is an error at its search entry: its trials would differ in nothing else."""
+    for key in searched:
+        reasons = [_ignored_because(config, key) for config in configs]
+        if configs and all(reasons):
+            raise src.error((*where, key), f"the phase does not read it in this sweep: {reasons[0]}")
+
+
+def _ignored_because(config: RunConfig, key: str) -> str | None:
+    """Why ``config``'s phase does not read the dotted ``key`` (itself or its section ignored), if it does not."""
+    ignores = PHASES[config.phase].ignores
+    found = ignores(config.phase_config()) if ignores is not None else {}
+    return next((why for name, why in found.items() if key == name or key.startswith(name + ".")), None)

@@ -42,7 +42,7 @@ from pydantic import (
 
 from gcpi._fields import ConfigKeyError
 from gcpi.phases import PHASES
-from gcpi.platform.expansion import check_required, expand_trials, variant_label
+from gcpi.platform.expansion import check_required, check_searched_keys_read, expand_trials, variant_label
 from gcpi.platform.models import (
     MAX_TRIALS,
     MAX_VALUES,
@@ -227,7 +227,9 @@ def load_pipeline(data: dict[str, Any], lines: dict, file: str,
         # nothing runs on a bad config: every trial of every stage must validate, and have the keys its
         # values require (a wired input counts as given)
         searched = [*wiring, *spec.search]  # a wired key is empty here; a searched one is wrong at its search entry
-        for trial in expand_trials(sweep):
+        trials = expand_trials(sweep)
+        check_searched_keys_read([t.config for t in trials], list(spec.search), sweep._source)
+        for trial in trials:
             check_required(trial.config, exp_src, searched=list(wiring))
             check_references(trial.config, exp_src, searched, search=(sweep._source, ("search",)))
         pipeline._stages.append(sweep)

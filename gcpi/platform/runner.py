@@ -207,8 +207,8 @@ def _continue(mlflow: Any, run_id: str, tags: Mapping[str, str]) -> None:
 
 def _run_phase(config: RunConfig, ctx: LocalContext | TuneContext) -> dict[str, float]:
     """Log the config, run the phase, and close the MLflow run with the right status."""
-    ctx.log_config(config)
     try:
+        ctx.log_config(config)  # inside: a full disk here closes the run FAILED too
         metrics = dict(PHASES[config.phase].run(config.phase_config(), ctx))
     except BaseException as err:
         ctx.finish(status.settled(reached_end=False, failed=not status.is_stop(err)))
