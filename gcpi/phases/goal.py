@@ -26,8 +26,10 @@ without, mean final distance 0.92 / 1.08 against 0.97 / 1.30, final success 0.50
 0.83 / 0.50 (single evaluations swing by +-0.3 from one to the next): no clear gain at this scale.
 
 Reward rule and step size, measured on PointMaze U (``benchmarks/pipeline_pointmaze.py``: 300k steps,
-TQC 2x64, seeds 0 and 1, the same datasets and encoders; goals at >= 0.8 success of 7, then the mean
-headline success over the evaluations of the second half): the square (eq. 2.11) at a constant step
+TQC 2x64, seeds 0 and 1 -- the seeds that chose these settings, so not held-out figures --, the same
+datasets and encoders; goals at >= 0.8 any-time success of 7, the start cell (0,0) among them, which an
+idle policy reaches: subtract 1 for the non-start goals; then the mean headline success over the
+evaluations of the second half): the square (eq. 2.11) at a constant step
 size 5/7, 5/7 (0.64 / 0.67); ``distance`` 5/7, 6/7 (0.78 / 0.83); ``distance`` with every step size
 decayed linearly to 0 (``tqc.lr_final: 0``, beyond the thesis) 6/7, 7/7 (0.86 / 0.97); the square
 decayed to 0 3/7, 3/7 (0.47 / 0.53: it learns slower and the decay stops it first). At the demo's 150k
