@@ -162,8 +162,24 @@ def test_vmapped_seeds_give_each_seed_the_result_of_its_own_run(dataset):
         alone, own = run(config(dataset.root, probe_retention=False), seed=seed)
         vmapped, _ = encoder_of(ctx, f"encoders/seed_{seed}")
         separate, _ = encoder_of(own)
-        for a, b in zip(jax.tree_util.tree_leaves(vmapped), jax.tree_util.tree_leaves(separate), strict=True):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=2e-6)
+        # The output layer's bias moves every z alike: the temporal distance's loss, a function of the
+        # differences f(a) - f(b), has no gradient there but rounding noise, which Adam scales to full steps,
+        # so it differs between the vmapped and the separate programs on some CPUs (measured on an AMD EPYC:
+        # 1.2e-3 on a 1.5e-3 bias after one epoch, every other leaf within 3e-8). It is compared through what
+        # it cannot change, the encodings up to that shift; every other leaf is compared as it is.
+        last = f"Dense_{len(separate.net) - 1}"
+        for layer, weights in separate.net.items():
+            for name, value in weights.items():
+                if (layer, name) != (last, "bias"):
+                    np.testing.assert_allclose(np.asarray(vmapped.net[layer][name]), np.asarray(value),
+                                               rtol=2e-5, atol=2e-6, err_msg=f"{layer}/{name}")
+        for a, b in ((vmapped.mean, separate.mean), (vmapped.std, separate.std), (vmapped.tanh, separate.tanh)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert not bool(separate.tanh)  # without tanh, a shift of every z is all the bias can do
+        states = dataset.gather("obs", np.arange(256))
+        z_vmapped, z_separate = (np.asarray(encoder_lib.encode(p, states), np.float64) for p in (vmapped, separate))
+        np.testing.assert_allclose(z_vmapped - z_vmapped.mean(0), z_separate - z_separate.mean(0),
+                                   rtol=2e-5, atol=2e-6)
         assert together[f"seed_{seed}/geodesic_score"] == pytest.approx(alone["geodesic_score"], abs=1e-3)
         assert together[f"seed_{seed}/temporal_loss"] == pytest.approx(alone["temporal_loss"], rel=1e-4)
     assert together["geodesic_score"] == pytest.approx(
