@@ -293,11 +293,12 @@ def stop_sweep_when(command: list[str], workdir: Path, name: str, ready, what: s
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, "")
 
 
-def test_a_sweep_stopped_by_sigterm_sigint_or_sigkill_never_reads_finished_and_resume_finishes_it(tmp_path):
-    """One sweep, stopped three times as a supervisor, a user and the OOM killer would stop it: SIGTERM to
-    `gcpi sweep` (after a SIGTERM to a trial's worker, which Tune retries), SIGINT to `gcpi resume`, SIGKILL of
-    the next `gcpi resume`'s process group. After each, no trial nor the sweep reads FINISHED, the driver
-    printed the one command that continues it; the last `gcpi resume` finishes every trial in its own run."""
+def test_a_sweep_stopped_by_sigterm_or_sigint_never_reads_finished_and_resume_finishes_it(tmp_path):
+    """One sweep, stopped as a supervisor and a user would stop it: SIGTERM to `gcpi sweep` (after a SIGTERM to
+    a trial's worker, which Tune retries), SIGINT to `gcpi resume`. After each, neither the trial nor the sweep
+    reads FINISHED and the driver printed the one command that continues it; the last `gcpi resume` finishes
+    the trial in its own run. (A driver SIGKILLed with its Ray, its runs left RUNNING and resumed:
+    tests/test_pipeline.py; a trial's worker SIGKILLed and retried: the fixture ``killed_sweep``.)"""
     total, name = 3000, "dsweep"
     # one trial: a second would run on to its end while the first one's retry starts (the fixture
     # killed_sweep has two trials, one of them SIGKILLed and retried)
@@ -343,10 +344,6 @@ def test_a_sweep_stopped_by_sigterm_sigint_or_sigkill_never_reads_finished_and_r
     assert stopped.stdout.splitlines()[-1] == f"gcpi: sweep {name} stopped by SIGINT: closed KILLED; {hint}"
     unfinished(mlflow, "KILLED")
 
-    stop_sweep_when(["resume", name], workdir, name, past(5 * CHECKPOINT_EVERY + REPORT_EVERY), "resumed trials",
-                    signal.SIGKILL)
-    unfinished(mlflow, "RUNNING")  # nothing could settle a SIGKILL: RUNNING, and resumable
-
     result = gcpi("resume", name, workdir=workdir)
     assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
     runs = trial_runs(mlflow, name)
@@ -354,7 +351,7 @@ def test_a_sweep_stopped_by_sigterm_sigint_or_sigkill_never_reads_finished_and_r
     assert len(runs_of(mlflow, name)) == 2
     for run in runs.values():
         assert run.info.status == "FINISHED" and run.data.metrics["env_step"] == total
-        assert int(run.data.tags["gcpi.restarts"]) == 4  # its retry, then three resumes
+        assert int(run.data.tags["gcpi.restarts"]) == 3  # its retry, then two resumes
         assert_complete_history(mlflow, run.info.run_id, total)
     (parent,) = [r for r in runs_of(mlflow, name) if r.data.tags["gcpi.kind"] == "sweep"]
     assert parent.info.status == "FINISHED"
@@ -531,39 +528,55 @@ def test_a_killed_in_process_run_continues_from_its_checkpoint_with_gcpi_run_res
         f"gcpi: run {run.info.run_id} finished: there is nothing to resume (start a new run instead)\n")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_gcpi_run_stopped_by_sigint_or_sigterm_is_killed_and_its_printed_command_finishes_it(tmp_path, sig):
-    """Ctrl-C, or a supervisor's SIGTERM: the run closes KILLED at its loop's next step (not FINISHED, not left
-    RUNNING), gcpi prints one line with the command that continues it, and that command (with the ledger's
-    8-digit id for SIGTERM) finishes it in the same run."""
-    total = 3000
-    path = write(tmp_path / "exp.yaml", experiment(total))
-    workdir = tmp_path / "w"
-    proc = subprocess.Popen([*GCPI, "run", str(path), "--no-progress", "--workdir", str(workdir)],
+def stop_run_at_checkpoint(command: list[str], workdir: Path, sig: int, after: float = 0) -> tuple[int, str]:
+    """Start ``gcpi <command>``, send ``sig`` once its run has a checkpoint past env step ``after``; (exit
+    code, stderr)."""
+    proc = subprocess.Popen([*GCPI, *command, "--no-progress", "--workdir", str(workdir)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_for(lambda: any((workdir / "runs").glob("*/checkpoint/state.msgpack")), 300, "a checkpoint", proc)
+        def ready() -> bool:
+            if not any((workdir / "runs").glob("*/checkpoint/state.msgpack")):
+                return False
+            (run,) = runs_of(client(workdir), "runs")
+            return run.data.metrics.get("env_step", 0) > after
+        wait_for(ready, 300, "a checkpoint", proc)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
+    return proc.returncode, err
+
+
+def test_gcpi_run_stopped_by_sigterm_or_sigint_is_killed_and_its_printed_command_finishes_it(tmp_path):
+    """A supervisor's SIGTERM, then Ctrl-C of the resumed run: each time the run closes KILLED at its loop's
+    next step (not FINISHED, not left RUNNING) and gcpi prints one line with the command that continues it;
+    `--resume` with the ledger's 8 digits continues it, and the last resume finishes it in the same run."""
+    total = 3000
+    path = write(tmp_path / "exp.yaml", experiment(total))
+    workdir = tmp_path / "w"
+    code, err = stop_run_at_checkpoint(["run", str(path)], workdir, signal.SIGTERM)
     mlflow = client(workdir)
     (run,) = runs_of(mlflow, "runs")
-    run_id = run.info.run_id
-    assert proc.returncode == 128 + sig
+    run_id, stopped_at = run.info.run_id, run.data.metrics["env_step"]
     command = f"gcpi run {path} --resume {run_id} --workdir {workdir}"
-    assert err.splitlines()[-1] == (f"gcpi: run {run_id} stopped by {signal.Signals(sig).name}: closed KILLED; "
-                                    f"`{command}` continues it from its last checkpoint")
+    line = "gcpi: run {} stopped by {}: closed KILLED; `{}` continues it from its last checkpoint"
+    assert code == 128 + signal.SIGTERM and err.splitlines()[-1] == line.format(run_id, "SIGTERM", command), err
     assert "Traceback" not in err
-    assert run.info.status == "KILLED" and run.data.metrics["env_step"] < total
+    assert run.info.status == "KILLED" and stopped_at < total
 
-    given = run_id[:8] if sig == signal.SIGTERM else run_id
-    result = gcpi("run", str(path), "--no-progress", "--resume", given, workdir=workdir)
+    code, err = stop_run_at_checkpoint(["run", str(path), "--resume", run_id[:8]], workdir, signal.SIGINT,
+                                       after=stopped_at)
+    assert code == 128 + signal.SIGINT, err
+    assert err.splitlines()[-1] == line.format(run_id, "SIGINT", command)  # the whole id, whatever was given
+    (run,) = runs_of(mlflow, "runs")
+    assert run.info.status == "KILLED" and stopped_at < run.data.metrics["env_step"] < total
+
+    result = gcpi("run", str(path), "--no-progress", "--resume", run_id, workdir=workdir)
     assert result.returncode == 0, result.stderr[-3000:]
     (after,) = runs_of(mlflow, "runs")
     assert after.info.run_id == run_id and after.info.status == "FINISHED"
-    assert after.data.metrics["env_step"] == total and after.data.tags["gcpi.restarts"] == "1"
+    assert after.data.metrics["env_step"] == total and after.data.tags["gcpi.restarts"] == "2"
     assert_complete_history(mlflow, run_id, total)
 
 
