@@ -381,12 +381,8 @@ def geodesic_score(
 ) -> dict[str, float]:
     """Spearman correlation of representation and geodesic distance from each reference over the free
     bin centres: ``geodesic_score/<x>_<y>`` per reference and their mean ``geodesic_score``."""
-    near = states if isinstance(states, NearestStates) else NearestStates(states)
-    refs, pts = _points(references), MazeGrid(maze, resolution).points
-    geo = (geodesic or Geodesic(maze)).distances(refs, pts)  # (K, M)
-    rho = _reference_scores(distance, near, refs, pts, geo)
-    out = {f"geodesic_score/{name}": float(v) for name, v in zip(_names(refs), rho, strict=True)}
-    return {"geodesic_score": float(rho.mean()), **out}
+    near, refs, pts, geo = _grid(states, maze, references, resolution, geodesic)
+    return _score_dict(refs, _reference_scores(distance, near, refs, pts, geo))
 
 
 def geodesic_gain(
@@ -399,13 +395,30 @@ def geodesic_gain(
 ) -> dict[str, float]:
     """``geodesic_gain``: the geodesic score's gain over raw x, y on the same states and grid, 0 for x, y and 1
     for the geodesic (module doc), so that an optimiser's objective does not start at x, y's 0.85."""
+    near, refs, pts, geo = _grid(states, maze, references, resolution, geodesic)
+    return {"geodesic_gain": _gain_over_xy(_reference_scores(distance, near, refs, pts, geo), near, refs, pts, geo)}
+
+
+def _grid(states: np.ndarray | NearestStates, maze: str, references: Sequence[Sequence[float]], resolution: float,
+          geodesic: Geodesic | None) -> tuple[NearestStates, np.ndarray, np.ndarray, np.ndarray]:
+    """What the scores are taken over: the states' neighbour index, the references (K, 2), the free bin
+    centres (M, 2) and the geodesic distances between them (K, M)."""
     near = states if isinstance(states, NearestStates) else NearestStates(states)
     refs, pts = _points(references), MazeGrid(maze, resolution).points
-    geo = (geodesic or Geodesic(maze)).distances(refs, pts)  # (K, M)
-    score = _reference_scores(distance, near, refs, pts, geo)
+    return near, refs, pts, (geodesic or Geodesic(maze)).distances(refs, pts)
+
+
+def _score_dict(refs: np.ndarray, rho: np.ndarray) -> dict[str, float]:
+    """``geodesic_score`` (the mean) and ``geodesic_score/<x>_<y>`` of per-reference scores ``rho``."""
+    out = {f"geodesic_score/{name}": float(v) for name, v in zip(_names(refs), rho, strict=True)}
+    return {"geodesic_score": float(rho.mean()), **out}
+
+
+def _gain_over_xy(score: np.ndarray, near: NearestStates, refs: np.ndarray, pts: np.ndarray, geo: np.ndarray) -> float:
+    """The gain of per-reference scores ``score`` over raw x, y's on the same grid (``normalised_gain``)."""
     baseline = _reference_scores(xy_distance, near, refs, pts, geo)
     ideal = np.array([_spearman(g, g) for g in geo])  # the geodesic's own score: 1 (0 for a reference in a wall)
-    return {"geodesic_gain": normalised_gain(score, baseline, ideal)}
+    return normalised_gain(score, baseline, ideal)
 
 
 def normalised_gain(score: np.ndarray, baseline: np.ndarray, ideal: np.ndarray) -> float:
@@ -500,8 +513,9 @@ def representation_metrics(
     """Geodesic score (per reference and mean), its gain over raw x, y, leakage and, on the U-maze, the wall
     ratio, in one dict; each distance the mean over the ``neighbours`` nearest dataset states of its two points."""
     near, geo = NearestStates(states, k=neighbours), Geodesic(maze)
-    out = geodesic_score(distance, near, maze, references, geodesic=geo)
-    out.update(geodesic_gain(distance, near, maze, references, geodesic=geo))
+    _, refs, pts, distances = _grid(near, maze, references, 0.5, geo)
+    rho = _reference_scores(distance, near, refs, pts, distances)  # once, for the score and its gain
+    out = {**_score_dict(refs, rho), "geodesic_gain": _gain_over_xy(rho, near, refs, pts, distances)}
     out.update(leakage(distance, near, maze, geodesic=geo))
     if maze == "umaze":
         out["wall_ratio"] = wall_ratio(distance, near)

@@ -194,7 +194,7 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
     })
     try:
         tuner = _tuner(sweep, trials, workdir, {"sweep": sweep.name, "experiment_id": experiment,
-                                                 "parent_run_id": parent}, external, address)
+                                                 "parent_run_id": parent}, external, largest, address)
         results, interrupted = status.graceful_fit(tuner)
     except KeyboardInterrupt as err:
         _stopped(mlflow, experiment, parent, sweep.name, workdir, getattr(err, "signum", None))
@@ -202,14 +202,13 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
 
 
 def _tuner(sweep: SweepConfig | PipelineConfig, trials: list, workdir: Workdir, identity: dict[str, str],
-           external: dict[int, dict[str, str]], address: str | None) -> Any:
+           external: dict[int, dict[str, str]], largest: dict[str, float], address: str | None) -> Any:
     """The parent run's params and sweep file, the local Ray (or the cluster joined), and the Tuner of the
     sweep's kind: a grid of explicit trials, a pipeline's chain searcher, or an Optuna study."""
     from ray import tune
 
     is_pipeline, is_study = isinstance(sweep, PipelineConfig), isinstance(sweep, OptunaSweepConfig)
     mlflow, parent = tracking.client(workdir.tracking_uri), identity["parent_run_id"]
-    largest = _largest([t.resources for t in trials] if is_pipeline else [sweep.resources])
     count = sweep.search.num_samples if is_study else len(trials)
     tracking.log_params(mlflow, parent, {"seeds": json.dumps(sweep.seeds), "trials": str(count),
                                          "search": json.dumps(_searched(sweep))})
