@@ -21,6 +21,8 @@ import pytest
 import yaml
 from mlflow import MlflowClient
 
+from gcpi.platform import trial_checkpoints
+
 GCPI = [sys.executable, "-m", "gcpi.platform.cli"]
 TIMING = {"steps_per_s", "wall_s", "eta_s"}
 REPORT_EVERY, CHECKPOINT_EVERY = 100, 400
@@ -217,6 +219,15 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_with_no_gap_or_duplicate
     assert runs[0].data.tags.get("gcpi.restarts") == "1" and "gcpi.restarts" not in runs[1].data.tags
     for run in runs.values():
         assert_complete_history(mlflow, run.info.run_id, killed_sweep["total"])
+    # checkpoints at 400, 800, 1200 per trial: Tune deleted no directory (a snapshot may still name one), the
+    # trials emptied all but the newest two (gcpi.platform.trial_checkpoints)
+    trial_dirs = sorted(p for p in (killed_sweep["workdir"] / "tune" / "ksweep").glob("ksweep-*") if p.is_dir())
+    assert len(trial_dirs) == 2, trial_dirs
+    for trial_dir in trial_dirs:
+        contents = {d.name: sorted(p.name for p in d.iterdir()) for d in sorted(trial_dir.glob("checkpoint_*"))}
+        assert len(contents) == 3, contents
+        first, *kept = contents.values()
+        assert first == [trial_checkpoints.SUPERSEDED] and all("manifest.json" in names for names in kept), contents
 
 
 def test_the_same_config_and_seed_give_identical_metrics_in_process_twice_and_on_ray(killed_sweep, tmp_path):

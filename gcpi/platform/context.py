@@ -34,7 +34,7 @@ from mlflow.entities import DatasetInput, InputTag
 
 from gcpi import _published
 from gcpi._durable import sha256_file
-from gcpi.platform import checkpoint, status, storage, tracking
+from gcpi.platform import checkpoint, status, storage, tracking, trial_checkpoints
 from gcpi.platform.config import RunConfig, flatten, to_yaml
 from gcpi.platform.references import parse_run_reference
 from gcpi.platform.workdir import Workdir
@@ -286,16 +286,19 @@ class TuneContext(MlflowContext):
 
         with tempfile.TemporaryDirectory(prefix="gcpi-ckpt-") as tmp:
             path = checkpoint.save(Path(tmp) / "checkpoint", {"step": int(step), "state": dict(state)})
+            trial_checkpoints.write_step(path, step)
             tune.report(self._tune_metrics(step), checkpoint=tune.Checkpoint.from_directory(str(path)))
+        saved = tune.get_checkpoint()  # the copy Tune persisted to the trial directory
+        trial_checkpoints.hollow_older(saved.filesystem, saved.path)
 
     def load_checkpoint(self) -> dict[str, Any] | None:
+        """The newest complete checkpoint of this trial, whichever one Tune's snapshot named."""
         from ray import tune
 
         found = tune.get_checkpoint()
         if found is None:
             return None
-        with found.as_directory() as directory:
-            return checkpoint.load(directory)["state"]
+        return trial_checkpoints.load_newest(found)["state"]
 
 
 def worker_environment(cpus: float) -> dict[str, str]:

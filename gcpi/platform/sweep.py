@@ -147,7 +147,7 @@ def _run_config(name: str, workdir: Workdir, max_failures: int, stop: dict[str, 
     return tune.RunConfig(
         name=name, storage_path=workdir.storage, stop=stop or None,
         failure_config=tune.FailureConfig(max_failures=max_failures),
-        checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+        checkpoint_config=tune.CheckpointConfig(num_to_keep=None),  # trials empty old ones: trial_checkpoints
         progress_reporter=reporter, verbose=1,
     )
 
