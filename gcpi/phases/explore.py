@@ -92,6 +92,23 @@ REWARD_FIELD = {
 """What the dataset's ``reward`` field holds, per method (also written into the manifest)."""
 
 
+INTRINSIC_SECTIONS = {"rnd": ("rnd",), "noveld": ("rnd", "noveld"), "e3b": ("e3b",),
+                      "noveld_e3b": ("rnd", "noveld", "e3b"), "random": ()}
+"""The learner sections each ``explore.method`` reads (NovelD's novelty is RND's, scored by its own section)."""
+
+
+def ignored(config: ExploreSections) -> dict[str, str]:
+    """The keys and sections this configuration does not read, each with why (``Phase.ignores``)."""
+    method = config.explore.method
+    out = {name: f"read by explore.method {' or '.join(m for m, read in INTRINSIC_SECTIONS.items() if name in read)} "
+                 f"only, not {method}"
+           for name in ("rnd", "noveld", "e3b") if name not in INTRINSIC_SECTIONS[method]}
+    if method == "random":  # uniform actions throughout: the agent never learns and keeps no buffer
+        for name in ("tqc", "train.learning_starts", "train.buffer_size", "train.utd"):
+            out[name] = "not read by explore.method random (uniform actions, no learner)"
+    return out
+
+
 # -- the phase --------------------------------------------------------------------------------------
 
 
@@ -113,6 +130,7 @@ PHASE = Phase(
     description="intrinsically motivated TQC records the exploration dataset (thesis 5.1)",
     label=("explore.method",),
     outputs=("dataset",),
+    ignores=ignored,
 )
 
 

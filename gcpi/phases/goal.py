@@ -146,6 +146,32 @@ def required_keys(config: Any) -> tuple[tuple[str, str], ...]:
     return tuple(keys)
 
 
+def ignored(config: GoalSections) -> dict[str, str]:
+    """The keys and sections this configuration does not read, each with why (``Phase.ignores``)."""
+    cfg, method, out = config.goal, config.subgoals.method, {}
+    dataset_goals = cfg.goals.startswith("dataset")
+    if cfg.reward != "encoder" and method == "none":
+        out["goal.encoder"] = f"read by the encoder reward or subgoals only, not goal.reward {cfg.reward}"
+    if cfg.goals != "eval_goal":
+        out["goal.goal"] = f"read when goal.goals is eval_goal only, not {cfg.goals}"
+    if not dataset_goals and cfg.hindsight == 0 and method != "policy":
+        out["goal.goals_at_rest"] = f"read by dataset or hindsight goals only, not goal.goals {cfg.goals}"
+    if cfg.reward != "random":
+        for key in ("repr_hidden", "repr_dim"):
+            out[f"goal.{key}"] = f"read by the random reward only, not goal.reward {cfg.reward}"
+    if cfg.goals != "visited":
+        out["goal.goal_buffer_size"] = f"read when goal.goals is visited only, not {cfg.goals}"
+    if not dataset_goals and method == "none":
+        out["data"] = f"read by dataset goals or subgoals only, not goal.goals {cfg.goals}"
+    if method == "none":
+        out["subgoals.every"] = "read by subgoals only (subgoals.method is none)"
+    if method != "trajectory":
+        out["subgoals.plot"] = f"read by trajectory subgoals only, not subgoals.method {method}"
+    if method != "policy":
+        out["high_level"] = f"read by policy subgoals only, not subgoals.method {method}"
+    return out
+
+
 def run_tags(config: GoalSections) -> dict[str, str]:
     """Runs that train on the evaluation goals are privileged (development runs, not results)."""
     return {"privileged": "true", "trains_on": "eval_goals"} if config.goal.goals in EVAL_GOAL_SETS else {}
@@ -170,6 +196,7 @@ PHASE = Phase(
     required=required_keys,
     inputs={"data.dataset": "dataset", "goal.encoder": "encoder"},
     outputs=("policy",),
+    ignores=ignored,
 )
 
 
