@@ -7,7 +7,12 @@ sent to real processes in ``tests/test_sweep.py``.
 
 from __future__ import annotations
 
+import os
 import signal
+import socket
+import subprocess
+import sys
+import time
 from types import SimpleNamespace
 
 import pytest
@@ -135,6 +140,43 @@ def test_a_trial_tune_ended_without_its_phase_end_is_killed_not_finished(sweep_s
     rows = sweep._finish(results, s.mlflow, s.experiment, s.parent, "s", s.workdir)
     assert _statuses(s) == ["FAILED", "FINISHED", "KILLED", "FAILED"]
     assert sorted(r["status"] for r in rows) == ["FAILED", "FINISHED", "KILLED"]
+
+
+# -- a SIGKILLed process: RUNNING in MLflow, LOST in the ledger ------------------------------------------
+
+
+def test_a_running_run_whose_process_is_gone_reads_lost_in_the_ledger_and_a_live_or_remote_one_running(tmp_path):
+    from gcpi.platform import ledger
+
+    workdir = Workdir.resolve(tmp_path / "w").create()
+    mlflow = tracking.client(workdir.tracking_uri)
+    experiment = tracking.experiment_id(mlflow, "runs", workdir.artifact_root)
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # reaped: its pid names no process (until reused: then it reads RUNNING, never LOST wrongly)
+    zombie = subprocess.Popen([sys.executable, "-c", "pass"])  # exits, not reaped until the end of the test
+    here = socket.gethostname()
+    runs = {"killed": {"gcpi.host": here, "gcpi.pid": str(gone.pid)},
+            "zombie": {"gcpi.host": here, "gcpi.pid": str(zombie.pid)},
+            "alive": {"gcpi.host": here, "gcpi.pid": str(os.getpid())},
+            "elsewhere": {"gcpi.host": here + "-not", "gcpi.pid": str(gone.pid)},
+            "no pid": {"gcpi.host": here}, "finished": {"gcpi.host": here, "gcpi.pid": str(gone.pid)}}
+    ids = {name: tracking.start_run(mlflow, experiment, name, {"gcpi.kind": "run", "gcpi.phase": "goal", **tags})
+           for name, tags in runs.items()}
+    tracking.terminate(mlflow, ids["finished"], "FINISHED")
+    deadline = time.monotonic() + 30
+    while _state(zombie.pid) != "Z" and time.monotonic() < deadline:  # exited, unreaped (poll() would reap it)
+        time.sleep(0.05)
+    assert _state(zombie.pid) == "Z"
+    rows = {r["name"]: r["status"] for r in ledger.ledger_rows(workdir.tracking_uri)}
+    zombie.wait()
+    assert rows == {"killed": "LOST", "zombie": "LOST", "alive": "RUNNING", "elsewhere": "RUNNING",
+                    "no pid": "RUNNING", "finished": "FINISHED"}
+    assert [r["name"] for r in ledger.ledger_rows(workdir.tracking_uri, status="lost")] == ["zombie", "killed"]
+
+
+def _state(pid: int) -> str:
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[-1].split()[0]
 
 
 # -- gcpi run --resume with the ledger's short id ----------------------------------------------------------

@@ -519,6 +519,10 @@ def test_a_killed_in_process_run_continues_from_its_checkpoint_with_gcpi_run_res
         if proc.poll() is None:
             proc.kill()
     assert mlflow.get_run(run.info.run_id).data.metrics["env_step"] < total
+    # MLflow still has it RUNNING (nothing could close it); the ledger knows its process is gone
+    assert mlflow.get_run(run.info.run_id).info.status == "RUNNING"
+    listed = gcpi("ledger", "--format", "json", workdir=workdir)
+    assert [(r["run_id"], r["status"]) for r in json.loads(listed.stdout)] == [(run.info.run_id, "LOST")]
 
     # resuming with another config is refused, naming the key, and touches nothing
     changed = gcpi("run", str(path), "--no-progress", "--resume", run.info.run_id, "--set", "tqc.gamma=0.9",

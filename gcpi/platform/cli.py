@@ -75,8 +75,9 @@ def _parser() -> argparse.ArgumentParser:
     ledger.add_argument("--sweep", default=None, help="only this sweep's trials")
     ledger.add_argument("--phase", default=None, help="only runs of this phase")
     ledger.add_argument("--status", default=None, type=str.upper,
-                        choices=("RUNNING", "SCHEDULED", "FINISHED", "PRUNED", "KILLED", "FAILED"),
-                        help="only runs of this status (PRUNED: stopped early by the sweep's scheduler)")
+                        choices=("RUNNING", "SCHEDULED", "FINISHED", "PRUNED", "KILLED", "FAILED", "LOST"),
+                        help="only runs of this status (PRUNED: stopped early by the sweep's scheduler; LOST: "
+                             "RUNNING in MLflow, its process gone)")
     _common(ledger)
 
     report = sub.add_parser("report", help="one self-contained HTML page (and PDF) of a sweep",

@@ -8,7 +8,9 @@ conventions (``gcpi.kind``, ``gcpi.sweep``, ``wall_s``, ...), and:
   FINISHED where the sweep settled it so): the ledger's status ``PRUNED``;
 - ``gcpi.upstream.<artifact> = <run id>`` for each artifact a run took from an earlier run (``dataset``,
   ``encoder``): the row's ``upstream``;
-- ``gcpi.stage``: the pipeline stage a run is, where it is one: the row's ``stage``.
+- ``gcpi.stage``: the pipeline stage a run is, where it is one: the row's ``stage``;
+- ``gcpi.host`` and ``gcpi.pid``: a run MLflow has RUNNING whose process on this machine is gone (SIGKILLed,
+  out of memory) is ``LOST`` (:func:`gcpi.platform.status.lost`), resumable as a failed one.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import io
 import json
 import math
 import re
+import socket
 import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Literal, TypeVar
@@ -29,13 +32,14 @@ from rich.table import Table
 
 from gcpi.phases import PHASES, Column
 from gcpi.platform import tracking
+from gcpi.platform.status import LOST, lost
 
 FIELDS = ("run_id", "sweep", "stage", "phase", "status", "seed", "variant", "name", "upstream", "wall_s", "step",
           "metrics")
 """The keys of one ledger row, in order (also the keys of every object in the JSON output)."""
 PRUNED = "PRUNED"
 """The status of a run tagged ``gcpi.pruned = "true"`` that its sweep stopped (MLflow: KILLED)."""
-STATUSES = ("RUNNING", "SCHEDULED", "FINISHED", PRUNED, "KILLED", "FAILED")
+STATUSES = ("RUNNING", "SCHEDULED", "FINISHED", PRUNED, "KILLED", "FAILED", LOST)
 """Every status a row can have, in the order the summary lists them."""
 UPSTREAM_TAG = "gcpi.upstream."
 """Prefix of the lineage tags: ``gcpi.upstream.<artifact>`` = the id of the run the artifact came from."""
@@ -72,7 +76,7 @@ def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents:
         runs = [r for r in runs if r.data.tags.get("gcpi.sweep") == sweep]
     runs.sort(key=lambda r: (r.info.start_time or 0, r.info.run_id), reverse=True)
     now_ms = time.time() * 1000
-    rows = [_row(run, now_ms) for run in runs]
+    rows = [_row(run, now_ms, socket.gethostname()) for run in runs]
     return [r for r in rows if (phase is None or r["phase"] == phase)
             and (status is None or r["status"] == status.upper())]
 
@@ -240,7 +244,7 @@ def _search_runs(client: MlflowClient, experiment_ids: list[str], filter_string:
     )
 
 
-def _row(run: Run, now_ms: float) -> dict[str, Any]:
+def _row(run: Run, now_ms: float, host: str) -> dict[str, Any]:
     """One ledger row from an MLflow run (tags, latest metrics, timing)."""
     tags, metrics = run.data.tags, dict(run.data.metrics)
     start = run.info.start_time or now_ms
@@ -255,6 +259,8 @@ def _row(run: Run, now_ms: float) -> dict[str, Any]:
     status = run.info.status
     if tags.get("gcpi.pruned", "").lower() == "true" and status in ("KILLED", "FINISHED"):
         status = PRUNED
+    elif lost(status, tags, host):
+        status = LOST
     upstream = {k[len(UPSTREAM_TAG):]: v for k, v in sorted(tags.items()) if k.startswith(UPSTREAM_TAG)}
     return {
         "run_id": run.info.run_id,

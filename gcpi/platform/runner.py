@@ -27,7 +27,8 @@ def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
     phase = PHASES[config.phase]
     own = phase.tags(config.phase_config()) if phase.tags is not None else {}
     return {"gcpi.kind": kind, "gcpi.phase": config.phase, "gcpi.seed": str(config.seed),
-            "gcpi.pid": str(os.getpid()), **{f"gcpi.{k}": str(v) for k, v in {**own, **extra}.items()}}
+            "gcpi.pid": str(os.getpid()), "gcpi.host": socket.gethostname(),
+            **{f"gcpi.{k}": str(v) for k, v in {**own, **extra}.items()}}
 
 
 PRUNED_TAG = "gcpi.pruned"
@@ -146,7 +147,7 @@ def run_trial(params: Mapping[str, Any]) -> None:
     run_id = tracking.find_run(mlflow, spec["experiment_id"], identity)
     node = ray_node_id()
     tags = run_tags(config, "trial", sweep=spec["sweep"], trial_index=spec["index"], variant=spec["variant"],
-                    trial_id=tune.get_context().get_trial_id(), host=socket.gethostname(), node=node, nodes=node,
+                    trial_id=tune.get_context().get_trial_id(), node=node, nodes=node,
                     **spec.get("tags", {}))
     resumed = run_id is not None  # a retry after a crash, or a restored sweep: continue the trial's own run
     if resumed:

@@ -4,7 +4,8 @@ The rule: a run is FINISHED only when its phase reached its own end (the steps, 
 it was asked for: ``phase.run`` returned, or a trial's last result carries ``gcpi_complete``). A run that
 raised is FAILED; one that was stopped before its end (SIGINT, SIGTERM, the driver interrupted, a stop
 criterion) is KILLED. FAILED and KILLED runs keep their checkpoints and stay resumable; a run whose process
-was SIGKILLed stays RUNNING in MLflow (nothing could settle it) and is resumable the same way.
+was SIGKILLed stays RUNNING in MLflow (nothing could settle it) and is resumable the same way. The ledger
+reads such a run as LOST (:func:`lost`): RUNNING in MLflow, but the process its tags name is gone.
 
 SIGTERM acts as SIGINT (``stop_on_signals``, ``graceful_fit``): a supervisor's, Kubernetes' or ``docker
 stop``'s SIGTERM takes the path of Ctrl-C, so a ``gcpi run`` closes its run KILLED at its loop's next step and
@@ -17,7 +18,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 FINISHED, KILLED, FAILED = "FINISHED", "KILLED", "FAILED"
@@ -28,6 +29,37 @@ def settled(reached_end: bool, failed: bool) -> str:
     if reached_end:
         return FINISHED
     return FAILED if failed else KILLED
+
+
+LOST = "LOST"
+"""The ledger's status of a run MLflow has RUNNING whose process is gone (SIGKILL, out of memory)."""
+
+
+def lost(mlflow_status: str, tags: Mapping[str, str], host: str) -> bool:
+    """Whether a run MLflow has RUNNING has no process left: its ``gcpi.host`` is ``host`` (only this machine's
+    processes can be looked at) and the ``gcpi.pid`` it last ran in is gone or a zombie. A pid reused since by
+    another process reads as alive: the answer errs towards RUNNING, never calls a live run lost."""
+    if mlflow_status != "RUNNING" or tags.get("gcpi.host") != host:
+        return False
+    try:
+        pid = int(tags.get("gcpi.pid", ""))
+    except ValueError:
+        return False
+    return pid > 0 and not _alive(pid)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    try:  # a killed child its parent has not reaped yet is a zombie: gone, though its pid answers
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[-1].split()[0] != b"Z"
+    except (OSError, IndexError):
+        return True
 
 
 def is_stop(err: BaseException) -> bool:
