@@ -18,7 +18,7 @@ $(VENV)/.installed-bench: $(VENV)/.installed-dev
 	touch $@
 
 test: $(VENV)/.installed-dev
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15  # the slowest tests listed: the suite has a ~25-minute budget in CI
 
 bench: $(VENV)/.installed-bench
 	$(PY) benchmarks/tqc_throughput.py
