@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: test bench demo lint clean
+.PHONY: test check bench demo lint clean
 
 $(VENV)/.installed-dev: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -19,6 +19,13 @@ $(VENV)/.installed-bench: $(VENV)/.installed-dev
 
 test: $(VENV)/.installed-dev
 	$(PY) -m pytest -q --durations=15  # the slowest tests listed: the suite has a ~25-minute budget in CI
+
+# The edit loop's subset: every test but those that run whole sweeps, pipelines, clusters or many processes
+# (minutes each); make test runs them all.
+HEAVY := test_sweep test_pipeline test_two_nodes test_many_writers test_tracking_contention test_explore_platform \
+         test_represent_platform test_represent_wall test_gpu_check
+check: $(VENV)/.installed-dev
+	$(PY) -m pytest -q -x $(foreach t,$(HEAVY),--ignore=tests/$(t).py)
 
 bench: $(VENV)/.installed-bench
 	$(PY) benchmarks/tqc_throughput.py

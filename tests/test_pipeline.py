@@ -15,6 +15,8 @@ import pytest
 from test_represent_platform import EXPLORE as SMALL_EXPLORE
 from test_sweep import gcpi, kill_sweep_when, runs_of, write
 
+from gcpi.platform import ledger
+
 PIPELINE = "pipe"
 STUDY = "study"
 REPRESENT_UPDATES_BEFORE_KILL = 40
@@ -54,9 +56,22 @@ def pipeline(tmp_path_factory):
     mlflow = kill_sweep_when(path, workdir, PIPELINE, mid_represent, "a represent stage past its checkpoint")
     explore_before = {seed: (r.info.run_id, r.info.end_time, r.info.status) for seed, r in stage_runs(mlflow, "explore").items()}
     represent_before = {seed: r.info.run_id for seed, r in stage_runs(mlflow, "represent").items()}
+    killed_rows = ledger_statuses(workdir)
     resumed = gcpi("resume", PIPELINE, workdir=workdir)
-    return {"workdir": workdir, "tmp": tmp, "mlflow": mlflow, "resumed": resumed,
+    return {"workdir": workdir, "tmp": tmp, "mlflow": mlflow, "resumed": resumed, "killed_rows": killed_rows,
             "explore_before": explore_before, "represent_before": represent_before}
+
+
+def ledger_statuses(workdir: Path) -> dict[tuple[str, int | None], str]:
+    """The pipeline's ledger statuses by (stage, seed), its parent as ("sweep", None)."""
+    rows = ledger.ledger_rows(f"sqlite:///{workdir / 'mlflow.db'}", PIPELINE, include_parents=True)
+    return {(r["stage"] or "sweep", r["seed"]): r["status"] for r in rows}
+
+
+def test_the_killed_pipelines_driver_reads_lost_in_the_ledger_then_finished_once_resumed(pipeline):
+    assert pipeline["killed_rows"][("sweep", None)] == "LOST"  # MLflow: RUNNING; its driver's pid is gone
+    assert pipeline["killed_rows"][("explore", 0)] == pipeline["killed_rows"][("explore", 1)] == "FINISHED"
+    assert set(ledger_statuses(pipeline["workdir"]).values()) == {"FINISHED"}
 
 
 def test_a_killed_pipeline_resumes_without_running_a_finished_stage_again(pipeline):

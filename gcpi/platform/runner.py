@@ -7,9 +7,7 @@ Ray's storage, a progress bar vs. the trial table).
 
 from __future__ import annotations
 
-import os
 import re
-import socket
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -27,7 +25,7 @@ def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
     phase = PHASES[config.phase]
     own = phase.tags(config.phase_config()) if phase.tags is not None else {}
     return {"gcpi.kind": kind, "gcpi.phase": config.phase, "gcpi.seed": str(config.seed),
-            "gcpi.pid": str(os.getpid()), "gcpi.host": socket.gethostname(),
+            **status.process_tags(),
             **{f"gcpi.{k}": str(v) for k, v in {**own, **extra}.items()}}
 
 

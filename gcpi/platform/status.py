@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import socket
 from collections.abc import Iterator, Mapping
 from typing import Any
 
@@ -33,6 +34,11 @@ def settled(reached_end: bool, failed: bool) -> str:
 
 LOST = "LOST"
 """The ledger's status of a run MLflow has RUNNING whose process is gone (SIGKILL, out of memory)."""
+
+
+def process_tags() -> dict[str, str]:
+    """The tags :func:`lost` reads: the process a run runs in now, and its host (set again on every resume)."""
+    return {"gcpi.pid": str(os.getpid()), "gcpi.host": socket.gethostname()}
 
 
 def lost(mlflow_status: str, tags: Mapping[str, str], host: str) -> bool:

@@ -187,7 +187,7 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
         tracking.terminate(mlflow, earlier, "FAILED")  # it died before Tune started: nothing to resume
     phases = sweep.pipeline if is_pipeline else [sweep.experiment_config.phase]
     parent = tracking.start_run(mlflow, experiment, sweep.name, {
-        "gcpi.kind": "sweep", "gcpi.sweep": sweep.name, "gcpi.phase": ">".join(phases),
+        "gcpi.kind": "sweep", "gcpi.sweep": sweep.name, "gcpi.phase": ">".join(phases), **status.process_tags(),
         "gcpi.resources": json.dumps(largest), "gcpi.max_concurrent": str(sweep.max_concurrent),
         **({"gcpi.pipeline": json.dumps(phases)} if is_pipeline else {}),
         **(_study_tags(sweep) if is_study else {}),
@@ -335,6 +335,7 @@ def _restore(name: str, workdir: Workdir, address: str | None) -> list[dict[str,
 
         _study_storage(OptunaSpec.model_validate_json(tags["gcpi.search_spec"]), workdir)
     tracking.reopen(mlflow, parent)
+    tracking.set_tags(mlflow, parent, status.process_tags())  # this driver owns it now
     _init_ray(address, resources["cpu"])
     try:
         tuner = tune.Tuner.restore(path, trainable=_trainable(resources["cpu"], resources["gpu"]),
