@@ -1,4 +1,4 @@
-"""AntMaze and PointMaze in the D4RL frame with full-state observations (DESIGN.md, environment contract).
+"""AntMaze and PointMaze in the D4RL frame with full-state observations (docs/architecture.md, environment contract).
 
 Built on gymnasium-robotics (AntMaze v5, PointMaze v3). What this module changes:
 

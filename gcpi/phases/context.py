@@ -1,4 +1,4 @@
-"""What a phase may ask of the platform (DESIGN.md, boundaries): the ``RunContext`` protocol.
+"""What a phase may ask of the platform (docs/architecture.md, layers): the ``RunContext`` protocol.
 
 A phase reports metrics, saves and loads checkpoints, logs artifacts, publishes large directories
 (``log_dataset``) and resolves references to earlier runs' artifacts, all through ``ctx``; it never

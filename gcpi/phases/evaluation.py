@@ -1,4 +1,4 @@
-"""Goal-reaching evaluation on a maze's evaluation goals (thesis chapter 4; DESIGN.md, metrics per goal).
+"""Goal-reaching evaluation on a maze's evaluation goals (thesis chapter 4; docs/architecture.md, metrics naming).
 
 Any policy is evaluated by the same code: the evaluator takes a :data:`Policy`, a callable from a batch
 of observations (state, goal) to actions in [-1, 1]; :func:`tqc_policy` wraps TQC's deterministic actor,

@@ -12,10 +12,10 @@ Each iteration of :func:`run_online`:
    checkpoint; then the phase may stop the run.
 
 A phase shapes the loop through :class:`Hooks` and never copies it. No Ray, no MLflow, no files here:
-those belong to the platform behind the hooks. The speed rules (DESIGN.md) are kept by the device
-step: one dispatch per env step, host arrays straight into the jit, agent, auxiliary state and buffer
-donated from step to step (so arrays handed to a hook are valid during the call only; evaluations and
-checkpoints get copies of their own).
+those belong to the platform behind the hooks. The speed rules (docs/architecture.md, performance
+rules) are kept by the device step: one dispatch per env step, host arrays straight into the jit, agent,
+auxiliary state and buffer donated from step to step (so arrays handed to a hook are valid during the
+call only; evaluations and checkpoints get copies of their own).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Experiment and sweep files: YAML (safe_load) into typed pydantic models, ``--set`` overrides, errors
-that name the file, the line and the key (DESIGN.md, platform conventions).
+that name the file, the line and the key (docs/architecture.md, errors).
 
 ``load_run`` reads an experiment file into its phase's model (a ``RunConfig``); ``load_sweep`` reads a
 sweep file into a ``SweepConfig`` and ``expand_trials`` lists its trials. The pieces live by concern:

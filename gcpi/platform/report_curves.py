@@ -21,7 +21,7 @@ from gcpi.analysis.curves import goal_title, mean_std_over_seeds
 from gcpi.phases import PHASES
 from gcpi.platform import ledger
 
-# A metric per evaluation target: ``eval/goal_8_0/final_distance`` (the evaluation's naming, DESIGN.md).
+# A metric per evaluation target: ``eval/goal_8_0/final_distance`` (the evaluation's naming, docs/architecture.md).
 GOAL_METRIC = re.compile(r"(?P<prefix>.+/)goal_(?P<target>[^/]+)/(?P<kind>[^/]+)")
 # Those metrics plotted first, in this order (the thesis' figures show the final distance); any other
 # follows, by name.

@@ -21,7 +21,7 @@ from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
 
 def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
-    """The tags every gcpi run carries (DESIGN.md, MLflow layout)."""
+    """The tags every gcpi run carries (docs/architecture.md, MLflow layout and tags)."""
     phase = PHASES[config.phase]
     own = phase.tags(config.phase_config()) if phase.tags is not None else {}
     return {"gcpi.kind": kind, "gcpi.phase": config.phase, "gcpi.seed": str(config.seed),

@@ -1,6 +1,6 @@
 """The MLflow ledger, write side: experiments, parent and child runs, params, metrics, tags.
 
-Layout (DESIGN.md): one experiment per sweep (single ``gcpi run`` runs go to ``runs``); a parent run
+Layout (docs/architecture.md): one experiment per sweep (single ``gcpi run`` runs go to ``runs``); a parent run
 per sweep (tag ``gcpi.kind=sweep``); a child run per trial (``gcpi.kind=trial``, MLflow's
 ``mlflow.parentRunId``), tagged with phase, seed, sweep, trial id, variant, git commit and host;
 params are the flattened config; metrics use the env step as step. Only ``MlflowClient`` is used

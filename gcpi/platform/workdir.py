@@ -1,4 +1,4 @@
-"""The workdir: gcpi's embedded defaults, no server to start (DESIGN.md, platform conventions).
+"""The workdir: gcpi's embedded defaults, no server to start (docs/architecture.md, workdir layout).
 
 ``./gcpi-runs`` (``--workdir``) holds ``mlflow.db`` (the SQLite tracking store), ``artifacts/``
 (MLflow artifact roots), ``tune/`` (Ray Tune storage, an absolute path), ``datasets/`` (directories
