@@ -142,6 +142,52 @@ def test_a_trial_tune_ended_without_its_phase_end_is_killed_not_finished(sweep_s
     assert sorted(r["status"] for r in rows) == ["FAILED", "FINISHED", "KILLED"]
 
 
+# -- an Optuna study's trial stopped before its end: PRUNED only where the study has a pruner ---------------
+
+STUDY = """\
+name: s
+seeds: [0]
+search:
+  algorithm: optuna
+  metric: geodesic_score
+  mode: max
+  num_samples: 3
+  pruner: {{algorithm: {pruner}}}
+  space:
+    simclr.temperature: {{loguniform: [0.01, 2.0]}}
+experiment:
+  phase: represent
+  data: {{dataset: "run:0123abcd/dataset"}}
+  represent: {{method: simclr}}
+"""
+
+
+@pytest.mark.parametrize(("pruner", "marked"), [("asha", True), ("none", False)])
+def test_a_study_trial_stopped_before_its_end_is_marked_pruned_only_under_a_pruner(tmp_path, pruner, marked):
+    """Without a pruner only a stop criterion ends a trial early: the ledger must read it KILLED (sweep._finish),
+    not PRUNED; Optuna is told PRUNED either way (an incomplete trial)."""
+    import optuna
+
+    from gcpi.platform import search
+    from gcpi.platform.config import load_sweep
+
+    path = tmp_path / "study.yaml"
+    path.write_text(STUDY.format(pruner=pruner))
+    spec = load_sweep(path).search
+    workdir = Workdir.resolve(tmp_path / "w").create()
+    template = {"sweep": "s", "experiment_id": "0", "parent_run_id": "p", "workdir": str(workdir.root),
+                "tracking_uri": workdir.tracking_uri, "storage": workdir.storage, "seed": 0}
+    searcher = search.make_searcher(spec, "s", f"sqlite:///{tmp_path / 'optuna.db'}", template, {"seed": 0})
+    pruned = []
+    searcher._mark_pruned = pruned.append  # the MLflow side, recorded
+    searcher.suggest("t0")
+    searcher.on_trial_result("t0", {"geodesic_score": 0.5, "env_step": 10, "training_iteration": 1})
+    searcher.on_trial_complete("t0", {"geodesic_score": 0.5, "env_step": 10, "training_iteration": 1})  # no gcpi_complete: stopped early
+    assert pruned == ([0] if marked else [])
+    study = optuna.load_study(study_name="s", storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.PRUNED]
+
+
 # -- a SIGKILLed process: RUNNING in MLflow, LOST in the ledger ------------------------------------------
 
 

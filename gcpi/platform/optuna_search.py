@@ -54,7 +54,8 @@ class ReferencedStorage(RDBStorage):
 class GcpiOptunaSearch(OptunaSearch):
     """``OptunaSearch`` whose suggestion is a gcpi trial spec (its index is the Optuna trial number); it
     skips results that do not carry the metric yet (before a trial's first evaluation) and tells Optuna
-    PRUNED for a trial a scheduler stopped (Ray's own tells COMPLETE with the last intermediate value)."""
+    PRUNED for a trial stopped before its phase's end (Ray's own tells COMPLETE with the last intermediate
+    value); the ledger reads it PRUNED only where the study has a pruner (else a stop criterion ended it: KILLED)."""
 
     def __init__(self, spec: OptunaSpec, template: dict[str, Any], base_config: dict[str, Any], **kwargs: Any) -> None:
         self._gcpi = {"spec": spec, "template": template, "base_config": base_config}
@@ -81,7 +82,9 @@ class GcpiOptunaSearch(OptunaSearch):
             self._completed_trials.add(trial_id)
             return
         stopped = result is not None and not error and not result.get(COMPLETE_METRIC)
-        if stopped:  # recorded at once: a restore from an older snapshot must not run it on (runner.run_trial)
+        if stopped and self._gcpi["spec"].pruner.algorithm != "none":
+            # recorded at once: a restore from an older snapshot must not run it on (runner.run_trial). Without
+            # a pruner a stop criterion ended it: sweep._finish closes it KILLED, never PRUNED
             self._mark_pruned(self._ot_trials[trial_id].number)
         super().on_trial_complete(trial_id, None if stopped else result, error)
 
