@@ -255,11 +255,19 @@ def test_a_run_id_start_shared_by_several_runs_is_refused_naming_them():
     assert asked == ["attributes.run_id LIKE '0123abcd%'", "attributes.run_id LIKE '0123abcd1%'"]
 
 
+@pytest.mark.parametrize(("saved", "what"), [
+    (True, "continues it from its last checkpoint"),
+    (False, "runs it again from its start (it saved no checkpoint: see the phase's checkpoint_every)")])
 def test_a_crashed_gcpi_run_is_failed_and_its_traceback_ends_with_the_command_that_continues_it(tmp_path,
-                                                                                                  monkeypatch):
+                                                                                                  monkeypatch,
+                                                                                                  saved, what):
+    import numpy as np
+
     from gcpi.platform.config import experiment_model
 
     def crash(config: object, ctx: object) -> dict[str, float]:
+        if saved:
+            ctx.save_checkpoint({"w": np.zeros(3)}, 5)
         ctx.finish("FAILED")  # as _run_phase closes a run whose phase raised
         raise FloatingPointError("nan loss")
 
@@ -272,4 +280,4 @@ def test_a_crashed_gcpi_run_is_failed_and_its_traceback_ends_with_the_command_th
     (run,) = mlflow.search_runs([mlflow.get_experiment_by_name(tracking.RUNS_EXPERIMENT).experiment_id])
     assert run.info.status == "FAILED"
     assert err.value.__notes__ == [(f"gcpi: run {run.info.run_id} FAILED; `gcpi run x.yaml --resume "
-                                   f"{run.info.run_id}` continues it from its last checkpoint")]
+                                   f"{run.info.run_id}` {what}")]

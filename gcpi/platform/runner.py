@@ -13,7 +13,7 @@ from typing import Any
 
 from gcpi.ownership import Ownership
 from gcpi.phases import PHASES
-from gcpi.platform import status, tracking
+from gcpi.platform import checkpoint, status, tracking
 from gcpi.platform.config import RunConfig, flatten, from_dict
 from gcpi.platform.context import COMPLETE_METRIC, RUN_ID, LocalContext, TuneContext
 from gcpi.platform.naming import run_name
@@ -93,14 +93,24 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True, r
     except KeyboardInterrupt as err:
         if mlflow.get_run(run_id).info.status == "RUNNING":  # stopped before its phase began
             tracking.terminate(mlflow, run_id, status.settled(reached_end=False, failed=False))
-        hint = "closed KILLED" + (f"; `{resume_command(run_id)}` continues it from its last checkpoint"
+        hint = "closed KILLED" + (f"; `{resume_command(run_id)}` {_what_resume_does(workdir, run_id)}"
                                   if resume_command else "")
         raise status.Stopped(f"run {run_id}", hint) from err
     except Exception as err:  # a crash is a stop too: say, under its traceback, how to continue the run
         if resume_command is not None:
-            err.add_note(f"gcpi: run {run_id} FAILED; `{resume_command(run_id)}` continues it from its last "
-                         "checkpoint")
+            err.add_note(f"gcpi: run {run_id} FAILED; `{resume_command(run_id)}` {_what_resume_does(workdir, run_id)}")
         raise
+
+
+def _what_resume_does(workdir: Workdir, run_id: str) -> str:
+    """What ``--resume`` of a stopped in-process run will do: continue from its checkpoint, or, where it saved
+    none (``checkpoint_every`` 0, or stopped before the first), run its phase again from the start."""
+    try:
+        saved = checkpoint.exists(workdir.runs / run_id / "checkpoint")
+    except checkpoint.CheckpointCorrupt:
+        saved = True  # the resume names the damage
+    return ("continues it from its last checkpoint" if saved else
+            "runs it again from its start (it saved no checkpoint: see the phase's checkpoint_every)")
 
 
 RUN_ID_PREFIX = re.compile(r"[0-9a-f]{4,31}")
