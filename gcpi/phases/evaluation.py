@@ -2,7 +2,7 @@
 
 Any policy is evaluated by the same code: the evaluator takes a :data:`Policy`, a callable from a batch
 of observations (state, goal) to actions in [-1, 1]; :func:`tqc_policy` wraps TQC's deterministic actor,
-and offline learners (IQL, CQL) provide their own. Every evaluation goal gets ``episodes`` episodes,
+and any other learner passes its own. Every evaluation goal gets ``episodes`` episodes,
 all stepped together: one policy call per step for the G x E envs.
 
 Success follows OGBench: x, y within ``success_radius`` of the goal at any step from the first action

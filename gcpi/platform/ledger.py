@@ -4,8 +4,8 @@ Reads any MLflow tracking URI through one ``tracking.client`` (an ``MlflowClient
 store is busy; never the global mlflow state). The tags and metric names are the platform's MLflow
 conventions (``gcpi.kind``, ``gcpi.sweep``, ``wall_s``, ...), and:
 
-- ``gcpi.pruned = "true"`` on a trial its sweep's scheduler stopped early (MLflow status KILLED, or
-  FINISHED where the sweep settled it so): the ledger's status ``PRUNED``;
+- ``gcpi.pruned = "true"`` on a trial its sweep's scheduler stopped early (``runner.mark_pruned`` closes it
+  KILLED): the ledger's status ``PRUNED`` (also for a FINISHED run so tagged, which gcpi never writes);
 - ``gcpi.upstream.<artifact> = <run id>`` for each artifact a run took from an earlier run (``dataset``,
   ``encoder``): the row's ``upstream``;
 - ``gcpi.stage``: the pipeline stage a run is, where it is one: the row's ``stage``;
