@@ -17,8 +17,9 @@ $(VENV)/.installed-bench: $(VENV)/.installed-dev
 	$(PY) -m pip install -q -e '.[bench]'
 	touch $@
 
+# The whole suite; the 15 slowest tests are listed at the end (it has a ~25-minute budget in CI).
 test: $(VENV)/.installed-dev
-	$(PY) -m pytest -q --durations=15  # the slowest tests listed: the suite has a ~25-minute budget in CI
+	$(PY) -m pytest -q --durations=15
 
 # The edit loop's subset: every test but those that run whole sweeps, pipelines, clusters or many processes
 # (minutes each); make test runs them all.
