@@ -50,7 +50,8 @@ Everything goes to ``<out>/results.json`` as well.
 Time. ``--seeds 2,3`` with the defaults, 300k goal steps, 2 cores, nothing else running: the main sweep
 took 44.1 minutes on seeds 0, 1 (explore + represent ~2 min, then the six goal runs two at a time, ~14
 min a pair), and the thesis row adds one more pair, ~14 min: about 58 minutes, against the hour (an
-estimate from those timings, not a measured run). All five held-out seeds at once would take about 2.5
+estimate from those timings; the one measured run, seeds 2 and 3, took 91 min, my test runs sharing the
+cores for a third of it: the goal trials ran at 120 steps/s then, ~350 alone). All five held-out seeds at once would take about 2.5
 hours, hence the per-invocation runs above. A quick look::
 
     python benchmarks/pipeline_pointmaze.py --goal-steps 20000 --explore-steps 10000
@@ -76,7 +77,12 @@ the square at a constant step size (the thesis') GC-pi 0.67 / 0.67 (4/6 non-star
 the square: the square's gradient vanishes at the goal, a likely reason, not measured); the square
 decayed to 0: 0.33 / 0.33 (2/6 both; second half 0.47 / 0.53: it learns slower, and the decay stops it
 first). At 150k with the square: GC-pi 0.83 / 0.50, with trajectory subgoals 0.33 / 0.17, with hindsight
-goals 0.50 / 0.17. No held-out seed has been run under the new verdict yet.
+goals 0.50 / 0.17.
+
+Held out, the defaults, seeds 2 and 3 (2026-12-23, 91 min with other work on the machine), final success on
+the 6 non-start goals: GC-pi 2/6 and 3/6 (any-time 5/6 in both, (0, 8) included; mean final distance 0.79 /
+0.70: it reaches the goals and does not stay), the thesis' setting 1/6 and 2/6, state 0/6 and 0/6, x,y 5/6
+and 5/6 (never (0, 8)). Every verdict NOT MET.
 """
 
 from __future__ import annotations
