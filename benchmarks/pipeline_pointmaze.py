@@ -79,10 +79,11 @@ decayed to 0: 0.33 / 0.33 (2/6 both; second half 0.47 / 0.53: it learns slower, 
 first). At 150k with the square: GC-pi 0.83 / 0.50, with trajectory subgoals 0.33 / 0.17, with hindsight
 goals 0.50 / 0.17.
 
-Held out, the defaults, seeds 2 and 3 (2026-12-23, 91 min with other work on the machine), final success on
-the 6 non-start goals: GC-pi 2/6 and 3/6 (any-time 5/6 in both, (0, 8) included; mean final distance 0.79 /
-0.70: it reaches the goals and does not stay), the thesis' setting 1/6 and 2/6, state 0/6 and 0/6, x,y 5/6
-and 5/6 (never (0, 8)). Every verdict NOT MET.
+Held out, the defaults, seeds 2, 3 and 4 (2026-12-23; 91 min for 2 and 3 with other work on the machine,
+58.6 min for 4), final success on the 6 non-start goals: GC-pi 2/6, 3/6, 4/6 (any-time 5/6 in each, (0, 8)
+included; mean final distance 0.79 / 0.70 / 0.36: it reaches the goals and does not stay), the thesis'
+setting 1/6, 2/6, 3/6 (seed 4 the only run to hold (0, 8)), state 0/6 in each, x,y 5/6 in each (never
+(0, 8)). Every verdict NOT MET.
 """
 
 from __future__ import annotations
