@@ -16,6 +16,7 @@ import time
 from types import SimpleNamespace
 
 import pytest
+import yaml
 
 from gcpi.platform import runner, status, sweep, tracking
 from gcpi.platform.context import COMPLETE_METRIC
@@ -144,22 +145,13 @@ def test_a_trial_tune_ended_without_its_phase_end_is_killed_not_finished(sweep_s
 
 # -- an Optuna study's trial stopped before its end: PRUNED only where the study has a pruner ---------------
 
-STUDY = """\
-name: s
-seeds: [0]
-search:
-  algorithm: optuna
-  metric: geodesic_score
-  mode: max
-  num_samples: 3
-  pruner: {{algorithm: {pruner}}}
-  space:
-    simclr.temperature: {{loguniform: [0.01, 2.0]}}
-experiment:
-  phase: represent
-  data: {{dataset: "run:0123abcd/dataset"}}
-  represent: {{method: simclr}}
-"""
+def _study(pruner: str) -> dict:
+    """An Optuna study of SimCLR's temperature with ``pruner`` (the searcher is built, never run)."""
+    return {"name": "s", "seeds": [0],
+            "search": {"algorithm": "optuna", "metric": "geodesic_score", "mode": "max", "num_samples": 3,
+                       "pruner": {"algorithm": pruner}, "space": {"simclr.temperature": {"loguniform": [0.01, 2.0]}}},
+            "experiment": {"phase": "represent", "data": {"dataset": "run:0123abcd/dataset"},
+                           "represent": {"method": "simclr"}}}
 
 
 @pytest.mark.parametrize(("pruner", "marked"), [("asha", True), ("none", False)])
@@ -172,7 +164,7 @@ def test_a_study_trial_stopped_before_its_end_is_marked_pruned_only_under_a_prun
     from gcpi.platform.config import load_sweep
 
     path = tmp_path / "study.yaml"
-    path.write_text(STUDY.format(pruner=pruner))
+    path.write_text(yaml.safe_dump(_study(pruner)))
     spec = load_sweep(path).search
     workdir = Workdir.resolve(tmp_path / "w").create()
     template = {"sweep": "s", "experiment_id": "0", "parent_run_id": "p", "workdir": str(workdir.root),
