@@ -9,8 +9,8 @@ reads such a run as LOST (:func:`lost`): RUNNING in MLflow, but the process its 
 
 SIGTERM acts as SIGINT (``stop_on_signals``, ``graceful_fit``): a supervisor's, Kubernetes' or ``docker
 stop``'s SIGTERM takes the path of Ctrl-C, so a ``gcpi run`` closes its run KILLED at its loop's next report
-(``ctx.progress``: every ``report_every`` steps or updates) and a sweep's Ray Tune loop stops gracefully (Tune saves its state one last time), instead of the process dying
-with its runs RUNNING.
+(``ctx.progress``: every ``report_every`` steps or updates) and a sweep's Ray Tune loop stops gracefully
+(Tune saves its state one last time), instead of the process dying with its runs RUNNING.
 """
 
 from __future__ import annotations
