@@ -129,7 +129,7 @@ EXTRAS = {  # the further sweeps' GC-pi variants: the goal section's changes, th
     "trajectory": ({}, {"method": "trajectory", "every": 50}, {}),
     "hindsight": ({"hindsight": 0.5}, {}, {}),
     "distance": ({"distance": "distance"}, {}, {}),
-    "state_weight": ({"state_weight": 1.0}, {}, {}),
+    "state_weight": ({"state_weight": 1.0}, {}, {}),  # w: --state-weight
 }
 OPTIONAL = sorted(set(EXTRAS) - {"thesis"})  # --extra's choices; the thesis row always runs
 
@@ -157,7 +157,7 @@ def pipeline(args: argparse.Namespace, name: str) -> dict:
     goal["goal"].pop("reward")
     goal["goal"]["distance"] = args.distance
     goal["tqc"]["lr_final"] = args.lr_final
-    stages["goal"]["search"] = {"goal.reward": {"grid": REWARDS}}
+    stages["goal"]["search"] = {"goal.reward": {"grid": list(args.rewards)}}
     return {**sweep, "name": name, "seeds": list(args.seeds)}
 
 
@@ -167,6 +167,8 @@ def variant(args: argparse.Namespace, name: str, upstream: str, extra: str) -> d
     goal = pipeline(args, upstream)["stages"]["goal"]
     source = {"sweep": upstream, "select": "same-seed"}
     changes, subgoals, tqc = EXTRAS[extra]
+    if extra == "state_weight":
+        changes = {"state_weight": args.state_weight}
     experiment = {**goal["experiment"],
                   "goal": {"goals": "dataset", "reward": "encoder", "distance": args.distance, **changes},
                   "tqc": {**goal["experiment"]["tqc"], **tqc},
@@ -177,9 +179,23 @@ def variant(args: argparse.Namespace, name: str, upstream: str, extra: str) -> d
 
 
 def extras_of(args: argparse.Namespace) -> list[str]:
-    """The further sweeps: the thesis' setting (unless the main sweep is it already), then ``--extra``."""
+    """The further sweeps: the thesis' setting (unless the main sweep is it already, or ``--on`` names a main
+    sweep that ran it), then ``--extra``."""
     thesis = args.distance == THESIS["distance"] and args.lr_final == THESIS["lr_final"]
-    return ([] if thesis else ["thesis"]) + [x for x in args.extra if x != "thesis"]
+    return ([] if thesis or args.on or args.no_thesis else ["thesis"]) + [x for x in args.extra if x != "thesis"]
+
+
+def extra_name(args: argparse.Namespace, extra: str) -> str:
+    """The ``<extra>`` of a further sweep's name: the extra, and for ``state_weight`` at a w other than 1 its
+    w (``state_weight-w3``), so each w is a sweep of its own."""
+    if extra == "state_weight" and args.state_weight != 1.0:
+        return f"{extra}-w{args.state_weight:g}"
+    return extra
+
+
+def variant_of(extra: str) -> str:
+    """The variant a further sweep's ``<extra>`` trained: ``state_weight-w3`` is ``state_weight`` at w 3."""
+    return extra.split("-w")[0]
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -226,8 +242,9 @@ def setting_of(params: dict[str, str]) -> str:
     lr = params.get("tqc.lr_final", "?")
     lr = f"{float(lr):g}" if lr != "?" else lr
     hidden = params.get("tqc.hidden", "?").strip("[]").replace(", ", "x")
+    weight = float(params.get("goal.state_weight", 0) or 0)
     return (f"{params.get('goal.distance', '?')}, step size -> {lr}, {params.get('train.total_steps', '?')} "
-            f"steps, TQC {hidden}")
+            f"steps, TQC {hidden}" + (f", state weight {weight:g}" if weight > 0 else ""))
 
 
 def late_of(client, run_id: str, goal: str, total_steps: int) -> float | None:
@@ -263,7 +280,7 @@ def results(workdir: Path, names: Sequence[str] | None = None, pattern: re.Patte
     best: dict[tuple, tuple] = {}
     for run in runs:
         m, params = run.data.metrics, run.data.params
-        extra = extra_of[run.info.experiment_id]
+        extra = variant_of(extra_of[run.info.experiment_id])
         total = int(params.get("train.total_steps", 0))
         row = {"variant": params.get("goal.reward", "?") + (f"+{extra}" if extra else ""),
                "setting": setting_of(params), "seed": int(run.data.tags.get("gcpi.seed", -1)),
@@ -433,9 +450,18 @@ def main() -> None:
     parser.add_argument("--lr-final", type=float, default=0.0,
                         help="every goal run's step size at its end, a share of its start (linear decay; 1 = "
                              "constant, the thesis; 0 was chosen on seeds 0-1)")
+    parser.add_argument("--rewards", type=lambda t: [r.strip() for r in t.split(",") if r.strip()],
+                        default=REWARDS, help=f"the main sweep's goal rewards, default {','.join(REWARDS)}")
     parser.add_argument("--extra", nargs="*", choices=OPTIONAL, default=[],
                         help="GC-pi variants to train after the main sweep, on its datasets and encoders (the "
                              "thesis' setting, --distance squared --lr-final 1, always runs)")
+    parser.add_argument("--state-weight", type=float, default=1.0,
+                        help="w of --extra state_weight: the reward space [f(s), w s] (default 1)")
+    parser.add_argument("--no-thesis", action="store_true",
+                        help="leave out the thesis' row (for tuning on seeds 0-1 only: a held-out table has it)")
+    parser.add_argument("--on", metavar="NAME", default=None,
+                        help="run only the --extra sweeps, on the datasets and encoders of the earlier main "
+                             "sweep NAME (bench-pipeline-<time>, in <out>/runs) for --seeds")
     parser.add_argument("--assemble", nargs="*", metavar="NAME", default=None,
                         help="run nothing: the table and verdicts of the benchmark's earlier sweeps in <out>/runs "
                              "(all of them, or the main sweeps NAME, bench-pipeline-<time>)")
@@ -446,9 +472,16 @@ def main() -> None:
         args.seeds = args.seeds or HELD_OUT
         if warning := tuning_warning(args.seeds):
             print(warning, flush=True)
-        name = f"bench-pipeline-{time.strftime('%Y%m%d-%H%M%S')}"
-        sweeps = {name: pipeline(args, name)} | {f"{name}-{x}": variant(args, f"{name}-{x}", name, x)
-                                                 for x in extras_of(args)}
+        if bad := sorted(set(args.rewards) - set(REWARDS)):
+            parser.error(f"--rewards: {', '.join(bad)} not among {', '.join(REWARDS)}")
+        if args.no_thesis and not set(args.seeds) <= set(TUNING_SEEDS):
+            parser.error("--no-thesis is for the tuning seeds 0-1 only: a held-out table has the thesis' row")
+        if args.on is not None and not NAME.match(args.on):
+            parser.error(f"--on: {args.on!r} is not a main sweep's name (bench-pipeline-<date>-<time>)")
+        name = args.on or f"bench-pipeline-{time.strftime('%Y%m%d-%H%M%S')}"
+        main_sweep = {} if args.on else {name: pipeline(args, name)}
+        sweeps = main_sweep | {f"{name}-{extra_name(args, x)}": variant(args, f"{name}-{extra_name(args, x)}", name, x)
+                               for x in extras_of(args)}
         gcpi = Path(sys.executable).with_name("gcpi")
         started = time.perf_counter()
         for sweep_name, sweep in sweeps.items():

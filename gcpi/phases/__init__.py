@@ -5,13 +5,14 @@ sections), its ``run(config, ctx)`` and the metrics its tables show. The platfor
 runs and tables from these records and never names a phase.
 """
 
-from gcpi.phases import baseline, explore, goal, represent
+from gcpi.phases import baseline, explore, goal, offline, represent
 from gcpi.phases.phase import Column, Phase
 
 PHASES: dict[str, Phase] = {
     "baseline": baseline.PHASE,
     "explore": explore.PHASE,
     "goal": goal.PHASE,
+    "offline": offline.PHASE,
     "represent": represent.PHASE,
 }
 """Every phase by the name an experiment's ``phase`` key gives."""

@@ -36,6 +36,7 @@ from gcpi.phases import represent_learners as rl
 from gcpi.phases.context import RunContext
 from gcpi.phases.represent import DataConfig, RepresentSections
 from gcpi.phases.schedule import Schedule
+from gcpi.phases.seeds import drain, per_seed
 
 # -- inputs ------------------------------------------------------------------------------------------
 
@@ -172,14 +173,6 @@ def representation_distance(params: EncoderParams) -> Distance:
     return lambda a, b: cdist(f(a), f(b))
 
 
-def _per_seed(values: list[dict[str, float]], seeds: list[int]) -> dict[str, float]:
-    """Each metric's mean over seeds, and with several seeds ``seed_<s>/<metric>`` per seed."""
-    out = {k: float(np.mean([v[k] for v in values])) for k in values[0]}
-    if len(seeds) > 1:
-        out.update({f"seed_{s}/{k}": x for s, v in zip(seeds, values, strict=True) for k, x in v.items()})
-    return out
-
-
 class Evaluator:
     """Scores and heatmaps of each seed's encoder on one fixed subsample of the dataset's states (the
     same for every run and seed on the dataset, so their scores compare)."""
@@ -248,15 +241,15 @@ def run(config: RepresentSections, ctx: RunContext) -> dict[str, float]:
         ctx.report(baseline, 0)
 
     def evaluate(step: int) -> dict[str, float]:
-        per_seed = []
+        scores = []
         with tempfile.TemporaryDirectory(prefix="gcpi-heatmaps-") as tmp:
             for i, s in enumerate(seeds):
                 params = learner.encoder(rl.seed_slice(states, i))
-                per_seed.append(evaluator.scores(params))
+                scores.append(evaluator.scores(params))
                 suffix = f"_seed_{s}" if len(seeds) > 1 else ""
                 ctx.log_artifact(evaluator.heatmaps(params, Path(tmp) / f"heatmaps{suffix}.png",
                                                     f"seed {s}, {step:,} updates"), "plots")
-        metrics = _per_seed(per_seed, seeds)
+        metrics = per_seed(scores, seeds)
         ctx.report(metrics, step)
         return metrics
 
@@ -291,7 +284,7 @@ def run(config: RepresentSections, ctx: RunContext) -> dict[str, float]:
     if cfg.probe_retention:
         finals = [_probe(config, ds, learner.encoder(rl.seed_slice(states, i)), s, ctx,
                          f"_seed_{s}" if len(seeds) > 1 else "") for i, s in enumerate(seeds)]
-        probe = _per_seed(finals, seeds)
+        probe = per_seed(finals, seeds)
         ctx.report(probe, update)
         latest.update(probe)
     _log_encoders(config, ctx, ds, learner, states, seeds)
@@ -300,17 +293,7 @@ def run(config: RepresentSections, ctx: RunContext) -> dict[str, float]:
 
 def _drain(pending: list[tuple[int, dict[str, Any]]], seeds: list[int]) -> dict[str, float]:
     """The learner's metrics since the last report: per seed, the mean over updates (one transfer)."""
-    counts = np.array([k for k, _ in pending], np.float64)
-    fetched = jax.device_get([m for _, m in pending])
-    pending.clear()
-    names = fetched[0].keys()
-    per_seed = [{n: float(np.sum(counts * np.array([f[n][i] for f in fetched])) / counts.sum()) for n in names}
-                for i in range(len(seeds))]
-    for seed, values in zip(seeds, per_seed, strict=True):
-        if bad := sorted(n for n, v in values.items() if not np.isfinite(v)):
-            raise FloatingPointError(f"the learner diverged (seed {seed}): {', '.join(bad)} not finite; "
-                                     "a smaller learning rate or, for SimCLR, the cosine similarity or tanh")
-    return _per_seed(per_seed, seeds)
+    return drain(pending, seeds, "a smaller learning rate or, for SimCLR, the cosine similarity or tanh")
 
 
 def _log_encoders(config: RepresentSections, ctx: RunContext, ds: Dataset, learner: rl.Learner, states: Any,
