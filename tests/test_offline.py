@@ -12,7 +12,7 @@ from test_goal import flagged_dataset, xy_encoder
 from test_represent import write_dataset
 
 from gcpi.algorithms import tqc
-from gcpi.algorithms.offline.configs import CQLConfig, IQLConfig
+from gcpi.algorithms.offline.configs import CQLConfig, GCIVLConfig, IQLConfig
 from gcpi.data.artifacts import save_encoder
 from gcpi.envs import EnvConfig
 from gcpi.phases import PHASES, offline
@@ -39,7 +39,7 @@ def offline_config(ds, encoder_dir=None, **sections) -> offline.OfflineSections:
         evaluation=EvaluationConfig(episodes=1, max_episode_steps=20),
         iql=IQLConfig(hidden=(32, 32), batch_size=64),
         tqc=tqc.TQCConfig(hidden=(32, 32), batch_size=64),
-        cql=CQLConfig(n_actions=2))
+        cql=CQLConfig(n_actions=2), gcivl=GCIVLConfig(hidden=(32, 32), batch_size=64))
     return dataclasses.replace(base, **{k: dataclasses.replace(getattr(base, k), **v) for k, v in sections.items()})
 
 
@@ -66,7 +66,7 @@ def test_dataset_goals_are_later_states_of_the_same_episode_or_followable_states
     assert 0.4 < future.mean() < 0.7  # about half from the own future (a random row may share the episode)
     # a random goal never comes from the escaped episode (rows 60..119); only its own transitions' futures do
     assert (episode_of[rows[~future]] != 1).all() and (episode_of[index[episode_of[rows] == 1]] == 1).all()
-    goals = relabel.goals(rows, rows.shape)
+    goals = relabel.assemble({"obs": ds.gather("obs", index), "goal": ds.gather("next_obs", rows)})["goal"]
     np.testing.assert_array_equal(goals[:, :2], ds.gather("next_obs", rows)[:, :2])
     assert (goals[:, 2:] == 0).all()  # at rest
 
@@ -139,7 +139,7 @@ def test_the_dispatch_rewards_every_update_with_the_goal_phases_rule_against_num
 # -- whole runs -------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("learner", ["iql", "cql", "tqc"])
+@pytest.mark.parametrize("learner", ["iql", "cql", "tqc", "gcivl"])
 def test_a_run_of_each_learner_trains_its_epochs_evaluates_every_goal_and_logs_its_policy(corridor, learner):
     ds, encoder_dir = corridor
     ctx = MemoryContext(seed=0)
@@ -149,10 +149,13 @@ def test_a_run_of_each_learner_trains_its_epochs_evaluates_every_goal_and_logs_i
     assert metrics["epoch"] == pytest.approx(2.0)
     for g in ("0_0", "4_0", "8_0", "8_4", "8_8", "4_8", "0_8"):
         assert 0.0 <= metrics[f"eval/goal_{g}/final_success"] <= 1.0
-    assert np.isfinite([metrics["q_data_mean"], metrics["q_policy_mean"], metrics["q_overestimation"]]).all()
-    assert metrics["q_overestimation"] == pytest.approx(metrics["q_policy_mean"] - metrics["q_data_mean"])
+    if learner == "gcivl":  # no Q: its values of the steps to a goal, <= 0 under a reward of -1 a step
+        assert np.isfinite(metrics["v_mean"]) and -1.0 <= metrics["reward_mean"] <= 0.0
+    else:
+        assert np.isfinite([metrics["q_data_mean"], metrics["q_policy_mean"], metrics["q_overestimation"]]).all()
+        assert metrics["q_overestimation"] == pytest.approx(metrics["q_policy_mean"] - metrics["q_data_mean"])
     assert list(ctx.models) == ["policy"] and ctx.models["policy"]["learner"] == learner
-    if learner != "iql":  # offline TQC is CQL without its penalty
+    if learner in ("cql", "tqc"):  # offline TQC is CQL without its penalty
         assert (metrics["cql_penalty"] == 0.0) == (learner == "tqc") and metrics["cql_gap"] != 0.0
     steps = sorted({step for step, m in ctx.reports if "steps_per_s" in m})
     assert steps == [8, 16, 24, 32, total]

@@ -7,7 +7,10 @@ and agent of the ``env`` section must be the dataset's (checked before its shard
 
 Learners (``offline.learner``, pure JAX in :mod:`gcpi.algorithms.offline`): ``iql`` (the ``iql``
 section), ``cql`` (TQC's critics with the CQL(H) penalty: the ``tqc`` and ``cql`` sections) and ``tqc``
-(the same learner without the penalty, as the thesis ran it: ``cql.alpha`` is not read).
+(the same learner without the penalty, as the thesis ran it: ``cql.alpha`` is not read); beyond the
+thesis, ``gcivl`` (OGBench's goal-conditioned implicit V-learning, the ``gcivl`` section), which relabels its
+own goals (the state itself, its episode's future, random states; at rest when ``goals_at_rest``) and
+rewards reaching them (0 at the goal, else -1): the ``goal`` section's reward keys are not read.
 
 Goals and rewards (the ``goal`` section). Each dataset transition ``(s, a, s')`` gets a goal ``g``:
 
@@ -47,7 +50,8 @@ from typing import Any, Literal
 
 from gcpi._fields import MAX_STEPS, option, section
 from gcpi.algorithms.configs import TQCConfig
-from gcpi.algorithms.offline.configs import CQLConfig, IQLConfig
+from gcpi._fields import ConfigKeyError
+from gcpi.algorithms.offline.configs import CQLConfig, GCIVLConfig, IQLConfig
 from gcpi.analysis.curves import goal_column_title
 from gcpi.envs import EnvConfig
 from gcpi.phases.configs import EvaluationConfig
@@ -68,8 +72,9 @@ class OfflineDataConfig:
 class OfflineConfig:
     """Which learner, for how long, how many seeds, and when to report, evaluate and checkpoint."""
 
-    learner: Literal["iql", "cql", "tqc"] = option(
-        "iql", "iql (the iql section) | cql (tqc and cql sections) | tqc (offline TQC: CQL without its penalty)")
+    learner: Literal["iql", "cql", "tqc", "gcivl"] = option(
+        "iql", "iql (the iql section) | cql (tqc and cql sections) | tqc (offline TQC: CQL without its penalty) | "
+        "gcivl (OGBench's goal-reaching learner and reward, beyond the thesis: the gcivl section)")
     epochs: int = option(10, "passes over the dataset's transitions", ge=1, le=100_000)
     seeds: int = option(1, "seeds trained together in one vmap: seed, seed + 1, ...", ge=1, le=64)
     updates_per_dispatch: int = option(50, "K updates per host gather and device dispatch", ge=1, le=10_000)
@@ -112,27 +117,32 @@ class OfflineSections:
     iql: IQLConfig = section(IQLConfig)
     tqc: TQCConfig = section(TQCConfig)
     cql: CQLConfig = section(CQLConfig)
+    gcivl: GCIVLConfig = section(GCIVLConfig)
 
     def __post_init__(self) -> None:
         check_goal(self.env, self.goal.goals, self.goal.goal, ("goal", "goal"))
+        if self.offline.learner == "gcivl" and self.goal.goals != "dataset":
+            raise ConfigKeyError(("goal", "goals"), "gcivl relabels its own goals from the dataset: goals must be "
+                                 "dataset (its reward is 0 only where the goal is the state itself)")
 
 
 def required_keys(config: Any) -> tuple[tuple[str, str], ...]:
-    """The dataset always; the encoder for the encoder reward."""
-    return (("data", "dataset"),) + ((("goal", "encoder"),) if config.goal.reward == "encoder" else ())
+    """The dataset always; the encoder for the encoder reward (GCIVL has its own reward)."""
+    encoder = config.goal.reward == "encoder" and config.offline.learner != "gcivl"
+    return (("data", "dataset"),) + ((("goal", "encoder"),) if encoder else ())
 
 
 def ignored(config: OfflineSections) -> dict[str, str]:
     """The keys and sections this configuration does not read, each with why (``Phase.ignores``)."""
     learner, cfg, out = config.offline.learner, config.goal, {}
     out["evaluation.every"] = "the offline phase evaluates every offline.evaluate_every updates"
-    if learner != "iql":
-        out["iql"] = f"read by offline.learner iql only, not {learner}"
-    else:
-        out["tqc"] = out["cql"] = "read by offline.learner cql and tqc only, not iql"
-    if learner == "tqc":
-        out["cql"] = "offline TQC is CQL without its penalty: the cql section is not read"
-    if cfg.reward != "encoder":
+    for name, readers in (("iql", ("iql",)), ("gcivl", ("gcivl",)), ("tqc", ("cql", "tqc")), ("cql", ("cql",))):
+        if learner not in readers:
+            out[name] = f"read by offline.learner {' and '.join(readers)} only, not {learner}"
+    if learner == "gcivl":  # its own goals and reward
+        for key in ("reward", "distance", "encoder", "state_weight", "future"):
+            out[f"goal.{key}"] = "gcivl relabels its own goals and rewards reaching them (the gcivl section)"
+    elif cfg.reward != "encoder":
         out["goal.encoder"] = f"read by the encoder reward only, not goal.reward {cfg.reward}"
         out["goal.state_weight"] = f"read by the encoder reward only, not goal.reward {cfg.reward}"
     if cfg.goals != "eval_goal":

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gcpi.algorithms import tqc
-from gcpi.algorithms.offline import cql, iql
+from gcpi.algorithms.offline import cql, gcivl, iql
 from gcpi.algorithms.representation.encoder import EncoderParams
 from gcpi.data.artifacts import load_encoder
 from gcpi.data.store import Dataset
@@ -55,9 +55,20 @@ def _iql_update(state: iql.IQLState, batch: dict[str, jax.Array], with_metrics: 
     return state, {**{k: v for k, v in metrics.items() if k != "q_mean"}, "q_data_mean": metrics["q_mean"]}
 
 
+def _gcivl_update(state: gcivl.GCIVLState, batch: dict[str, jax.Array], with_metrics: jax.Array
+                  ) -> tuple[gcivl.GCIVLState, dict[str, jax.Array]]:
+    """GCIVL's update with the loop's signature. It has no Q: ``v_mean`` stands for the values."""
+    del with_metrics
+    return gcivl._update(state, batch)
+
+
 def make_learner(config: OfflineSections, obs_dim: int, act_dim: int, n_updates: int) -> OfflineLearner:
     """The configured learner for ``[s, g]`` observations of ``obs_dim`` (``n_updates``: the run's length,
     the horizon of a decaying step size)."""
+    if config.offline.learner == "gcivl":
+        cfg = config.gcivl
+        return OfflineLearner(init=lambda key: gcivl.init(key, obs_dim, act_dim, cfg), update=_gcivl_update,
+                              act=gcivl.act, batch_size=cfg.batch_size)
     if config.offline.learner == "iql":
         cfg = config.iql
         return OfflineLearner(init=lambda key: iql.init(key, obs_dim, act_dim, cfg), update=_iql_update,
@@ -96,12 +107,12 @@ def open_inputs(config: OfflineSections, ctx: RunContext) -> tuple[Dataset, Enco
 
 
 class Relabeller:
-    """The goal of every sampled transition (see :mod:`gcpi.phases.offline`): the fixed evaluation goal, or a
-    later state of its own episode (``future`` share) or a random state of a followable episode, all read
-    from ``next_obs`` (a state the data reached), at rest when asked."""
+    """The goal of every sampled transition for the GC-pi reward (see :mod:`gcpi.phases.offline`): the fixed
+    evaluation goal, or a later state of its own episode (``future`` share) or a random state of a followable
+    episode, all read from ``next_obs`` (a state the data reached), at rest when asked."""
 
     def __init__(self, config: OfflineSections, ds: Dataset) -> None:
-        cfg, self.ds = config.goal, ds
+        cfg = config.goal
         self.fixed = config.env.goal_state(*cfg.goal).astype(np.float32) if cfg.goals == "eval_goal" else None
         self.future = cfg.future
         self.rest_from = POSITION_DIMS[config.env.agent] if cfg.goals_at_rest else None
@@ -109,22 +120,73 @@ class Relabeller:
         self.starts = np.asarray(ds.episode_starts, np.int64)
         self.ends = self.starts + np.asarray(ds.episode_lengths, np.int64)
 
+    def left(self, index: np.ndarray) -> np.ndarray:
+        """The states after ``s_t`` in its episode (``s_{t+1} .. s_T``) of each transition row ``index``."""
+        return self.ends[np.searchsorted(self.starts, index, side="right") - 1] - index
+
+    def random(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+        """Rows of random states of followable episodes."""
+        return self.random_rows[rng.integers(len(self.random_rows), size=shape)]
+
     def rows(self, rng: np.random.Generator, index: np.ndarray) -> np.ndarray:
         """The rows whose ``next_obs`` is each transition's goal (``index``: the transitions' rows)."""
-        episode = np.searchsorted(self.starts, index, side="right") - 1
-        left = self.ends[episode] - index  # states after s_t in its episode: s_{t+1} .. s_T
-        k = 1 + np.floor(rng.random(index.shape) * left).astype(np.int64)  # uniform over 1 .. left
-        random_rows = self.random_rows[rng.integers(len(self.random_rows), size=index.shape)]
+        k = 1 + np.floor(rng.random(index.shape) * self.left(index)).astype(np.int64)  # uniform over 1 .. left
+        random_rows = self.random(rng, index.shape)
         return np.where(rng.random(index.shape) < self.future, index + k - 1, random_rows)
 
-    def goals(self, rows: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
-        """The goals ``(*shape, D)`` of the gathered ``rows`` (None for the fixed goal)."""
-        if self.fixed is not None:
-            return np.broadcast_to(self.fixed, (*shape, len(self.fixed)))
-        goals = self.ds.gather("next_obs", rows.reshape(-1)).reshape(*shape, -1)
+    def plan(self, rng: np.random.Generator, index: np.ndarray) -> tuple[dict[str, tuple[str, np.ndarray]], dict]:
+        """What one update's goals gather (batch key -> (field, rows)) and draw on the host."""
+        return ({} if self.fixed is not None else {"goal": ("next_obs", self.rows(rng, index))}), {}
+
+    def at_rest(self, goals: np.ndarray) -> np.ndarray:
         if self.rest_from is not None:
             goals[..., self.rest_from:] = 0.0
         return goals
+
+    def assemble(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The batch's ``goal`` (the fixed one broadcast, or the gathered states at rest)."""
+        if self.fixed is not None:
+            batch["goal"] = np.broadcast_to(self.fixed, batch["obs"].shape)
+        else:
+            batch["goal"] = self.at_rest(batch["goal"])
+        return batch
+
+
+class GoalReachingRelabeller(Relabeller):
+    """GCIVL's goals (OGBench's ``GCDataset``): value goals the state itself (``p_curgoal``: reward 0, the
+    episode ends), a state ``k ~ Geometric(1 - discount)`` steps later in its episode (``p_trajgoal``) or a
+    random state of a followable episode (``p_randomgoal``); actor goals a later state of its episode,
+    uniform. At rest when asked, as the GC-pi goals (the evaluation goals are at rest)."""
+
+    def __init__(self, config: OfflineSections, ds: Dataset) -> None:
+        super().__init__(config, ds)
+        self.config = config.gcivl
+
+    def plan(self, rng: np.random.Generator, index: np.ndarray) -> tuple[dict[str, tuple[str, np.ndarray]], dict]:
+        cfg, left = self.config, self.left(index)
+        geometric = np.ceil(np.log1p(-rng.random(index.shape)) / np.log(cfg.discount)).astype(np.int64)
+        future = index + np.clip(geometric, 1, left) - 1  # next_obs of this row is s_{t+k}
+        kind = rng.choice(3, size=index.shape, p=[cfg.p_curgoal, cfg.p_trajgoal, cfg.p_randomgoal])
+        here = np.where(kind == 0, index, self.random(rng, index.shape))  # obs of this row: s_t or a random state
+        actor = index + np.floor(rng.random(index.shape) * left).astype(np.int64)  # uniform over s_{t+1} .. s_T
+        return ({"future_goal": ("next_obs", future), "here_goal": ("obs", here), "actor_goal": ("next_obs", actor)},
+                {"kind": kind.astype(np.int8)})
+
+    def assemble(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Value and actor goals, the sparse reward (0 where the value goal is the state, else -1) and the mask."""
+        kind = batch.pop("kind")
+        future, here = batch.pop("future_goal"), batch.pop("here_goal")
+        success = (kind == 0).astype(np.float32)
+        batch["value_goal"] = self.at_rest(np.where((kind == 1)[..., None], future, here))
+        batch["actor_goal"] = self.at_rest(batch["actor_goal"])
+        batch["reward"], batch["mask"] = success - 1.0, 1.0 - success
+        batch.pop("done")
+        return batch
+
+
+def relabeller(config: OfflineSections, ds: Dataset) -> Relabeller:
+    """The goals of the configured learner: GCIVL's own, or the GC-pi reward's."""
+    return GoalReachingRelabeller(config, ds) if config.offline.learner == "gcivl" else Relabeller(config, ds)
 
 
 def chunk_batches(ds: Dataset, order: EpochOrder, relabel: Relabeller, seeds: list[int], start: int,
@@ -132,15 +194,18 @@ def chunk_batches(ds: Dataset, order: EpochOrder, relabel: Relabeller, seeds: li
     """The batches of updates ``start .. start + count - 1`` for every seed, ``(S, K, B, ...)``: one gather
     per field over all of them. A batch is a function of its seed and update number alone."""
     rows = np.stack([np.stack([order.units_of(seed, u) for u in range(start, start + count)]) for seed in seeds])
-    goal_rows = None
-    if relabel.fixed is None:
-        goal_rows = np.stack([np.stack([relabel.rows(update_rng(seed, u), rows[i, u - start])
-                                        for u in range(start, start + count)]) for i, seed in enumerate(seeds)])
+    plans = [[relabel.plan(update_rng(seed, u), rows[i, u - start]) for u in range(start, start + count)]
+             for i, seed in enumerate(seeds)]
     flat = rows.reshape(-1)
     batch = {field: ds.gather(field, flat).reshape(*rows.shape, -1) for field in ("obs", "action", "next_obs")}
     batch["done"] = ds.gather("terminated", flat).reshape(rows.shape).astype(np.float32)
-    batch["goal"] = relabel.goals(goal_rows, rows.shape)
-    return batch
+    gathers, _ = plans[0][0]
+    for key, (field, _) in gathers.items():
+        every = np.concatenate([plan[0][key][1] for row in plans for plan in row])
+        batch[key] = ds.gather(field, every).reshape(*rows.shape, -1)
+    for key in plans[0][0][1]:
+        batch[key] = np.stack([np.stack([plan[1][key] for plan in row]) for row in plans])
+    return relabel.assemble(batch)
 
 
 # -- one dispatch ----------------------------------------------------------------------------------
@@ -151,6 +216,9 @@ def _one_update(update: Callable, features: Features, rule: str, aux: Any, state
     """Reward one relabelled batch in the space ``features(aux, .)`` and take one learner update on
     ``[s, g]`` (metrics only where ``with_metrics``)."""
     batch, with_metrics = xs
+    if "value_goal" in batch:  # a goal-reaching learner's batch (GCIVL): its goals and sparse reward are set
+        state, metrics = update(state, batch, with_metrics)
+        return state, {**metrics, "reward_mean": jnp.mean(batch["reward"])}
     s, s_next, goal = batch["obs"], batch["next_obs"], batch["goal"]  # (B, D) each
     reward = distance_rule(rule, features(aux, s), features(aux, s_next), features(aux, goal), jnp)  # (B,)
     learner_batch = {"obs": jnp.concatenate([s, goal], axis=-1), "action": batch["action"], "reward": reward,
@@ -189,7 +257,7 @@ def run(config: OfflineSections, ctx: RunContext) -> dict[str, float]:
     total = cfg.epochs * order.per_epoch
     learner = make_learner(config, 2 * state_dim, act_dim, total)
     features, aux = representation(config.goal.reward, state_dim, config.goal, ctx.seed, encoder)
-    relabel = Relabeller(config, ds)
+    relabel = relabeller(config, ds)
 
     # (1) every seed's learner, or the checkpoint's
     states = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[learner.init(jax.random.PRNGKey(s)) for s in seeds])
