@@ -11,6 +11,7 @@ import pytest
 from test_goal import flagged_dataset, xy_encoder
 from test_represent import write_dataset
 
+from gcpi._fields import ConfigKeyError
 from gcpi.algorithms import tqc
 from gcpi.algorithms.offline.configs import CQLConfig, GCIVLConfig, IQLConfig
 from gcpi.data.artifacts import save_encoder
@@ -188,20 +189,46 @@ def test_seeds_in_one_vmap_are_the_runs_of_each_seed_alone(corridor):
 # -- bad input --------------------------------------------------------------------------------------
 
 
-def test_an_encoder_of_another_state_size_is_refused(corridor, tmp_path):
-    ds, _ = corridor
+def _ant_encoder(directory):
+    """An encoder artifact of 29-d (ant) states."""
     from gcpi.algorithms.representation import encoder
 
     params = encoder.from_state_dict({
         "net": {"Dense_0": {"kernel": np.zeros((29, 4), np.float32), "bias": np.zeros(4, np.float32)}},
         "mean": np.zeros(29), "std": np.ones(29), "tanh": np.asarray(False)})
-    directory = save_encoder(tmp_path / "ant_encoder", params, {"learner": "test"})
-    with pytest.raises(ValueError, match="goal.encoder: an encoder of 29-d states, the dataset's are 4-d"):
+    return save_encoder(directory, params, {"learner": "test"})
+
+
+def test_an_encoder_of_another_state_size_is_refused(corridor, tmp_path):
+    ds, _ = corridor
+    directory = _ant_encoder(tmp_path / "ant_encoder")
+    with pytest.raises(ConfigKeyError, match="an encoder of 29-d states, the dataset's are 4-d") as err:
         offline.run(offline_config(ds, directory), MemoryContext(seed=0))
+    assert err.value.key == ("goal", "encoder")
 
 
 def test_a_dataset_of_another_maze_is_refused_before_its_shards_are_hashed(corridor, monkeypatch):
     ds, _ = corridor
     monkeypatch.setattr(type(ds), "verify", lambda self, workers=None: pytest.fail("hashed first"))
-    with pytest.raises(ValueError, match="data.dataset: 4-d states of maze umaze, but the env is point"):
+    with pytest.raises(ConfigKeyError, match="4-d states of maze umaze, but the env is point") as err:
         run_module.open_inputs(offline_config(ds, env={"maze": "medium"}), MemoryContext(seed=0))
+    assert err.value.key == ("data", "dataset")
+
+
+def test_bad_input_from_the_command_line_is_exit_2_at_the_key(corridor, tmp_path, capsys):
+    """An encoder of another state size (found once the run reads it), no sampled actions, a beta <= 0."""
+    from gcpi.platform.cli import EXIT_CONFIG, main
+
+    ds, _ = corridor
+    bad_encoder = tmp_path / "ant_encoder"
+    _ant_encoder(bad_encoder)
+    base = (f"phase: offline\nenv: {{agent: point, maze: umaze}}\ndata: {{dataset: {ds.root}}}\n"
+            f"offline: {{epochs: 1}}\n")
+    cases = {"goal.encoder": f"goal: {{reward: encoder, encoder: {bad_encoder}}}\n",
+             "cql.n_actions": "cql: {n_actions: 0}\n", "iql.beta": "iql: {beta: 0}\n"}
+    for key, text in cases.items():
+        path = tmp_path / f"{key}.yaml"
+        path.write_text(base + text)
+        assert main(["run", str(path), "--workdir", str(tmp_path / "w"), "--no-progress"]) == EXIT_CONFIG, key
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert key in lines[-1] and str(path) in lines[-1], lines

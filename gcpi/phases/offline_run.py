@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gcpi._fields import ConfigKeyError
 from gcpi.algorithms import tqc
 from gcpi.algorithms.offline import cql, gcivl, iql
 from gcpi.algorithms.representation.encoder import EncoderParams
@@ -91,18 +92,18 @@ def open_inputs(config: OfflineSections, ctx: RunContext) -> tuple[Dataset, Enco
     ds = Dataset(ctx.resolve(config.data.dataset), verify=False)
     maze = (ds.manifest.get("env") or {}).get("maze")
     if ds.obs_dim != state_dim or maze != config.env.maze:
-        raise ValueError(f"data.dataset: {ds.obs_dim}-d states of maze {maze}, but the env is "
-                         f"{config.env.agent} ({state_dim}-d) in {config.env.maze}")
+        raise ConfigKeyError(("data", "dataset"), f"{ds.obs_dim}-d states of maze {maze}, but the env is "
+                             f"{config.env.agent} ({state_dim}-d) in {config.env.maze}")
     if len(ds) == 0:
-        raise ValueError(f"data.dataset: {ds.root} holds no transitions")
+        raise ConfigKeyError(("data", "dataset"), f"{ds.root} holds no transitions")
     if config.data.verify:
         ds.verify()
     encoder = None
     if config.goal.reward == "encoder":
         encoder, _ = load_encoder(ctx.resolve(config.goal.encoder))
         if encoder.mean.shape[-1] != state_dim:
-            raise ValueError(f"goal.encoder: an encoder of {encoder.mean.shape[-1]}-d states, the dataset's are "
-                             f"{state_dim}-d")
+            raise ConfigKeyError(("goal", "encoder"), f"an encoder of {encoder.mean.shape[-1]}-d states, the "
+                                 f"dataset's are {state_dim}-d")
     return ds, encoder
 
 

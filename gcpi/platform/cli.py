@@ -130,6 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.environ.update(worker_environment(args.threads))  # before JAX starts its backend
     from gcpi._durable import FileCorrupt
+    from gcpi._fields import ConfigKeyError
     from gcpi.ownership import OwnedError
     from gcpi.platform import status
     from gcpi.platform.workdir import WorkdirError
@@ -148,6 +149,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 128 + status.last_signal()
     except ConfigError as err:
         print(f"gcpi: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+    except ConfigKeyError as err:  # an input a run found bad once it read it (an encoder of another state size)
+        print(f"gcpi: {args.file}: {'.'.join(map(str, err.key))}: {err}", file=sys.stderr)
         return EXIT_CONFIG
     # another live process owns the run, dataset or sweep (nothing touched); a damaged file, named; a
     # workdir missing, read-only or on a full disk
