@@ -80,8 +80,9 @@ class GoalConfig:
         "squared", "reward rule: -||f(s')-f(g)||^2 (eq. 2.11) | -||f(s')-f(g)|| | ||f(g)-f(s)|| - ||f(g)-f(s')|| (TLDR)")
     encoder: str = option("", "run:<represent run id>/encoder or an encoder directory (reward encoder, subgoals)",
                           max_length=4096)
-    goals: Literal["eval_goal", "eval_goals", "visited", "dataset", "dataset+eval_goals"] = option(
-        "dataset", "training goals: the evaluation goal `goal` | all evaluation goals | visited states | dataset "
+    goals: Literal["eval_goal", "eval_goals", "visited", "discern", "dataset", "dataset+eval_goals"] = option(
+        "dataset", "training goals: the evaluation goal `goal` | all evaluation goals | visited states | DISCERN's "
+        "goal buffer of visited states (thesis 4.3: goal.discern, discern_size, p_replace) | dataset "
         "states (thesis 5.3) | dataset states and evaluation goals, half and half")
     goal: tuple[float, float] = option((8.0, 0.0), "x, y of the evaluation goal when goals = eval_goal")
     goals_at_rest: bool = option(True, "dataset goals with zero velocities (a pose the agent can hold)")
@@ -98,6 +99,15 @@ class GoalConfig:
     # a host array of 29-d float32 states: 1.2 GB at 10^7 (DISCERN keeps 1024)
     goal_buffer_size: int = option(
         100_000, "visited states kept as goals when goals = visited", ge=1, le=10_000_000)
+    discern: Literal["random", "diverse"] = option(
+        "random", "goals = discern: random (a full buffer replaces a random goal with p_replace) | diverse (with "
+        "p_replace where the new state lies farther from the buffer's mean than that goal, else p_add_non_diverse)")
+    discern_size: int = option(1024, "goals = discern: the buffer's size (thesis: 1024)", ge=1, le=1_000_000)
+    p_replace: float = option(0.001, "goals = discern: the probability of a replacement (thesis: 0.001)", ge=0.0,
+                              le=1.0)
+    p_add_non_diverse: float = option(
+        0.001, "goals = discern, diverse: the probability of replacing a goal by a state no farther from the mean "
+        "(thesis: 0.001)", ge=0.0, le=1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,6 +183,11 @@ def ignored(config: GoalSections) -> dict[str, str]:
             out[f"goal.{key}"] = f"read by the random reward only, not goal.reward {cfg.reward}"
     if cfg.goals != "visited":
         out["goal.goal_buffer_size"] = f"read when goal.goals is visited only, not {cfg.goals}"
+    if cfg.goals != "discern":
+        for key in ("discern", "discern_size", "p_replace", "p_add_non_diverse"):
+            out[f"goal.{key}"] = f"read when goal.goals is discern only, not {cfg.goals}"
+    elif cfg.discern == "random":
+        out["goal.p_add_non_diverse"] = "read by the diverse DISCERN buffer only, not goal.discern random"
     if not dataset_goals and method == "none":
         out["data"] = f"read by dataset goals or subgoals only, not goal.goals {cfg.goals}"
     if method == "none":

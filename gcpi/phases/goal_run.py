@@ -38,6 +38,7 @@ from gcpi.phases import guides
 from gcpi.phases.context import RunContext
 from gcpi.phases.evaluation import GoalEvaluator, Policy, tqc_policy
 from gcpi.phases.goal import GoalConfig, GoalSections, required_keys
+from gcpi.phases.goal_buffers import DiscernBuffer, GoalDistances
 from gcpi.phases.online import (
     Hooks,
     Snapshot,
@@ -240,14 +241,26 @@ def open_inputs(config: GoalSections, ctx: RunContext) -> Inputs:
     return inputs
 
 
-def goal_sampler(config: GoalSections, inputs: Inputs, eval_goals: np.ndarray, visited: VisitedStates | None):
+def goal_buffer(config: GoalSections, state_dim: int, seed: int) -> VisitedStates | DiscernBuffer | None:
+    """The buffer of visited states training goals are drawn from, where ``goal.goals`` keeps one."""
+    cfg = config.goal
+    if cfg.goals == "visited":
+        return VisitedStates(cfg.goal_buffer_size, state_dim, np.random.default_rng(seed + 1))
+    if cfg.goals == "discern":
+        return DiscernBuffer(cfg.discern_size, state_dim, cfg.discern, cfg.p_replace, cfg.p_add_non_diverse,
+                             np.random.default_rng(seed + 1))
+    return None
+
+
+def goal_sampler(config: GoalSections, inputs: Inputs, eval_goals: np.ndarray,
+                 visited: VisitedStates | DiscernBuffer | None):
     """The training goals' sampler of the config (see :class:`GoalConfig`)."""
     env_cfg, cfg = config.env, config.goal
     if cfg.goals == "eval_goal":
         return uniform_goals(env_cfg.goal_state(*cfg.goal)[None])
     if cfg.goals == "eval_goals":
         return uniform_goals(eval_goals)
-    if cfg.goals == "visited":
+    if cfg.goals in ("visited", "discern"):
         assert visited is not None
 
         def sampler(rng: np.random.Generator) -> np.ndarray:
@@ -285,8 +298,8 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     eval_goals = env_cfg.evaluation_goals()
     inputs = open_inputs(config, ctx)
     reward = make_reward(config.goal, state_dim, seed, inputs.encoder)
-    visited = (VisitedStates(config.goal.goal_buffer_size, state_dim, np.random.default_rng(seed + 1))
-               if config.goal.goals == "visited" else None)
+    visited = goal_buffer(config, state_dim, seed)
+    distances = GoalDistances(online_cfg.n_envs, state_dim) if isinstance(visited, DiscernBuffer) else None
     sampler = goal_sampler(config, inputs, eval_goals, visited)
     envs = make_vector_env([
         lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)
@@ -311,8 +324,12 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     def on_transition(batch: dict[str, np.ndarray]) -> None:
         if visited is not None:
             visited.add(batch["next_obs"][:, :state_dim])
+        if distances is not None:
+            distances.add(batch)
 
     def on_report(metrics: dict[str, float], step: int) -> None:
+        if distances is not None and any(k.startswith("train/") for k in metrics):  # figure 4.7, the buffer
+            metrics = {**metrics, **distances.metrics(), **visited.metrics(env_cfg.maze)}
         ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
         ctx.report(metrics, step)
 
@@ -345,6 +362,8 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
         result = run_online(envs, agent, online_cfg, hooks, eval_every=eval_cfg.every, seed=seed, resume=resume,
                             aux=aux)
         metrics = dict(result.metrics)
+        if isinstance(visited, DiscernBuffer):  # the final buffer's size and coverage (figure 4.7)
+            metrics.update(visited.metrics(env_cfg.maze))
         if last_eval["step"] != result.step:  # the final policy is always evaluated
             final = {f"eval/{k}": v for k, v in evaluator(policy_of(result.agent)).items()}
             ctx.report(final, result.step)
