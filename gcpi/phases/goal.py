@@ -9,7 +9,8 @@ the batch's own (s, s', g), so a goal a transition is relabelled with gets its r
 computes the same reward once per step for the stored transition and the episode return.
 
 Training goals: one evaluation goal, all of them (both for development only: such runs are tagged
-``privileged``), states the agent visited, full states of the dataset (thesis 5.3; the default), or
+``privileged``), states the agent visited (a reservoir sample, or DISCERN's goal buffer, thesis 4.3:
+:mod:`gcpi.phases.goal_buffers`), full states of the dataset (thesis 5.3; the default), or
 dataset states and evaluation goals half and half. A dataset goal is taken at rest by default (its
 velocities set to zero, ``goal.goals_at_rest``): deviation from the thesis, which keeps every
 dimension, so that every goal is a state the agent can reach *and hold*, as the evaluation goals are;
