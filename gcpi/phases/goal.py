@@ -21,28 +21,15 @@ escaped through a wall or turned over (:func:`gcpi.phases.guides.followable_rows
 
 Hindsight goals (``goal.hindsight``, beyond the thesis, off by default): that share of every update
 batch takes as its goal a state its own episode reached later (HER's "future" strategy), at rest like
-the dataset goals, rewarded on the device. Measured at 0.5 on the demo (150k steps, seeds 0 and 1, the
-same datasets and encoders): success over the five evaluations 30k-150k 0.47 / 0.52 against 0.50 / 0.50
-without, mean final distance 0.92 / 1.08 against 0.97 / 1.30, final success 0.50 / 0.17 against
-0.83 / 0.50 (single evaluations swing by +-0.3 from one to the next): no clear gain at this scale.
+the dataset goals, rewarded on the device.
 
 The state beside the encoder (``goal.state_weight`` w > 0, beyond the thesis, off by default): the reward
-space is ``[f(s), w s]``, so a distance in it adds ``w^2 ||s' - g||^2`` to the encoder's squared one. The
-encoder gives the maze's shape far from the goal; the full state (the goal itself, nothing privileged)
-gives a sharp minimum at it, which the held-out pipeline benchmark showed GC-pi lacking: it reached the
-goals and did not stay (final distance 0.36-0.79 against the 0.5 radius). Not measured yet.
+space is ``[f(s), w s]``, so a distance in it adds ``w^2 ||s' - g||^2`` to the encoder's squared one: the
+encoder's shape of the maze, and a sharp minimum at the goal itself (nothing privileged).
 
-Reward rule and step size, measured on PointMaze U (``benchmarks/pipeline_pointmaze.py``: 300k steps,
-TQC 2x64, seeds 0 and 1 -- the seeds that chose these settings, so not held-out figures --, the same
-datasets and encoders; goals at >= 0.8 any-time success of 7, the start cell (0,0) among them, which an
-idle policy reaches: subtract 1 for the non-start goals; then the mean headline success over the
-evaluations of the second half): the square (eq. 2.11) at a constant step
-size 5/7, 5/7 (0.64 / 0.67); ``distance`` 5/7, 6/7 (0.78 / 0.83); ``distance`` with every step size
-decayed linearly to 0 (``tqc.lr_final: 0``, beyond the thesis) 6/7, 7/7 (0.86 / 0.97); the square
-decayed to 0 3/7, 3/7 (0.47 / 0.53: it learns slower and the decay stops it first). At the demo's 150k
-steps ``distance`` with the decay scored 0.50 / 0.67 (headline) against the square's 0.83 / 0.50. So the
-thesis' settings stay the defaults (and the demo's), and the benchmark runs ``distance`` with the decay
-(the baselines too).
+The reward rule and the step size's decay (``tqc.lr_final``) stay the thesis' by default (the square at a
+constant step size), as does the demo. What each of these options was measured to do is in
+``docs/experiments.md``.
 
 Subgoals (``subgoals.method``): ``trajectory`` guides the agent along the dataset trajectory nearest to
 its goal (thesis 5.3.3, :mod:`gcpi.phases.guides`); ``policy`` asks a high-level policy pre-trained on
