@@ -63,6 +63,12 @@ def _gcivl_update(state: gcivl.GCIVLState, batch: dict[str, jax.Array], with_met
     return gcivl._update(state, batch)
 
 
+def batch_size(config: OfflineSections) -> int:
+    """Dataset transitions per update of the configured learner."""
+    own = {"iql": config.iql.batch_size, "gcivl": config.gcivl.batch_size}
+    return own.get(config.offline.learner, config.tqc.batch_size)  # cql and tqc: the tqc section's
+
+
 def make_learner(config: OfflineSections, obs_dim: int, act_dim: int, n_updates: int) -> OfflineLearner:
     """The configured learner for ``[s, g]`` observations of ``obs_dim`` (``n_updates``: the run's length,
     the horizon of a decaying step size)."""
@@ -195,17 +201,17 @@ def chunk_batches(ds: Dataset, order: EpochOrder, relabel: Relabeller, seeds: li
     """The batches of updates ``start .. start + count - 1`` for every seed, ``(S, K, B, ...)``: one gather
     per field over all of them. A batch is a function of its seed and update number alone."""
     rows = np.stack([np.stack([order.units_of(seed, u) for u in range(start, start + count)]) for seed in seeds])
-    plans = [[relabel.plan(update_rng(seed, u), rows[i, u - start]) for u in range(start, start + count)]
-             for i, seed in enumerate(seeds)]
+    plans = [relabel.plan(update_rng(seed, u), rows[i, u - start])  # seed-major, as rows.reshape(-1)
+             for i, seed in enumerate(seeds) for u in range(start, start + count)]
     flat = rows.reshape(-1)
     batch = {field: ds.gather(field, flat).reshape(*rows.shape, -1) for field in ("obs", "action", "next_obs")}
     batch["done"] = ds.gather("terminated", flat).reshape(rows.shape).astype(np.float32)
-    gathers, _ = plans[0][0]
-    for key, (field, _) in gathers.items():
-        every = np.concatenate([plan[0][key][1] for row in plans for plan in row])
+    first_gathers, first_extras = plans[0]
+    for key, (field, _) in first_gathers.items():
+        every = np.concatenate([gathers[key][1] for gathers, _ in plans])
         batch[key] = ds.gather(field, every).reshape(*rows.shape, -1)
-    for key in plans[0][0][1]:
-        batch[key] = np.stack([np.stack([plan[1][key] for plan in row]) for row in plans])
+    for key in first_extras:
+        batch[key] = np.stack([extras[key] for _, extras in plans]).reshape(rows.shape)
     return relabel.assemble(batch)
 
 
@@ -253,8 +259,7 @@ def run(config: OfflineSections, ctx: RunContext) -> dict[str, float]:
     state_dim, act_dim = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent]
     ds, encoder = open_inputs(config, ctx)
     seeds = [ctx.seed + i for i in range(cfg.seeds)]
-    probe = make_learner(config, 2 * state_dim, act_dim, 1)
-    order = EpochOrder(len(ds), probe.batch_size)
+    order = EpochOrder(len(ds), batch_size(config))
     total = cfg.epochs * order.per_epoch
     learner = make_learner(config, 2 * state_dim, act_dim, total)
     features, aux = representation(config.goal.reward, state_dim, config.goal, ctx.seed, encoder)
@@ -268,7 +273,7 @@ def run(config: OfflineSections, ctx: RunContext) -> dict[str, float]:
         update = int(saved["update"])
     evaluator = GoalEvaluator(env_cfg, env_cfg.evaluation_goals(), config.evaluation, ctx.seed)
 
-    def evaluate(step: int) -> dict[str, float]:
+    def evaluate(states: Any, step: int) -> dict[str, float]:
         per_goal = []
         for i in range(len(seeds)):
             agent = seed_slice(states, i)
@@ -284,7 +289,7 @@ def run(config: OfflineSections, ctx: RunContext) -> dict[str, float]:
     clock, since, latest = time.monotonic(), update, {}
     try:
         if update == 0 and cfg.evaluate_every:  # the curves start from the initial policy
-            evaluate(0)
+            evaluate(states, 0)
         while update < total:
             k = min(cfg.updates_per_dispatch, total - update)
             batch = chunk_batches(ds, order, relabel, seeds, update, k)
@@ -293,13 +298,13 @@ def run(config: OfflineSections, ctx: RunContext) -> dict[str, float]:
             update += k
             if schedule.due("report", update) or update == total:
                 latest |= _report(ctx, pending, seeds, (update, total, order.per_epoch), since, clock,
-                                  probe.batch_size)
+                                  learner.batch_size)
                 clock, since = time.monotonic(), update
             if schedule.due("evaluate", update) and update < total:
-                evaluate(update)
+                evaluate(states, update)
             if schedule.due("checkpoint", update) and update < total:
                 ctx.save_checkpoint({"update": update, "learner": flax.serialization.to_state_dict(states)}, update)
-        latest |= evaluate(update)
+        latest |= evaluate(states, update)
     finally:
         evaluator.close()
 
