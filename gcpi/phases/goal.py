@@ -25,7 +25,8 @@ the dataset goals, rewarded on the device.
 
 The state beside the encoder (``goal.state_weight`` w > 0, beyond the thesis, off by default): the reward
 space is ``[f(s), w s]``, so a distance in it adds ``w^2 ||s' - g||^2`` to the encoder's squared one: the
-encoder's shape of the maze, and a sharp minimum at the goal itself (nothing privileged).
+encoder's shape of the maze, and a sharp minimum at the goal itself (nothing privileged). At w = 1 it lost
+the goals behind the block on the tuning seeds (``docs/experiments.md``): off by default.
 
 The reward rule and the step size's decay (``tqc.lr_final``) stay the thesis' by default (the square at a
 constant step size), as does the demo. What each of these options was measured to do is in
