@@ -14,7 +14,11 @@ beside the thesis' (left out when the options are the thesis' already). ``--extr
 distance state_weight`` adds further GC-pi variants the same way (a sweep each, inputs ``{sweep: ..., select:
 same-seed}``): the thesis' trajectory subgoals (5.3.3, every 50th state), hindsight goals (0.5), the
 reward -||f(s') - f(g)|| (for a ``--distance squared`` run), the full state beside the encoder
-(``goal.state_weight`` 1: the reward space ``[f(s), s]``).
+(``goal.state_weight`` W of ``--state-weight``, 1 by default: the reward space ``[f(s), W s]``).
+``--on NAME`` trains only the ``--extra`` variants on an earlier main sweep's datasets and encoders;
+``--rewards`` narrows the main sweep's rewards and ``--no-thesis`` leaves out the thesis' row, both for
+tuning runs on seeds 0-1 (``--seeds 0,1 --rewards encoder --no-thesis --extra state_weight`` chose against
+``state_weight`` 1: ``docs/experiments.md``).
 
 Which seeds chose what. The defaults -- the reward rule -||f(s') - f(g)|| (``--distance distance``) and
 every step size decayed linearly to 0 over the run (``--lr-final 0``) -- were chosen on seeds 0 and 1,
