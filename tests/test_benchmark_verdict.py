@@ -117,3 +117,18 @@ def test_table_marks_the_start_cell_and_the_tuning_seeds():
 def test_seeds_option():
     assert bench.parse_seeds("2,3") == [2, 3] and bench.parse_seeds("2-6") == [2, 3, 4, 5, 6]
     assert bench.HELD_OUT == [2, 3] and not set(bench.HELD_OUT) & set(bench.TUNING_SEEDS)
+
+
+def test_a_state_weight_other_than_1_is_a_sweep_and_a_setting_of_its_own():
+    import argparse
+
+    args = argparse.Namespace(state_weight=0.3, on=None, no_thesis=False, distance="distance", lr_final=0.0,
+                              extra=["state_weight"])
+    assert bench.extra_name(args, "state_weight") == "state_weight-w0.3" and bench.extra_name(args, "hindsight") == "hindsight"
+    assert bench.variant_of("state_weight-w0.3") == "state_weight" == bench.variant_of("state_weight")
+    assert bench.setting_of({"goal.distance": "distance", "tqc.lr_final": "0.0", "train.total_steps": "300000",
+                             "tqc.hidden": "[64, 64]", "goal.state_weight": "0.3"}).endswith(", state weight 0.3")
+    assert "state weight" not in bench.setting_of({"goal.state_weight": "0.0"})
+    assert bench.extras_of(args) == ["thesis", "state_weight"]  # the thesis' row beside a new main sweep
+    on = argparse.Namespace(**{**vars(args), "on": "bench-pipeline-20261224-034419"})
+    assert bench.extras_of(on) == ["state_weight"]  # its main sweep ran the thesis' row already
