@@ -28,6 +28,23 @@ default to 2, 3, 4 (0 and 1 chose the pipeline benchmark's settings)::
 
     nice -n 5 python benchmarks/offline_pointmaze.py --out /tmp/bench-offline
     python benchmarks/offline_pointmaze.py --out /tmp/bench-offline --assemble
+
+What was measured (2026-12-24, the defaults, seeds 2, 3, 4; 50.5 min, its first half beside another
+benchmark's two goal runs): non-start goals at final success >= 0.8, seed 2 / 3 / 4 --
+
+    iql   any reward, any goals          0/6 0/6 0/6   (final distance 2.6-3.8 on dataset goals, 5.2-7.1 on (8, 0))
+    cql   any reward, any goals          0/6 0/6 0/6   (5.9-10.1 units off: it hardly moves)
+    tqc   x,y, dataset goals             2/6 0/6 4/6
+    tqc   encoder, dataset goals         0/6 0/6 1/6
+    tqc   x,y or encoder, (8, 0) alone   0/6 0/6 0-1/6
+    gcivl its own goals and reward       0/6 0/6 0/6
+
+Q's overestimation (Q at the policy's actions minus at the data's): IQL 40-95, offline TQC 51-140, CQL under 1
+(its penalty holds the policy's actions at the data's value, and the policy near where it starts). Trials took
+0.6-1.8 min (IQL, TQC, GCIVL) and 2.8-7.7 min (CQL). The thesis' ordering (5.3.1) is reproduced: plain TQC
+learns most, x,y above the encoder; here dataset goals beat the one goal (8, 0). GCIVL at 2x64 and 15.6k updates
+(OGBench trains 3x512 for 1M) reaches nothing; at 2x256 on one of these datasets it reached the goals at some
+step (any-time success 0.5) but held none.
 """
 
 from __future__ import annotations
