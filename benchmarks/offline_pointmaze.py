@@ -43,7 +43,7 @@ Q's overestimation (Q at the policy's actions minus at the data's): IQL 40-95, o
 (its penalty holds the policy's actions at the data's value, and the policy near where it starts). Trials took
 0.6-1.8 min (IQL, TQC, GCIVL) and 2.8-7.7 min (CQL). The thesis' ordering (5.3.1) is reproduced: plain TQC
 learns most, x,y above the encoder; here dataset goals beat the one goal (8, 0). GCIVL at 2x64 and 15.6k updates
-(OGBench trains 3x512 for 1M) reaches nothing; at 2x256 on one of these datasets it reached the goals at some
+(OGBench trains 3x512 for 1M) reaches nothing; at 2x256 on a 20k-step RND dataset of a tuning seed it reached goals at some
 step (any-time success 0.5) but held none.
 """
 
