@@ -5,7 +5,7 @@ from test_offline import _ant_encoder, corridor  # noqa: F401 (a fixture)
 from gcpi.platform.cli import EXIT_CONFIG, main
 
 
-def test_bad_input_from_the_command_line_is_exit_2_at_the_key(corridor, tmp_path, capsys):
+def test_bad_input_from_the_command_line_is_exit_2_at_the_key(corridor, tmp_path, capsys):  # noqa: F811
     """An encoder of another state size (found once the run reads it), no sampled actions, a beta <= 0."""
     ds, _ = corridor
     bad_encoder = tmp_path / "ant_encoder"

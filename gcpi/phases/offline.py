@@ -48,9 +48,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Literal
 
-from gcpi._fields import MAX_STEPS, option, section
+from gcpi._fields import MAX_STEPS, ConfigKeyError, option, section
 from gcpi.algorithms.configs import TQCConfig
-from gcpi._fields import ConfigKeyError
 from gcpi.algorithms.offline.configs import CQLConfig, GCIVLConfig, IQLConfig
 from gcpi.analysis.curves import goal_column_title
 from gcpi.envs import EnvConfig
