@@ -151,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"gcpi: {err}", file=sys.stderr)
         return EXIT_CONFIG
     except ConfigKeyError as err:  # an input a run found bad once it read it (an encoder of another state size)
-        print(f"gcpi: {args.file}: {'.'.join(map(str, err.key))}: {err}", file=sys.stderr)
+        print(f"gcpi: {getattr(args, 'file', args.command)}: {'.'.join(map(str, err.key))}: {err}", file=sys.stderr)
         return EXIT_CONFIG
     # another live process owns the run, dataset or sweep (nothing touched); a damaged file, named; a
     # workdir missing, read-only or on a full disk
