@@ -53,8 +53,6 @@ import argparse
 import importlib.util
 import json
 import re
-import subprocess
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -186,13 +184,7 @@ def main() -> None:
         args.seeds = args.seeds or HELD_OUT
         name = f"bench-offline-{time.strftime('%Y%m%d-%H%M%S')}"
         sweeps = {name: main_sweep(args, name), f"{name}-gcivl": gcivl_sweep(args, f"{name}-gcivl", name)}
-        gcpi = Path(sys.executable).with_name("gcpi")
-        started = time.perf_counter()
-        for sweep_name, sweep in sweeps.items():
-            path = args.out / f"{sweep_name}.yaml"
-            path.write_text(yaml.safe_dump(sweep, sort_keys=False))
-            subprocess.run([str(gcpi), "sweep", str(path), "--workdir", str(args.out / "runs")], check=False)
-        wall = time.perf_counter() - started
+        wall = pm.run_sweeps(sweeps.items(), args.out)
         rows = results(args.out / "runs", [name])
     else:
         rows = results(args.out / "runs", args.assemble or None)

@@ -64,12 +64,8 @@ import importlib.util
 import json
 import re
 import statistics
-import subprocess
-import sys
 import time
 from pathlib import Path
-
-import yaml
 
 _HERE = Path(__file__).resolve().parent
 _SPEC = importlib.util.spec_from_file_location("pipeline_pointmaze_benchmark", _HERE / "pipeline_pointmaze.py")
@@ -226,13 +222,7 @@ def main() -> None:
             name = f"bench-antmaze-{time.strftime('%Y%m%d-%H%M%S')}"
             todo = [(f"{name}-random", random_control(args, f"{name}-random")), (name, pipeline(args, name))]
         names = [name]
-        gcpi = Path(sys.executable).with_name("gcpi")
-        started = time.perf_counter()
-        for sweep_name, sweep in todo:
-            path = args.out / f"{sweep_name}.yaml"
-            path.write_text(yaml.safe_dump(sweep, sort_keys=False))
-            subprocess.run([str(gcpi), "sweep", str(path), "--workdir", str(args.out / "runs")], check=False)
-        wall = time.perf_counter() - started
+        wall = pm.run_sweeps(todo, args.out)
     workdir = args.out / "runs"
     explore, represent, goal_runs = (phase_rows(workdir, names, p) for p in ("explore", "represent", "goal"))
     goal_rows, dropped = pm.results(workdir, names, pattern=NAME)

@@ -229,6 +229,18 @@ def tuning_warning(seeds: Iterable[int]) -> str | None:
             f"numbers are not held out. Held-out seeds: 2-6.")
 
 
+def run_sweeps(sweeps: Iterable[tuple[str, dict]], out: Path) -> float:
+    """Write each ``(name, sweep)`` to ``<out>/<name>.yaml`` and run it with ``gcpi sweep`` into ``<out>/runs``, in
+    order (a failed sweep does not stop the next: its trials read FAILED in the ledger); the wall seconds."""
+    gcpi = Path(sys.executable).with_name("gcpi")
+    started = time.perf_counter()
+    for name, sweep in sweeps:
+        path = out / f"{name}.yaml"
+        path.write_text(yaml.safe_dump(sweep, sort_keys=False))
+        subprocess.run([str(gcpi), "sweep", str(path), "--workdir", str(out / "runs")], check=False)
+    return time.perf_counter() - started
+
+
 # -- the rows, from the ledger ---------------------------------------------------------------------
 
 
@@ -486,13 +498,7 @@ def main() -> None:
         main_sweep = {} if args.on else {name: pipeline(args, name)}
         sweeps = main_sweep | {f"{name}-{extra_name(args, x)}": variant(args, f"{name}-{extra_name(args, x)}", name, x)
                                for x in extras_of(args)}
-        gcpi = Path(sys.executable).with_name("gcpi")
-        started = time.perf_counter()
-        for sweep_name, sweep in sweeps.items():
-            path = args.out / f"{sweep_name}.yaml"
-            path.write_text(yaml.safe_dump(sweep, sort_keys=False))
-            subprocess.run([str(gcpi), "sweep", str(path), "--workdir", str(args.out / "runs")], check=False)
-        wall = time.perf_counter() - started
+        wall = run_sweeps(sweeps.items(), args.out)
         rows, dropped = results(args.out / "runs", [name])
         print(f"\nGC-pi on PointMaze U-maze, dataset goals, {args.goal_steps} goal steps, TQC 2x{args.hidden}, "
               f"reward rule {args.distance}, step size decayed to {args.lr_final:g} of its start; seeds "

@@ -69,15 +69,18 @@ def pinned_precision(fn: _F) -> _F:
 
 
 class MLP(nn.Module):
-    """ReLU layers of the given widths, then a linear head."""
+    """ReLU layers of the given widths, each followed by a LayerNorm when ``layer_norm``, then a linear head."""
 
     hidden: Sequence[int]
     out: int
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
+            if self.layer_norm:
+                x = nn.LayerNorm()(x)
         return nn.Dense(self.out)(x)
 
 

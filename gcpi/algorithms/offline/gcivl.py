@@ -49,22 +49,6 @@ from gcpi.algorithms.tqc import MLP, pinned_precision
 __all__ = ["GCIVLConfig", "GCIVLState", "act", "actor_loss_terms", "init", "update", "value_loss_terms"]
 
 
-class NormedMLP(nn.Module):
-    """ReLU layers, each followed by a LayerNorm when ``layer_norm``, then a linear head."""
-
-    hidden: Sequence[int]
-    out: int
-    layer_norm: bool
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-            if self.layer_norm:
-                x = nn.LayerNorm()(x)
-        return nn.Dense(self.out)(x)
-
-
 class Values(nn.Module):
     """Two independent V(s, g) nets on ``[s, g]``: ``(2, ...)``."""
 
@@ -73,7 +57,7 @@ class Values(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        ensemble = nn.vmap(NormedMLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
+        ensemble = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
                            out_axes=0, axis_size=2)
         return ensemble(self.hidden, 1, self.layer_norm, name="values")(obs)[..., 0]
 
