@@ -3,7 +3,9 @@
 The agent sees [state, goal] and learns online. Its reward is a distance rule on ``f``: ``-||f(s') -
 f(g)||^2`` (eq. 2.11; the default), ``-||f(s') - f(g)||``, or TLDR's progress ``||f(g) - f(s)|| -
 ||f(g) - f(s')||``, with ``f`` the x, y position, the full state, a random 3x256 net (thesis 4.1) or a
-frozen encoder rebuilt from a represent run's ``encoder`` artifact. The encoder's reward is computed on
+frozen encoder rebuilt from a represent run's ``encoder`` artifact, or an encoder trained online from the
+replay buffer while the agent learns (``simclr``, ``inverse_dynamics``: thesis 4.2,
+:mod:`gcpi.phases.goal_online`). The encoder's reward is computed on
 the device inside every update (an :data:`~gcpi.algorithms.tqc.AuxStep` riding the fused step), from
 the batch's own (s, s', g), so a goal a transition is relabelled with gets its right reward; the host
 computes the same reward once per step for the stored transition and the episode return.
@@ -49,12 +51,15 @@ import numpy as np
 
 from gcpi._fields import MAX_WIDTH, ConfigKeyError, option, section, widths
 from gcpi.algorithms.configs import HighLevelConfig, TQCConfig
+from gcpi.algorithms.representation.configs import EncoderConfig, InverseDynamicsConfig, SimCLRConfig
 from gcpi.analysis.curves import goal_column_title
 from gcpi.envs import EnvConfig, free_cell_centres
 from gcpi.phases.configs import EvaluationConfig, OnlineConfig
 from gcpi.phases.context import RunContext
 from gcpi.phases.phase import Column, Phase
 
+ONLINE_REWARDS = ("simclr", "inverse_dynamics")
+"""Rewards whose encoder trains online from the replay buffer (thesis 4.2; :mod:`gcpi.phases.goal_online`)."""
 EVAL_GOAL_SETS = ("eval_goal", "eval_goals", "dataset+eval_goals")
 """Goal settings that train on the evaluation goals (privileged: for development, not a result)."""
 
@@ -63,8 +68,10 @@ EVAL_GOAL_SETS = ("eval_goal", "eval_goals", "dataset+eval_goals")
 class GoalConfig:
     """What the agent is rewarded in and trained towards (the ``goal`` section)."""
 
-    reward: Literal["xy", "state", "random", "encoder"] = option(
-        "encoder", "reward space f: x,y | full state | a random 3x256 net | the encoder of goal.encoder")
+    reward: Literal["xy", "state", "random", "encoder", "simclr", "inverse_dynamics"] = option(
+        "encoder", "reward space f: x,y | full state | a random 3x256 net | the encoder of goal.encoder | an "
+        "encoder trained online from the replay buffer by SimCLR or inverse dynamics (thesis 4.2: the "
+        "encoder, simclr and inverse_dynamics sections)")
     distance: Literal["squared", "distance", "tldr"] = option(
         "squared", "reward rule: -||f(s')-f(g)||^2 (eq. 2.11) | -||f(s')-f(g)|| | ||f(g)-f(s)|| - ||f(g)-f(s')|| (TLDR)")
     encoder: str = option("", "run:<represent run id>/encoder or an encoder directory (reward encoder, subgoals)",
@@ -82,6 +89,9 @@ class GoalConfig:
     hindsight: float = option(
         0.0, "share of each update batch whose goal is a state reached later in the same episode (HER's "
         "future strategy, beyond the thesis; at rest when goals_at_rest); 0 = off", ge=0.0, le=1.0)
+    repr_every: int = option(
+        1, "online rewards (simclr, inverse_dynamics): the encoder learns on every n-th update batch, the others "
+        "only reward in it (1 = every batch; more trades the encoder's updates for speed)", ge=1, le=1_000_000)
     repr_hidden: tuple[int, ...] = widths((256, 256), "hidden widths of the random representation net")
     repr_dim: int = option(
         256, "output size of the random representation net (its third 256 layer)", ge=1, le=MAX_WIDTH)
@@ -131,6 +141,9 @@ class GoalSections:
     data: GoalDataConfig = section(GoalDataConfig)
     subgoals: SubgoalConfig = section(SubgoalConfig)
     high_level: HighLevelConfig = section(HighLevelConfig)
+    encoder: EncoderConfig = section(EncoderConfig)
+    simclr: SimCLRConfig = section(SimCLRConfig)
+    inverse_dynamics: InverseDynamicsConfig = section(InverseDynamicsConfig)
 
     def __post_init__(self) -> None:
         check_goal(self.env, self.goal.goals, self.goal.goal, ("goal", "goal"))
@@ -170,6 +183,7 @@ def ignored(config: GoalSections) -> dict[str, str]:
     if cfg.reward != "random":
         for key in ("repr_hidden", "repr_dim"):
             out[f"goal.{key}"] = f"read by the random reward only, not goal.reward {cfg.reward}"
+    out.update(_online_ignored(cfg.reward))
     if cfg.goals != "visited":
         out["goal.goal_buffer_size"] = f"read when goal.goals is visited only, not {cfg.goals}"
     if cfg.goals != "discern":
@@ -185,6 +199,19 @@ def ignored(config: GoalSections) -> dict[str, str]:
         out["subgoals.plot"] = f"read by trajectory subgoals only, not subgoals.method {method}"
     if method != "policy":
         out["high_level"] = f"read by policy subgoals only, not subgoals.method {method}"
+    return out
+
+
+def _online_ignored(reward: str) -> dict[str, str]:
+    """The online encoder's sections and the keys it does not read (it trains on each update's batch)."""
+    if reward not in ONLINE_REWARDS:
+        return {name: f"read by the online rewards (goal.reward simclr, inverse_dynamics) only, not {reward}"
+                for name in ("encoder", *ONLINE_REWARDS, "goal.repr_every")}
+    other = ONLINE_REWARDS[1 - ONLINE_REWARDS.index(reward)]
+    batch = "the online encoder trains on each TQC update's own batch (tqc.batch_size)"
+    out = {other: f"read by goal.reward {other} only, not {reward}", f"{reward}.batch_size": batch}
+    if reward == "simclr":
+        out["simclr.max_k"] = "the online SimCLR's positives are the batch's own (s_t, s_t+1)"
     return out
 
 

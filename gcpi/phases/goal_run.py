@@ -34,10 +34,10 @@ from gcpi.envs import (
     uniform_goals,
     xy_distance_reward,
 )
-from gcpi.phases import guides
+from gcpi.phases import goal_online, guides
 from gcpi.phases.context import RunContext
 from gcpi.phases.evaluation import GoalEvaluator, Policy, tqc_policy
-from gcpi.phases.goal import GoalConfig, GoalSections, required_keys
+from gcpi.phases.goal import ONLINE_REWARDS, GoalConfig, GoalSections, required_keys
 from gcpi.phases.goal_buffers import DiscernBuffer, GoalDistances
 from gcpi.phases.online import (
     Hooks,
@@ -274,7 +274,8 @@ def goal_sampler(config: GoalSections, inputs: Inputs, eval_goals: np.ndarray,
 
 def device_reward(config: GoalSections, inputs: Inputs, seed: int) -> tuple[tqc.AuxStep | None, Any, tqc.Sampler | None]:
     """``(aux_step, aux, sampler)`` of the update batches: the reward recomputed on the device (always for an
-    encoder; for every space once goals are relabelled) and the hindsight sampler (None when off).
+    encoder, frozen or trained online; for every space once goals are relabelled) and the hindsight sampler
+    (None when off).
 
     Without relabelling, the x,y, state and random rewards stored with each transition stand: the
     baseline's updates stay those it always made."""
@@ -285,7 +286,13 @@ def device_reward(config: GoalSections, inputs: Inputs, seed: int) -> tuple[tqc.
         sampler = partial(hindsight_sample, share=cfg.hindsight, stride=config.train.n_envs,
                           horizon=env_cfg.max_episode_steps, state_dim=state_dim,
                           rest_from=POSITION_DIMS[env_cfg.agent] if cfg.goals_at_rest else None)
-    elif cfg.reward != "encoder":
+    if cfg.reward in ONLINE_REWARDS:  # the encoder learns inside the fused step (thesis 4.2)
+        aux = goal_online.init(cfg.reward, jax.random.PRNGKey(seed + 104_729), state_dim, ACT_DIM[env_cfg.agent],
+                               config.encoder, config.simclr, config.inverse_dynamics,
+                               env_cfg.goal_state(0.0, 0.0), env_cfg.evaluation_goals())
+        step = partial(goal_online.reward_step, state_dim=state_dim, rule=cfg.distance, every=cfg.repr_every)
+        return step, aux, sampler
+    if cfg.hindsight == 0 and cfg.reward != "encoder":
         return None, None, None
     features, params = representation(cfg.reward, state_dim, cfg, seed, inputs.encoder)
     return partial(reward_step, state_dim=state_dim, rule=cfg.distance, features=features), params, sampler
@@ -297,7 +304,8 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     state_dim = OBS_DIM[env_cfg.agent]
     eval_goals = env_cfg.evaluation_goals()
     inputs = open_inputs(config, ctx)
-    reward = make_reward(config.goal, state_dim, seed, inputs.encoder)
+    online = config.goal.reward in ONLINE_REWARDS
+    reward = None if online else make_reward(config.goal, state_dim, seed, inputs.encoder)
     visited = goal_buffer(config, state_dim, seed)
     distances = GoalDistances(online_cfg.n_envs, state_dim) if isinstance(visited, DiscernBuffer) else None
     sampler = goal_sampler(config, inputs, eval_goals, visited)
@@ -312,7 +320,11 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     aux_step, aux, sample = device_reward(config, inputs, seed)
     saved = ctx.load_checkpoint()
     resume = None
+    growth: list[tuple[int, float]] = []  # figure 4.6: (step, mean z distance start -> goals), online rewards
     if saved is not None and "online" in saved:
+        if online:
+            aux = goal_online.restore(aux, saved["online_encoder"])
+            growth = [(int(a), float(b)) for a, b in np.asarray(saved["growth"]).reshape(-1, 2)]
         resume = restore_snapshot(saved["online"], agent, aux=aux)
         if visited is not None:
             visited.load(saved["visited"])
@@ -321,6 +333,15 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
         obs, next_obs = batch["obs"], batch["next_obs"]
         return reward(obs[:, :state_dim], next_obs[:, :state_dim], next_obs[:, state_dim:])
 
+    online_reward = jax.jit(partial(goal_online.host_reward, rule=config.goal.distance))
+
+    def observe(aux: goal_online.OnlineEncoder, batch: dict[str, np.ndarray]) -> tuple[Any, np.ndarray]:
+        """The stored transition's reward in the encoder of the last dispatch."""
+        obs, next_obs = batch["obs"], batch["next_obs"]
+        z_reward = online_reward(aux.learner.encoder, obs[:, :state_dim], next_obs[:, :state_dim],
+                                 next_obs[:, state_dim:])
+        return aux, np.asarray(z_reward)
+
     def on_transition(batch: dict[str, np.ndarray]) -> None:
         if visited is not None:
             visited.add(batch["next_obs"][:, :state_dim])
@@ -328,6 +349,8 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
             distances.add(batch)
 
     def on_report(metrics: dict[str, float], step: int) -> None:
+        if "train/repr_start_goal_distance" in metrics:
+            growth.append((step, metrics["train/repr_start_goal_distance"]))
         if distances is not None and any(k.startswith("train/") for k in metrics):  # figure 4.7, the buffer
             metrics = {**metrics, **distances.metrics(), **visited.metrics(env_cfg.maze)}
         ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
@@ -335,6 +358,9 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
 
     def on_checkpoint(snapshot: Snapshot) -> None:
         state = {"online": snapshot_state(snapshot)}
+        if online:
+            state["online_encoder"] = goal_online.state_dict(snapshot.aux)
+            state["growth"] = np.asarray(growth, np.float64).reshape(-1, 2)
         if visited is not None:
             state["visited"] = visited.state_dict()
         if guide is not None:
@@ -356,7 +382,8 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
         guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)
         if resume is None and eval_cfg.every:  # the curves start from the initial (random) policy
             ctx.report({f"eval/{k}": v for k, v in evaluate(agent, 0).items()}, 0)
-        hooks = Hooks(reward=reward_fn, on_transition=on_transition, evaluate=evaluate, on_report=on_report,
+        hooks = Hooks(reward=None if online else reward_fn, observe=observe if online else None,
+                      on_transition=on_transition, evaluate=evaluate, on_report=on_report,
                       on_checkpoint=on_checkpoint, aux_step=aux_step, sample=sample,
                       view=guides.training_view(guide, envs, state_dim) if guide is not None else None)
         result = run_online(envs, agent, online_cfg, hooks, eval_every=eval_cfg.every, seed=seed, resume=resume,
@@ -369,12 +396,35 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
             ctx.report(final, result.step)
             metrics.update(final)
         ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, model_name)
+        if online and growth:
+            _log_growth_figure(growth, config.goal.reward, bool(config.encoder.tanh), ctx)
         if isinstance(guide, guides.TrajectoryGuide) and config.subgoals.plot:
             _log_subgoal_figures(guide, lambda: policy_of(result.agent), env_cfg, eval_goals, ctx)
     finally:
         envs.close()
         evaluator.close()
     return metrics
+
+
+def _log_growth_figure(growth: list[tuple[int, float]], method: str, tanh: bool, ctx: RunContext) -> None:
+    """Figure 4.6: the mean z distance from the start to the evaluation goals over training, log scale."""
+    from matplotlib.figure import Figure
+
+    from gcpi.analysis.maps import save_figure
+
+    fig = Figure(figsize=(5, 3.2), layout="constrained")
+    ax = fig.add_subplot()
+    steps, distance = zip(*growth, strict=True)
+    ax.plot(steps, distance)
+    ax.set_xlabel("env step")
+    ax.set_ylabel("mean ||f(start) - f(goal)||")
+    ax.set_yscale("log")
+    ax.set_title(f"{method} online{', tanh' if tanh else ''}: start to the evaluation goals")
+    with tempfile.TemporaryDirectory(prefix="gcpi-growth-") as tmp:
+        table = Path(tmp) / "representation_growth.csv"
+        table.write_text("step,start_goal_distance\n" + "".join(f"{a},{b:.6g}\n" for a, b in growth))
+        ctx.log_artifact(save_figure(fig, Path(tmp) / "representation_growth.png"), "figures")
+        ctx.log_artifact(table, "figures")
 
 
 def _log_subgoal_figures(guide: guides.TrajectoryGuide, policy: Callable[[], Policy], env_cfg: EnvConfig, eval_goals: np.ndarray,
