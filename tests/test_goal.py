@@ -15,6 +15,7 @@ from np_reference import np_mlp
 from test_baseline import phase_config
 from test_represent import corridor_episode, write_dataset
 
+from gcpi._fields import ConfigKeyError
 from gcpi.algorithms import replay, subgoals, tqc
 from gcpi.algorithms.representation import encoder
 from gcpi.data.artifacts import save_encoder
@@ -323,8 +324,17 @@ def test_a_dataset_of_another_maze_is_refused_before_its_shards_are_hashed(corri
     ds, encoder_dir = corridor
     config = goal_config(ds, encoder_dir, env={"maze": "medium"})
     monkeypatch.setattr(type(ds), "verify", lambda self, workers=None: pytest.fail("hashed first"))
-    with pytest.raises(ValueError, match="data.dataset: 4-d states of maze umaze, but the env is point"):
+    with pytest.raises(ConfigKeyError, match="4-d states of maze umaze, but the env is point") as err:
         goal.open_inputs(config, MemoryContext(seed=0))
+    assert err.value.key == ("data", "dataset")  # the CLI names the key and exits 2
+
+
+def test_an_encoder_of_another_state_size_is_refused_at_its_key(corridor, tmp_path):
+    ds, _ = corridor
+    wide = save_encoder(tmp_path / "wide", small_encoder(state_dim=29), {"learner": "test"})
+    with pytest.raises(ConfigKeyError, match="an encoder of 29-d states, the env's are 4-d") as err:
+        goal.open_inputs(goal_config(ds, wide), MemoryContext(seed=0))
+    assert err.value.key == ("goal", "encoder")
 
 
 def test_at_rest_zeroes_the_velocities_only():

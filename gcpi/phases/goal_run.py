@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gcpi._fields import ConfigKeyError
 from gcpi.algorithms import replay, tqc
 from gcpi.algorithms.representation.encoder import EncoderParams, encode
 from gcpi.data.artifacts import load_encoder
@@ -226,18 +227,18 @@ def open_inputs(config: GoalSections, ctx: RunContext) -> Inputs:
         ds = Dataset(ctx.resolve(config.data.dataset), verify=False)
         maze = (ds.manifest.get("env") or {}).get("maze")
         if ds.obs_dim != state_dim or maze != config.env.maze:
-            raise ValueError(f"data.dataset: {ds.obs_dim}-d states of maze {maze}, but the env is "
-                             f"{config.env.agent} ({state_dim}-d) in {config.env.maze}")
+            raise ConfigKeyError(("data", "dataset"), f"{ds.obs_dim}-d states of maze {maze}, but the env is "
+                                 f"{config.env.agent} ({state_dim}-d) in {config.env.maze}")
         if len(ds) == 0:
-            raise ValueError(f"data.dataset: {ds.root} holds no transitions")
+            raise ConfigKeyError(("data", "dataset"), f"{ds.root} holds no transitions")
         if config.data.verify:
             ds.verify()
         inputs.dataset, inputs.rows = ds, guides.followable_rows(ds)
     if config.goal.encoder:
         inputs.encoder, _ = load_encoder(ctx.resolve(config.goal.encoder))
         if inputs.encoder.mean.shape[-1] != state_dim:
-            raise ValueError(f"goal.encoder: an encoder of {inputs.encoder.mean.shape[-1]}-d states, the env's are "
-                             f"{state_dim}-d")
+            raise ConfigKeyError(("goal", "encoder"), f"an encoder of {inputs.encoder.mean.shape[-1]}-d states, the "
+                                 f"env's are {state_dim}-d")
     return inputs
 
 
