@@ -63,10 +63,11 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # before JAX st
 import jax
 import jax.numpy as jnp
 
+from gcpi.algorithms.networks import MLP
+
 # importing gcpi sets its XLA CPU flags before JAX's backend starts (the first computation): the peak
 # matmul and the step run under the settings the project ships with
 from gcpi.algorithms.representation import encoder, simclr
-from gcpi.algorithms.tqc import MLP
 
 OBS_DIM = 29  # AntMaze state
 ENCODER = encoder.EncoderConfig()  # 3x256 -> 32

@@ -67,7 +67,7 @@ def test_the_penalty_values_the_sampled_actions_at_s_with_their_own_log_probs():
     state = cql.init(jax.random.PRNGKey(1), obs_dim, act_dim, SMALL, cql.CQLConfig(alpha=2.0, n_actions=n))
     agent = state.tqc
     batch = make_batch(np.random.default_rng(1), batch_size, obs_dim, act_dim)
-    actor, critic = tqc._nets(SMALL, act_dim)
+    actor, critic = tqc.nets(SMALL, act_dim)
     key = tqc.penalty_key(agent.key)
 
     @jax.jit  # eager flax is slow: one program for everything the hook computes
@@ -148,7 +148,7 @@ def test_the_penalty_lowers_sampled_actions_values_and_leaves_the_actor_alone():
     state = cql.init(jax.random.PRNGKey(5), obs_dim, act_dim, SMALL, cql.CQLConfig(alpha=100.0, n_actions=n))
     after, metrics = cql.update(state, batch)
     plain, _ = tqc.update(state.tqc, batch)
-    actor, critic = tqc._nets(SMALL, act_dim)
+    actor, critic = tqc.nets(SMALL, act_dim)
     gap = partial(lse_gap, critic, actor=actor, actor_params=state.tqc.actor_params, batch=batch,
                   key=tqc.penalty_key(state.tqc.key), n=n, act_dim=act_dim)
     before = gap(state.tqc.critic_params)
@@ -183,7 +183,7 @@ def train_offline(state, data, key, n_updates):
 
 def q_curve(state, actions):
     """Q(s, a) (mean over critics and atoms) at the bandit's one state, for each action in ``actions``."""
-    _, critic = tqc._nets(state.tqc.config, 1)
+    _, critic = tqc.nets(state.tqc.config, 1)
     a = jnp.asarray(actions, jnp.float32)[:, None]
     return np.asarray(critic.apply({"params": state.tqc.critic_params}, jnp.zeros((len(actions), 1)), a)).mean(
         axis=(0, 2))

@@ -49,7 +49,7 @@ class TQCConfig:
     log_std_min: float = option(-20.0, "policy log-std lower clip", ge=-40.0, le=10.0)
     log_std_max: float = option(2.0, "policy log-std upper clip", ge=-40.0, le=10.0)
     huber_kappa: float = option(1.0, "quantile Huber threshold", gt=0.0)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the networks' and the loss's matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
@@ -78,7 +78,7 @@ class HighLevelConfig:
     test_tuples: int = option(
         5_000_000, "size of the held-out test set of tuples (thesis: 5M); 0 = no test loss", ge=0, le=MAX_STEPS)
     epochs: int = option(1, "passes over the training set (thesis: 1)", ge=1, le=10_000)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the network's matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:

@@ -47,7 +47,7 @@ import optax
 from flax import struct
 
 from gcpi.algorithms.configs import HighLevelConfig
-from gcpi.algorithms.tqc import MLP, pinned_precision
+from gcpi.algorithms.networks import MLP, pinned_precision
 
 MIN_STD = 1e-8
 """A dataset std below this is replaced by 1 (the dimension is constant in the dataset)."""

@@ -35,8 +35,8 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
-from functools import partial, wraps
-from typing import Any, TypeVar
+from functools import partial
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -46,42 +46,9 @@ from flax import struct
 
 from gcpi.algorithms import replay
 from gcpi.algorithms.configs import MatmulPrecision, TQCConfig, check_matmul_precision  # noqa: F401 (re-exported)
-
-_F = TypeVar("_F", bound=Callable[..., Any])
-
-
-def pinned_precision(fn: _F) -> _F:
-    """``fn(state, ...)`` traced under ``jax.default_matmul_precision(state.config.matmul_precision)``.
-
-    Every dot traced inside, backward passes included, then carries that precision explicitly, whatever
-    JAX's global default or the caller's context; the config is static, so it is fixed per compilation.
-    """
-
-    @wraps(fn)
-    def pinned(state: Any, *args: Any, **kwargs: Any) -> Any:
-        with jax.default_matmul_precision(state.config.matmul_precision):
-            return fn(state, *args, **kwargs)
-
-    return pinned  # type: ignore[return-value]
-
+from gcpi.algorithms.networks import MLP, pinned_precision
 
 # -- networks -------------------------------------------------------------------------------------
-
-
-class MLP(nn.Module):
-    """ReLU layers of the given widths, each followed by a LayerNorm when ``layer_norm``, then a linear head."""
-
-    hidden: Sequence[int]
-    out: int
-    layer_norm: bool = False
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-            if self.layer_norm:
-                x = nn.LayerNorm()(x)
-        return nn.Dense(self.out)(x)
 
 
 class Critic(nn.Module):
@@ -169,7 +136,8 @@ class TQCState:
     act_dim: int = struct.field(pytree_node=False)
 
 
-def _nets(config: TQCConfig, act_dim: int) -> tuple[Actor, CriticEnsemble]:
+def nets(config: TQCConfig, act_dim: int) -> tuple[Actor, CriticEnsemble]:
+    """The actor and critic ensemble modules of a config (their parameters live in the state)."""
     actor = Actor(config.hidden, act_dim, config.log_std_min, config.log_std_max)
     critic = CriticEnsemble(config.hidden, config.n_quantiles, config.n_critics)
     return actor, critic
@@ -195,7 +163,7 @@ def with_decay_horizon(config: TQCConfig, n_updates: int) -> TQCConfig:
 
 def init(key: jax.Array, obs_dim: int, act_dim: int, config: TQCConfig = TQCConfig()) -> TQCState:
     """A fresh learner for observations of ``obs_dim`` and actions in ``[-1, 1]^act_dim``."""
-    actor, critic = _nets(config, act_dim)
+    actor, critic = nets(config, act_dim)
     k_actor, k_critic, key = jax.random.split(key, 3)
     obs, act = jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim))
     actor_params = actor.init(k_actor, obs)["params"]
@@ -384,7 +352,7 @@ def _update(
     critic_penalty: CriticPenalty | None = None,
 ) -> tuple[TQCState, dict[str, jax.Array]]:
     cfg = state.config
-    actor, critic = _nets(cfg, state.act_dim)
+    actor, critic = nets(cfg, state.act_dim)
     opt = _optimiser(cfg)
     target_entropy = -float(state.act_dim) if cfg.target_entropy is None else cfg.target_entropy
     # One draw for both policy samples (s' for the target, s for the actor loss): on CPU every
@@ -511,7 +479,7 @@ def sampled_update(
 
 @pinned_precision
 def _act(state: TQCState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
-    actor, _ = _nets(state.config, state.act_dim)
+    actor, _ = nets(state.config, state.act_dim)
     mean, log_std = actor.apply({"params": state.actor_params}, obs)
     if deterministic:
         return jnp.tanh(mean)

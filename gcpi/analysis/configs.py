@@ -6,10 +6,9 @@ re-exports it.
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
 
 from gcpi._fields import MAX_STEPS, option, widths
-from gcpi.algorithms.configs import check_matmul_precision
+from gcpi.algorithms.configs import MatmulPrecision, check_matmul_precision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,7 +25,7 @@ class RetentionConfig:
     curve_every: int = option(1, "epochs between the points of the curves (both splits evaluated)", ge=1, le=100_000)
     xy_dims: tuple[int, ...] = option((0, 1), "the state's x and y dimensions", ge=0, le=4096,
                                       max_length=2)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the decoder's matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:

@@ -30,7 +30,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from gcpi.algorithms.tqc import MLP, pinned_precision
+from gcpi.algorithms.networks import MLP, pinned_precision
 from gcpi.analysis.configs import RetentionConfig
 
 _EVAL_CHUNK = 65536  # states per forward pass when evaluating a split

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gcpi._fields import ConfigKeyError
-from gcpi.algorithms import replay, tqc
+from gcpi.algorithms import networks, replay, tqc
 from gcpi.algorithms.representation.encoder import EncoderParams, encode
 from gcpi.data.artifacts import load_encoder
 from gcpi.data.store import Dataset
@@ -52,7 +52,7 @@ from gcpi.phases.online import (
 # -- rewards ---------------------------------------------------------------------------------------
 
 
-RandomRepresentation = tqc.MLP
+RandomRepresentation = networks.MLP
 """The thesis' random representation: ReLU layers ``repr_hidden`` then a linear ``repr_dim`` head (3x256 by
 default), randomly initialised and never trained."""
 

@@ -52,7 +52,7 @@ def _iql_update(state: iql.IQLState, batch: dict[str, jax.Array], with_metrics: 
     """IQL's update with the loop's signature; its metrics cost nothing worth skipping. ``q_data_mean`` is
     its ``q_mean``: the name every learner's Q at the dataset's actions goes by here."""
     del with_metrics
-    state, metrics = iql._update(state, batch)
+    state, metrics = iql.update(state, batch)
     return state, {**{k: v for k, v in metrics.items() if k != "q_mean"}, "q_data_mean": metrics["q_mean"]}
 
 
@@ -60,7 +60,7 @@ def _gcivl_update(state: gcivl.GCIVLState, batch: dict[str, jax.Array], with_met
                   ) -> tuple[gcivl.GCIVLState, dict[str, jax.Array]]:
     """GCIVL's update with the loop's signature. It has no Q: ``v_mean`` stands for the values."""
     del with_metrics
-    return gcivl._update(state, batch)
+    return gcivl.update(state, batch)
 
 
 def batch_size(config: OfflineSections) -> int:
@@ -83,7 +83,7 @@ def make_learner(config: OfflineSections, obs_dim: int, act_dim: int, n_updates:
     tqc_cfg = tqc.with_decay_horizon(config.tqc, n_updates)
     cql_cfg = config.cql if config.offline.learner == "cql" else dataclasses.replace(config.cql, alpha=0.0)
     return OfflineLearner(init=lambda key: cql.init(key, obs_dim, act_dim, tqc_cfg, cql_cfg),
-                          update=cql._update, act=cql.act, batch_size=tqc_cfg.batch_size)
+                          update=cql.update, act=cql.act, batch_size=tqc_cfg.batch_size)
 
 
 # -- inputs and goals --------------------------------------------------------------------------------

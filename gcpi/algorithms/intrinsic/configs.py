@@ -6,10 +6,9 @@ that imports no JAX: validating an experiment file reads them. :mod:`~gcpi.algor
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
 
 from gcpi._fields import MAX_STEPS, MAX_WIDTH, option, widths
-from gcpi.algorithms.configs import check_matmul_precision
+from gcpi.algorithms.configs import MatmulPrecision, check_matmul_precision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,7 +25,7 @@ class RNDConfig:
     warmup_steps: int = option(
         100, "random env steps the phase takes first, to warm up the observation statistics", ge=0,
         le=MAX_STEPS)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the networks' matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
@@ -55,7 +54,7 @@ class E3BConfig:
     inverse_hidden: tuple[int, ...] = widths((256,), "hidden widths of the inverse-dynamics head")
     ridge: float = option(0.1, "lambda: C starts at lambda I", gt=0.0)
     learning_rate: float = option(3e-4, "Adam step size of encoder and inverse-dynamics head", gt=0.0, le=1.0)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the matrix products of embed, update and episodic_bonus; float32 = as on a CPU")
 
     def __post_init__(self) -> None:

@@ -56,7 +56,7 @@ from flax import struct
 from gcpi.algorithms.intrinsic import normalizer
 from gcpi.algorithms.intrinsic.configs import E3BConfig
 from gcpi.algorithms.intrinsic.normalizer import RunningMeanStd
-from gcpi.algorithms.tqc import MLP, pinned_precision
+from gcpi.algorithms.networks import MLP, pinned_precision
 
 
 @struct.dataclass

@@ -31,7 +31,7 @@ from flax import struct
 from gcpi.algorithms.intrinsic import normalizer
 from gcpi.algorithms.intrinsic.configs import RNDConfig
 from gcpi.algorithms.intrinsic.normalizer import RunningAverage, RunningMeanStd
-from gcpi.algorithms.tqc import MLP, pinned_precision
+from gcpi.algorithms.networks import MLP, pinned_precision
 
 
 @struct.dataclass

@@ -4,10 +4,9 @@ imports no JAX: validating an experiment file reads them. The learners' modules 
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
 
 from gcpi._fields import option, widths
-from gcpi.algorithms.configs import check_matmul_precision
+from gcpi.algorithms.configs import MatmulPrecision, check_matmul_precision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,7 +26,7 @@ class IQLConfig:
         0, "updates of the actor's cosine step-size decay (the authors' code: the run's length); 0 = constant",
         ge=0, le=10**12)
     batch_size: int = option(256, "dataset transitions per update (the authors' code: 256)", ge=1, le=65_536)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the networks' matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
@@ -65,7 +64,7 @@ class GCIVLConfig:
     p_trajgoal: float = option(0.5, "value goals: the share from the same episode's future (geometric offsets)",
                                ge=0.0, le=1.0)
     p_randomgoal: float = option(0.3, "value goals: the share of random dataset states", ge=0.0, le=1.0)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the networks' matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:

@@ -2,7 +2,7 @@
 Reinforcement Learning"), CQL(H), as a penalty on the project's TQC critics.
 
 The thesis ran CQL "on top of an SAC-style algorithm" with 4 sampled actions instead of 10, and plain TQC
-is "the previously used CQL setup without the Q-value regularizer": so this learner is ``tqc._update``
+is "the previously used CQL setup without the Q-value regularizer": so this learner is ``tqc.update``
 with a :data:`tqc.CriticPenalty`, and with ``alpha = 0`` it *is* TQC (the penalty is not computed; the
 parameters are bit-identical to ``tqc.update``'s).
 
@@ -53,7 +53,7 @@ Deviations, with reasons:
   alpha, no max-backup, no clipping of the gap (the reimplementation's ``cql_clip_diff_*``, default off):
   not in the thesis' setup. The actor's step size is TQC's (the authors' AntMaze script: 1e-4).
 
-With ``alpha = 0`` the update is ``tqc._update`` unchanged; the CQL metrics are then diagnostics only:
+With ``alpha = 0`` the update is ``tqc.update`` unchanged; the CQL metrics are then diagnostics only:
 the same estimate on the pre-step critics, computed outside the gradient and only when metrics are asked
 for (``cql_penalty`` is 0).
 """
@@ -166,7 +166,7 @@ class ConservativePenalty:
 def _diagnostics(state: TQCState, batch: dict[str, jax.Array], config: CQLConfig,
                  with_metrics: jax.Array | bool) -> dict[str, jax.Array]:
     """The penalty's metrics on the pre-step critics, outside any gradient, only ``with_metrics`` (else 0)."""
-    actor, critic = tqc._nets(state.config, state.act_dim)
+    actor, critic = tqc.nets(state.config, state.act_dim)
 
     def report() -> dict[str, jax.Array]:
         quantiles = critic.apply({"params": state.critic_params}, batch["obs"], batch["action"])
@@ -184,9 +184,9 @@ def _update(
     state: CQLState, batch: dict[str, jax.Array], with_metrics: jax.Array | bool = True
 ) -> tuple[CQLState, dict[str, jax.Array]]:
     if state.config.alpha > 0:
-        agent, metrics = tqc._update(state.tqc, batch, with_metrics, ConservativePenalty(state.config))
+        agent, metrics = tqc.update(state.tqc, batch, with_metrics, ConservativePenalty(state.config))
     else:  # plain offline TQC: the penalty stays out of the update
-        agent, metrics = tqc._update(state.tqc, batch, with_metrics)
+        agent, metrics = tqc.update(state.tqc, batch, with_metrics)
         metrics = {**metrics, **_diagnostics(state.tqc, batch, state.config, with_metrics)}
     return state.replace(tqc=agent), metrics
 
@@ -200,4 +200,4 @@ update = jax.jit(_update)
 @jax.jit
 def act(state: CQLState, obs: jax.Array) -> jax.Array:
     """The deterministic policy's actions ``tanh(mean)`` in ``[-1, 1]`` for a batch of observations."""
-    return tqc._act(state.tqc, obs, state.tqc.key, deterministic=True)
+    return tqc.act(state.tqc, obs, state.tqc.key, deterministic=True)

@@ -43,8 +43,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from gcpi.algorithms.networks import MLP, pinned_precision
 from gcpi.algorithms.offline.configs import GCIVLConfig
-from gcpi.algorithms.tqc import MLP, pinned_precision
 
 __all__ = ["GCIVLConfig", "GCIVLState", "act", "actor_loss_terms", "init", "update", "value_loss_terms"]
 

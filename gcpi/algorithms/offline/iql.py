@@ -23,7 +23,7 @@ regression on the dataset's actions.
   ``actor_decay_updates`` updates when that is > 0 (the authors' ``opt_decay_schedule="cosine"``,
   ``cosine_decay_schedule(-actor_lr, max_steps)`` after ``scale_by_adam``: the same steps).
 * Matrix products run at ``matmul_precision``, pinned when ``update`` and ``act`` are traced
-  (``tqc.pinned_precision``).
+  (``networks.pinned_precision``).
 
 Checked against the authors' code, github.com/ikostrikov/implicit_q_learning: ``critic.py`` (``loss``,
 ``update_v``, ``update_q``), ``actor.py`` (``update``: the AWR weights, ``exp_a = min(exp((q - v) *
@@ -36,7 +36,7 @@ defaults of :class:`IQLConfig`). Their ``temperature`` is our ``beta``, their ``
 
 Deviations from the authors' code, each deliberate:
 
-* Initialisation: the networks are the project's ``tqc.MLP`` (flax's default LeCun-normal kernels),
+* Initialisation: the networks are the project's ``networks.MLP`` (flax's default LeCun-normal kernels),
   not the authors' orthogonal(sqrt 2) kernels; the architecture (ReLU hidden layers, linear heads, the
   actor's zero-initialised log-std) is the same. Reusing the project's MLP keeps one network definition.
 * ``max_weight`` is a config option (the authors hard-code 100, our default).
@@ -62,8 +62,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from gcpi.algorithms.networks import MLP, pinned_precision
 from gcpi.algorithms.offline.configs import IQLConfig
-from gcpi.algorithms.tqc import MLP, CriticEnsemble, pinned_precision
+from gcpi.algorithms.tqc import CriticEnsemble
 
 LOG_STD_MIN = -5.0
 """The actor's log-std is clipped below here (the authors' learner passes ``log_std_min=-5``)."""

@@ -10,7 +10,7 @@ import dataclasses
 from typing import Literal, get_args
 
 from gcpi._fields import MAX_WIDTH, option, widths
-from gcpi.algorithms.configs import check_matmul_precision
+from gcpi.algorithms.configs import MatmulPrecision, check_matmul_precision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +41,7 @@ class SimCLRConfig:
     projection_hidden: tuple[int, ...] = widths((256,), "hidden widths of the projection head g (thesis: 1x256)")
     projection_dim: int = option(128, "output size of the projection head g (SimCLR paper: 128)", ge=1, le=MAX_WIDTH)
     learning_rate: float = option(3e-4, "Adam step size of encoder and head", gt=0.0, le=1.0)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the networks' and the loss's matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
@@ -68,7 +68,7 @@ class TemporalDistanceConfig:
     negative_weight: float = option(
         1.0, "scale of the negatives' terms (1 = the thesis: each matrix entry one term)", ge=0.0, le=1e6)
     learning_rate: float = option(3e-4, "Adam step size of the encoder", gt=0.0, le=1.0)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the encoder's and the distances' matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
@@ -83,7 +83,7 @@ class InverseDynamicsConfig:
     head_hidden: tuple[int, ...] = widths((256,), "hidden widths of the head g([z_t, z_t+1]) -> a_t")
     learning_rate: float = option(3e-4, "Adam step size of encoder and head", gt=0.0, le=1.0)
     batch_size: int = option(512, "transitions per update (the thesis' batch everywhere)", ge=1, le=65_536)
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the networks' matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:
@@ -114,7 +114,7 @@ class ExpectileConfig:
     p_currgoal: float = option(0.0, "share of goals equal to the state itself (reached)", ge=0.0, le=1.0)
     geometric_goals: bool = option(
         True, "episode goals k ~ Geometric(1 - discount) steps ahead (HILP); false = uniform over the rest")
-    matmul_precision: Literal["float32", "tensorfloat32", "bfloat16"] = option(
+    matmul_precision: MatmulPrecision = option(
         "float32", "precision of the networks' matrix products; float32 = as on a CPU")
 
     def __post_init__(self) -> None:

@@ -24,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from gcpi.algorithms.networks import MLP
 from gcpi.algorithms.representation.configs import EncoderConfig
-from gcpi.algorithms.tqc import MLP
 
 MIN_STD = 1e-8
 """A dataset std below this is replaced by 1 (the dimension is constant in the dataset)."""

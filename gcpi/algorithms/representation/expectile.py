@@ -37,7 +37,7 @@ HILP's polyak 0.005 and 1.00 at 0.05; at 0.005 it reaches 1.00 after 20000 updat
 (0.99: no bend around the U-maze's wall, ratio 0.97) may have met either limit.
 
 Deviations from the authors' code, and why:
-* Networks are ``tqc.MLP`` (ReLU, no LayerNorm) instead of GELU + LayerNorm layers: one network
+* Networks are ``networks.MLP`` (ReLU, no LayerNorm) instead of GELU + LayerNorm layers: one network
   family for the whole project; ``hidden`` defaults to HILP's 3x512, ``latent_dim`` to its 32.
 * Optional input normalisation ``(s - mean) / std`` with fixed dataset statistics given to ``init``
   (identity by default, as HILP): the maze state's dimensions differ in scale by orders of magnitude.
@@ -59,8 +59,8 @@ import numpy as np
 import optax
 from flax import struct
 
+from gcpi.algorithms.networks import MLP, pinned_precision
 from gcpi.algorithms.representation.configs import ExpectileConfig
-from gcpi.algorithms.tqc import MLP, pinned_precision
 
 N_VALUES = 2
 """The double V of the authors' code: two ``phi`` networks (and two targets)."""

@@ -48,10 +48,10 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from gcpi.algorithms.networks import MLP, pinned_precision
 from gcpi.algorithms.representation import encoder
 from gcpi.algorithms.representation.configs import MAX_BATCH, SimCLRConfig  # noqa: F401 (re-exported)
 from gcpi.algorithms.representation.encoder import EncoderConfig, EncoderParams
-from gcpi.algorithms.tqc import MLP, pinned_precision
 
 Similarity = Literal["cosine", "euclidean"]
 

@@ -37,10 +37,10 @@ import numpy as np
 import optax
 from flax import struct
 
+from gcpi.algorithms.networks import pinned_precision
 from gcpi.algorithms.representation import encoder
 from gcpi.algorithms.representation.configs import MAX_STATES, TemporalDistanceConfig  # noqa: F401 (re-exported)
 from gcpi.algorithms.representation.encoder import EncoderConfig, EncoderParams
-from gcpi.algorithms.tqc import pinned_precision
 
 
 @struct.dataclass
