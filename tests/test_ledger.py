@@ -472,7 +472,7 @@ def test_the_table_at_its_natural_width_is_one_line_a_run():
              for r in rows}
     for row in rows:
         assert row["sweep"] in lines[row["run_id"]] and row["variant"] in lines[row["run_id"]]
-        assert lines[row["run_id"]].rstrip().endswith(ledger._hms(row["wall_s"]))
+        assert lines[row["run_id"]].rstrip().endswith(ledger.hms(row["wall_s"]))
     # a width the whole table fits in gives the same single table
     assert ledger.format_rows(rows, "table", width=max(len(line) for line in table.splitlines())) == text
     assert ledger.format_summary(rows, "table").splitlines()[-1] == ledger.format_totals(ledger.totals(rows))

@@ -254,7 +254,6 @@ def test_credential_free_uris_resolve_as_before(tmp_path, monkeypatch):
 ])
 def test_redaction_hides_user_info_and_credential_query_values(url, shown):
     assert redacted(url.format(m=MARKER)) == shown
-    assert tracking._redacted(url.format(m=MARKER)) == shown
 
 
 def test_urls_inside_an_error_message_are_redacted():

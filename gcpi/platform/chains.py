@@ -21,6 +21,7 @@ from typing import Any
 
 from ray.tune.search import Searcher
 
+from gcpi.platform import tags as tagname
 from gcpi.platform import tracking
 from gcpi.platform.pipeline import StageTrial, with_values
 
@@ -97,10 +98,10 @@ class ChainSearcher(Searcher):
         self._polled_at = now
         spec = self._payloads[0]
         mlflow = tracking.client(spec["tracking_uri"])
-        query = (f"tags.`gcpi.sweep` = '{spec['sweep']}' and tags.`mlflow.parentRunId` = '{spec['parent_run_id']}'"
+        query = (f"tags.`{tagname.SWEEP}` = '{spec['sweep']}' and tags.`{tagname.PARENT_RUN}` = '{spec['parent_run_id']}'"
                  " and attributes.status = 'FINISHED'")
         for run in mlflow.search_runs([spec["experiment_id"]], query, max_results=50_000):
-            index = run.data.tags.get("gcpi.trial_index", "")
+            index = run.data.tags.get(tagname.TRIAL_INDEX, "")
             if index.isdigit():
                 self._finished[int(index)] = run.info.run_id
         return True
@@ -148,12 +149,12 @@ def _external_run(spec: Mapping[str, Any], trial: StageTrial, mlflow: Any, key: 
         return spec["run"]
     experiment = mlflow.get_experiment_by_name(spec["sweep"])
     runs = [] if experiment is None else mlflow.search_runs(
-        [experiment.experiment_id], f"tags.`gcpi.sweep` = '{spec['sweep']}' and tags.`gcpi.kind` = 'trial'"
+        [experiment.experiment_id], f"tags.`{tagname.SWEEP}` = '{spec['sweep']}' and tags.`{tagname.KIND}` = 'trial'"
         " and attributes.status = 'FINISHED'", max_results=50_000)
     producers = {name for name, phase in PHASES.items() if artifact in phase.outputs}
-    runs = [r for r in runs if r.data.tags.get("gcpi.phase") in producers]
+    runs = [r for r in runs if r.data.tags.get(tagname.PHASE) in producers]
     if spec["select"] == "same-seed":
-        runs = [r for r in runs if r.data.tags.get("gcpi.seed") == str(trial.seed)]
+        runs = [r for r in runs if r.data.tags.get(tagname.SEED) == str(trial.seed)]
         if not runs:
             raise LookupError(f"{where}: sweep {spec['sweep']!r} has no finished trial of seed {trial.seed}")
         return max(runs, key=lambda r: r.info.start_time or 0).info.run_id

@@ -35,6 +35,7 @@ from mlflow.entities import DatasetInput, InputTag
 from gcpi import _published
 from gcpi._durable import sha256_file
 from gcpi.platform import checkpoint, status, storage, tracking, trial_checkpoints
+from gcpi.platform import tags as tagname
 from gcpi.platform.config import RunConfig, flatten, to_yaml
 from gcpi.platform.references import parse_run_reference
 from gcpi.platform.workdir import Workdir
@@ -118,7 +119,8 @@ class MlflowContext:
             # named after the run that made it: the UI's Dataset column then says whose data a run read
             run_name = self._mlflow.get_run(self.run_id).info.run_name
             entity = storage.dataset_entity(f"{run_name}/{name}" if run_name else name, sha, source, schema, profile)
-            self._mlflow.log_inputs(self.run_id, [DatasetInput(entity, [InputTag(_CONTEXT, storage.PRODUCED)])])
+            self._mlflow.log_inputs(self.run_id, [
+                DatasetInput(entity, [InputTag(tagname.DATASET_CONTEXT, storage.PRODUCED)])])
 
     def log_model(self, state: Mapping[str, Any], name: str) -> None:
         with tempfile.TemporaryDirectory(prefix="gcpi-model-") as tmp:
@@ -166,11 +168,12 @@ class MlflowContext:
         if entity is None:
             named = f"{upstream.info.run_name}/{artifact}" if upstream.info.run_name else artifact
             entity = storage.artifact_entity(reference, named, local)
-        tags = {f"gcpi.upstream.{artifact.split('/')[0]}": run_id}
-        if upstream.data.tags.get("gcpi.privileged") == "true":  # a cheated encoder makes a cheated policy
-            tags |= {"gcpi.privileged": "true", "gcpi.privileged_via": run_id}
+        tags = {tagname.upstream(artifact): run_id}
+        if upstream.data.tags.get(tagname.PRIVILEGED) == "true":  # a cheated encoder makes a cheated policy
+            tags |= {tagname.PRIVILEGED: "true", tagname.PRIVILEGED_VIA: run_id}
         tracking.set_tags(self._mlflow, self.run_id, tags)
-        self._mlflow.log_inputs(self.run_id, [DatasetInput(entity, [InputTag(_CONTEXT, storage.TRAINING)])])
+        self._mlflow.log_inputs(self.run_id, [
+            DatasetInput(entity, [InputTag(tagname.DATASET_CONTEXT, storage.TRAINING)])])
         self._lineage.add(reference)
 
     def finish(self, status: str = "FINISHED") -> None:
@@ -178,7 +181,6 @@ class MlflowContext:
 
 
 RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,255}")  # MLflow's own run-id rule
-_CONTEXT = "mlflow.data.context"  # mlflow.utils.mlflow_tags.MLFLOW_DATASET_CONTEXT
 
 
 def _legacy(local: Path, workdir: Workdir) -> Path:

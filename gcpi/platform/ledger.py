@@ -33,6 +33,7 @@ from rich.console import Console
 from rich.table import Table
 
 from gcpi.phases import PHASES, Column
+from gcpi.platform import tags as tagname
 from gcpi.platform import tracking
 from gcpi.platform.status import LOST, lost
 
@@ -43,8 +44,6 @@ PRUNED = "PRUNED"
 """The status of a run tagged ``gcpi.pruned = "true"`` that its sweep stopped (MLflow: KILLED)."""
 STATUSES = ("RUNNING", "SCHEDULED", "FINISHED", PRUNED, "KILLED", "FAILED", LOST)
 """Every status a row can have, in the order the summary lists them."""
-UPSTREAM_TAG = "gcpi.upstream."
-"""Prefix of the lineage tags: ``gcpi.upstream.<artifact>`` = the id of the run the artifact came from."""
 HEADLINE: tuple[Column, ...] = tuple({c.metric: c for phase in PHASES.values() for c in phase.headline}.values())
 """Every phase's headline metrics, each once: the columns of the table, and of the CSV after the run's own."""
 CSV_METRICS = tuple(c.metric for c in HEADLINE)
@@ -64,18 +63,18 @@ def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents:
     """Every gcpi run (kinds ``trial`` and ``run``; ``sweep`` parents on request) in every experiment,
     optionally only one sweep's, one phase's or those of one status (``PRUNED`` included), newest first."""
     client = tracking.client(tracking_uri)
-    experiments = _paged(lambda token: client.search_experiments(max_results=_PAGE_SIZE, page_token=token))
+    experiments = paged(lambda token: client.search_experiments(max_results=_PAGE_SIZE, page_token=token))
     experiment_ids = [e.experiment_id for e in experiments]
     if not experiment_ids:
         return []
     runs: list[Run] = []
     for kind in ("sweep", "trial", "run") if include_parents else ("trial", "run"):
-        filters = [f"tags.`gcpi.kind` = '{kind}'"]
+        filters = [f"tags.`{tagname.KIND}` = '{kind}'"]
         if sweep is not None and "'" not in sweep:  # a quote cannot be escaped: filter client-side only
-            filters.append(f"tags.`gcpi.sweep` = '{sweep}'")
-        runs += _search_runs(client, experiment_ids, " and ".join(filters))
+            filters.append(f"tags.`{tagname.SWEEP}` = '{sweep}'")
+        runs += search_runs(client, experiment_ids, " and ".join(filters))
     if sweep is not None:
-        runs = [r for r in runs if r.data.tags.get("gcpi.sweep") == sweep]
+        runs = [r for r in runs if r.data.tags.get(tagname.SWEEP) == sweep]
     runs.sort(key=lambda r: (r.info.start_time or 0, r.info.run_id), reverse=True)
     now_ms = time.time() * 1000
     rows = [_row(run, now_ms, socket.gethostname()) for run in runs]
@@ -224,7 +223,7 @@ def sweep_goal_histories(
     return grouped
 
 
-def _paged(fetch: Callable[[str | None], Any]) -> Iterator[Any]:
+def paged(fetch: Callable[[str | None], Any]) -> Iterator[Any]:
     """Every item of a paginated MLflow search, following page tokens."""
     token = None
     while True:
@@ -235,10 +234,10 @@ def _paged(fetch: Callable[[str | None], Any]) -> Iterator[Any]:
             return
 
 
-def _search_runs(client: MlflowClient, experiment_ids: list[str], filter_string: str) -> list[Run]:
+def search_runs(client: MlflowClient, experiment_ids: list[str], filter_string: str) -> list[Run]:
     """All active runs matching a filter, over every page."""
     return list(
-        _paged(
+        paged(
             lambda token: client.search_runs(
                 experiment_ids,
                 filter_string,
@@ -264,19 +263,19 @@ def _row(run: Run, now_ms: float, host: str) -> dict[str, Any]:
     else:
         step = max((int(m.step) for m in run.data.to_proto().metrics), default=0)
     status = run.info.status
-    if tags.get("gcpi.pruned", "").lower() == "true" and status in ("KILLED", "FINISHED"):
+    if tags.get(tagname.PRUNED, "").lower() == "true" and status in ("KILLED", "FINISHED"):
         status = PRUNED
     elif lost(status, tags, host):
         status = LOST
-    upstream = {k[len(UPSTREAM_TAG):]: v for k, v in sorted(tags.items()) if k.startswith(UPSTREAM_TAG)}
+    upstream = {k[len(tagname.UPSTREAM):]: v for k, v in sorted(tags.items()) if k.startswith(tagname.UPSTREAM)}
     return {
         "run_id": run.info.run_id,
-        "sweep": tags.get("gcpi.sweep"),
-        "stage": tags.get("gcpi.stage"),
-        "phase": tags.get("gcpi.phase"),
+        "sweep": tags.get(tagname.SWEEP),
+        "stage": tags.get(tagname.STAGE),
+        "phase": tags.get(tagname.PHASE),
         "status": status,
-        "seed": _int_or_none(tags.get("gcpi.seed")),
-        "variant": tags.get("gcpi.variant"),
+        "seed": _int_or_none(tags.get(tagname.SEED)),
+        "variant": tags.get(tagname.VARIANT),
         "name": run.info.run_name,
         "upstream": upstream,
         "wall_s": wall_s,
@@ -315,7 +314,7 @@ def _finite(value: Any) -> Any:
     return value
 
 
-def _hms(seconds: float) -> str:
+def hms(seconds: float) -> str:
     """Seconds as ``h:mm:ss`` (hours unbounded)."""
     minutes, secs = divmod(round(seconds), 60)
     return f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}"
@@ -365,7 +364,7 @@ def _columns(rows: list[dict]) -> list[_Column]:
     columns.append(_Column("step", [str(r["step"]) for r in rows], number=True, no_wrap=True))
     columns += [_Column(c.title, [c.cell(r["metrics"].get(c.metric)) for r in rows], number=True,
                         no_wrap=True) for c in headline]
-    columns.append(_Column("wall time", [_hms(r["wall_s"]) for r in rows], number=True, no_wrap=True))
+    columns.append(_Column("wall time", [hms(r["wall_s"]) for r in rows], number=True, no_wrap=True))
     return columns
 
 

@@ -16,6 +16,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from gcpi.phases import PHASES
+from gcpi.platform import tags as tagname
 
 RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,255}")
 """MLflow's own run-id rule."""
@@ -111,7 +112,7 @@ class LedgerCheck:
             run = mlflow.get_run(run_id)
         except MlflowException:
             return f"no run {run_id} in the ledger"
-        phase = run.data.tags.get("gcpi.phase")
+        phase = run.data.tags.get(tagname.PHASE)
         leaves = PHASES[phase].outputs if phase in PHASES else ()
         if artifact.split("/")[0] not in leaves or artifact.split("/")[0] != kind:
             article = "an" if phase and phase[0] in "aeiou" else "a"

@@ -15,35 +15,31 @@ from typing import Any
 from gcpi.ownership import Ownership
 from gcpi.phases import PHASES
 from gcpi.platform import checkpoint, status, tracking
+from gcpi.platform import tags as tagname
 from gcpi.platform.config import RunConfig, flatten, from_dict
 from gcpi.platform.context import COMPLETE_METRIC, RUN_ID, LocalContext, TuneContext
 from gcpi.platform.naming import run_name
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
 
-def run_tags(config: RunConfig, kind: str, **extra: str) -> dict[str, str]:
-    """The tags every gcpi run carries (docs/architecture.md, MLflow layout and tags)."""
+def run_tags(config: RunConfig, kind: str, extra: Mapping[str, Any] | None = None) -> dict[str, str]:
+    """The tags every gcpi run carries (docs/architecture.md, MLflow layout and tags): its kind, phase and
+    seed, its process, the phase's own (``Phase.tags``, named by ``tagname.phase_tag``), then ``extra``
+    (keys: tag names, ``tagname.SWEEP`` and the like; values made strings), which wins over the phase's."""
     phase = PHASES[config.phase]
     own = phase.tags(config.phase_config()) if phase.tags is not None else {}
-    return {"gcpi.kind": kind, "gcpi.phase": config.phase, "gcpi.seed": str(config.seed),
+    named = {tagname.phase_tag(k): v for k, v in own.items()}
+    return {tagname.KIND: kind, tagname.PHASE: config.phase, tagname.SEED: str(config.seed),
             **status.process_tags(),
-            **{f"gcpi.{k}": str(v) for k, v in {**own, **extra}.items()}}
-
-
-PRUNED_TAG = "gcpi.pruned"
-"""``"true"`` on a trial its sweep's scheduler stopped early (MLflow status KILLED; the ledger's PRUNED)."""
+            **{k: str(v) for k, v in {**named, **(extra or {})}.items()}}
 
 
 def mark_pruned(mlflow: Any, run_id: str) -> None:
     """Record that a scheduler stopped this trial early: tagged pruned, KILLED."""
-    tracking.set_tags(mlflow, run_id, {PRUNED_TAG: "true"})
+    tracking.set_tags(mlflow, run_id, {tagname.PRUNED: "true"})
     tracking.terminate(mlflow, run_id, "KILLED")
 
 
-NODE_TAG, NODES_TAG = "gcpi.node", "gcpi.nodes"
-"""On a trial's run: the Ray node id of the node its latest attempt runs on (with ``gcpi.host``, that node's
-host name), and the node of every attempt in order, comma-separated (the last ``MAX_NODES``): a trial
-retried after its node died shows where it ran before and where it continued."""
 MAX_NODES = 100  # 100 ids of 56 hex digits and their commas stay inside MLflow's 8000 characters a tag
 
 
@@ -57,13 +53,13 @@ def ray_node_id() -> str:
 
 
 def node_history(earlier: str, node: str) -> str:
-    """``gcpi.nodes`` after one more attempt on ``node``."""
+    """``tagname.NODES`` after one more attempt on ``node``."""
     return ",".join([n for n in earlier.split(",") if n][-(MAX_NODES - 1):] + ([node] if node else []))
 
 
 def trial_identity(sweep: str, index: int, parent_run_id: str) -> dict[str, str]:
     """The tags that find a trial's own MLflow run again (after a retry or a restore): sweep, index, parent."""
-    return {"gcpi.sweep": sweep, "gcpi.trial_index": str(index), "mlflow.parentRunId": parent_run_id}
+    return {tagname.SWEEP: sweep, tagname.TRIAL_INDEX: str(index), tagname.PARENT_RUN: parent_run_id}
 
 
 def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True, resume_run: str | None = None,
@@ -157,19 +153,20 @@ def run_trial(params: Mapping[str, Any]) -> None:
     identity = trial_identity(spec["sweep"], spec["index"], spec["parent_run_id"])
     run_id = tracking.find_run(mlflow, spec["experiment_id"], identity)
     node = ray_node_id()
-    tags = run_tags(config, "trial", sweep=spec["sweep"], trial_index=spec["index"], variant=spec["variant"],
-                    trial_id=tune.get_context().get_trial_id(), node=node, nodes=node,
-                    **spec.get("tags", {}))
+    tags = run_tags(config, "trial", {
+        tagname.SWEEP: spec["sweep"], tagname.TRIAL_INDEX: spec["index"], tagname.VARIANT: spec["variant"],
+        tagname.TRIAL_ID: tune.get_context().get_trial_id(), tagname.NODE: node, tagname.NODES: node,
+        **spec.get("tags", {})})
     resumed = run_id is not None  # a retry after a crash, or a restored sweep: continue the trial's own run
     if resumed:
         # Finished, or pruned, while the driver was down (Tune's last snapshot still had it running): it is
         # never run again; it reports what its run left (a pruned one without COMPLETE_METRIC: it stays pruned).
         earlier = mlflow.get_run(run_id)
         finished = earlier.info.status == "FINISHED"
-        if finished or earlier.data.tags.get(PRUNED_TAG) == "true":
+        if finished or earlier.data.tags.get(tagname.PRUNED) == "true":
             tune.report({**earlier.data.metrics, **({COMPLETE_METRIC: 1.0} if finished else {})})
             return
-        tags[NODES_TAG] = node_history(earlier.data.tags.get(NODES_TAG, ""), node)
+        tags[tagname.NODES] = node_history(earlier.data.tags.get(tagname.NODES, ""), node)
     if not resumed:
         run_id = tracking.start_run(mlflow, spec["experiment_id"], run_name(config, spec["variant"]), tags,
                                     parent_id=spec["parent_run_id"])
@@ -192,15 +189,15 @@ def check_resumable(mlflow: Any, run_id: str, config: RunConfig) -> None:
         raise ResumeError(f"{run_id!r} is not a run id")
     run = mlflow.get_run(run_id)
     tags, state = run.data.tags, run.info.status
-    if tags.get("gcpi.kind") != "run":
-        if "gcpi.kind" not in tags:
+    if tags.get(tagname.KIND) != "run":
+        if tagname.KIND not in tags:
             raise ResumeError(f"run {run_id} is not a gcpi run")
-        hint = f"; `gcpi resume {tags['gcpi.sweep']}` resumes its sweep" if tags.get("gcpi.sweep") else ""
-        raise ResumeError(f"run {run_id} is a {tags['gcpi.kind']}, not a `gcpi run`{hint}")
+        hint = f"; `gcpi resume {tags[tagname.SWEEP]}` resumes its sweep" if tags.get(tagname.SWEEP) else ""
+        raise ResumeError(f"run {run_id} is a {tags[tagname.KIND]}, not a `gcpi run`{hint}")
     if state == "FINISHED":
         raise ResumeError(f"run {run_id} finished: there is nothing to resume (start a new run instead)")
-    if tags.get("gcpi.phase") != config.phase:
-        raise ResumeError(f"run {run_id} is of phase {tags.get('gcpi.phase')!r}, the config of {config.phase!r}")
+    if tags.get(tagname.PHASE) != config.phase:
+        raise ResumeError(f"run {run_id} is of phase {tags.get(tagname.PHASE)!r}, the config of {config.phase!r}")
     logged = run.data.params  # the flattened config, as the first start logged it (values cut at 6000)
     now = {k: v[:6000] for k, v in flatten(config).items()}
     changed = sorted(k for k in logged.keys() | now.keys() if logged.get(k) != now.get(k)) if logged else []
@@ -212,9 +209,9 @@ def check_resumable(mlflow: Any, run_id: str, config: RunConfig) -> None:
 
 def _continue(mlflow: Any, run_id: str, tags: Mapping[str, str]) -> None:
     """Reopen a run that crashed: RUNNING again, this process' tags, one more restart counted."""
-    restarts = int(mlflow.get_run(run_id).data.tags.get("gcpi.restarts", "0")) + 1
+    restarts = int(mlflow.get_run(run_id).data.tags.get(tagname.RESTARTS, "0")) + 1
     tracking.reopen(mlflow, run_id)
-    tracking.set_tags(mlflow, run_id, {**tags, "gcpi.restarts": str(restarts)})
+    tracking.set_tags(mlflow, run_id, {**tags, tagname.RESTARTS: str(restarts)})
 
 
 def _run_phase(config: RunConfig, ctx: LocalContext | TuneContext) -> dict[str, float]:

@@ -34,6 +34,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, model_validator
 
 from gcpi._fields import ConfigKeyError
+from gcpi.platform import tags as tagname
 from gcpi.platform.models import MAX_TRIALS, FiniteFloat, Search, Seed, SweepConfig, reserved_search_key
 from gcpi.platform.workdir import redacted, url_credential
 
@@ -293,11 +294,11 @@ def log_best(mlflow: Any, parent: str, summary: dict[str, Any], best_config_yaml
     """Tag the parent run with the best trial and log ``best/best.yaml`` and Optuna's plots on it."""
     from gcpi.platform import tracking
 
-    tags = {"gcpi.best.score": repr(summary["score"]), "gcpi.best.trial": str(summary["number"]),
-            "gcpi.best.values": json.dumps(summary["values"]), "gcpi.study.trials": str(summary["trials"])}
-    tags.update({f"gcpi.best.{k}": json.dumps(v) for k, v in summary["values"].items()})
+    tags = {tagname.BEST_SCORE: repr(summary["score"]), tagname.BEST_TRIAL: str(summary["number"]),
+            tagname.BEST_VALUES: json.dumps(summary["values"]), tagname.STUDY_TRIALS: str(summary["trials"])}
+    tags.update({tagname.best(k): json.dumps(v) for k, v in summary["values"].items()})
     if best_run:
-        tags["gcpi.best.run_id"] = best_run
+        tags[tagname.BEST_RUN_ID] = best_run
     tracking.set_tags(mlflow, parent, tags)
     with tempfile.TemporaryDirectory(prefix="gcpi-best-") as tmp:
         (Path(tmp) / "best.yaml").write_text(best_config_yaml)

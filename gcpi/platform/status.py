@@ -22,6 +22,8 @@ import socket
 from collections.abc import Iterator, Mapping
 from typing import Any
 
+from gcpi.platform import tags as tagname
+
 FINISHED, KILLED, FAILED = "FINISHED", "KILLED", "FAILED"
 
 
@@ -38,17 +40,17 @@ LOST = "LOST"
 
 def process_tags() -> dict[str, str]:
     """The tags :func:`lost` reads: the process a run runs in now, and its host (set again on every resume)."""
-    return {"gcpi.pid": str(os.getpid()), "gcpi.host": socket.gethostname()}
+    return {tagname.PID: str(os.getpid()), tagname.HOST: socket.gethostname()}
 
 
 def lost(mlflow_status: str, tags: Mapping[str, str], host: str) -> bool:
     """Whether a run MLflow has RUNNING has no process left: its ``gcpi.host`` is ``host`` (only this machine's
     processes can be looked at) and the ``gcpi.pid`` it last ran in is gone or a zombie. A pid reused since by
     another process reads as alive: the answer errs towards RUNNING, never calls a live run lost."""
-    if mlflow_status != "RUNNING" or tags.get("gcpi.host") != host:
+    if mlflow_status != "RUNNING" or tags.get(tagname.HOST) != host:
         return False
     try:
-        pid = int(tags.get("gcpi.pid", ""))
+        pid = int(tags.get(tagname.PID, ""))
     except ValueError:
         return False
     return pid > 0 and not _alive(pid)

@@ -38,6 +38,7 @@ from mlflow.entities import Dataset as MlflowDataset
 
 from gcpi._durable import sha256_file
 from gcpi._published import CACHE, MANIFEST, PublishedCorrupt, local_copy, mismatch
+from gcpi.platform import tags as tagname
 from gcpi.platform.workdir import Workdir, redacted
 
 DIGEST_CHARS = 36  # MLflow's limit on a dataset digest (mlflow.utils.validation.MAX_DATASET_DIGEST_SIZE)
@@ -211,7 +212,7 @@ def produced_entity(inputs: Sequence[Any], name: str, sha256: str) -> MlflowData
         for item in inputs:
             tags = {t.key: t.value for t in item.tags}
             named = item.dataset.name == name or item.dataset.name.endswith(f"/{name}")
-            if (tags.get("mlflow.data.context") == PRODUCED and named
+            if (tags.get(tagname.DATASET_CONTEXT) == PRODUCED and named
                     and item.dataset.digest == sha256[:DIGEST_CHARS]):
                 return item.dataset
     return None

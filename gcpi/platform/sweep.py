@@ -26,6 +26,7 @@ from typing import Any, NoReturn
 
 from gcpi.ownership import Ownership
 from gcpi.platform import ledger, status, tracking
+from gcpi.platform import tags as tagname
 from gcpi.platform.config import ConfigError, SweepConfig, TrialSpec, expand_trials, variant_label
 from gcpi.platform.context import COMPLETE_METRIC, worker_environment
 from gcpi.platform.models import NAME_PATTERN, Resources
@@ -151,7 +152,7 @@ def _run_config(name: str, workdir: Workdir, max_failures: int, stop: dict[str, 
 
 
 def _parent_run(mlflow: Any, experiment: str, name: str) -> str | None:
-    return tracking.find_run(mlflow, experiment, {"gcpi.kind": "sweep", "gcpi.sweep": name})
+    return tracking.find_run(mlflow, experiment, {tagname.KIND: "sweep", tagname.SWEEP: name})
 
 
 def run_sweep(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str | None = None) -> list[dict[str, Any]]:
@@ -185,9 +186,9 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
         tracking.terminate(mlflow, earlier, "FAILED")  # it died before Tune started: nothing to resume
     phases = sweep.pipeline if is_pipeline else [sweep.experiment_config.phase]
     parent = tracking.start_run(mlflow, experiment, sweep.name, {
-        "gcpi.kind": "sweep", "gcpi.sweep": sweep.name, "gcpi.phase": ">".join(phases), **status.process_tags(),
-        "gcpi.resources": json.dumps(largest), "gcpi.max_concurrent": str(sweep.max_concurrent),
-        **({"gcpi.pipeline": json.dumps(phases)} if is_pipeline else {}),
+        tagname.KIND: "sweep", tagname.SWEEP: sweep.name, tagname.PHASE: ">".join(phases), **status.process_tags(),
+        tagname.RESOURCES: json.dumps(largest), tagname.MAX_CONCURRENT: str(sweep.max_concurrent),
+        **({tagname.PIPELINE: json.dumps(phases)} if is_pipeline else {}),
         **(_study_tags(sweep) if is_study else {}),
     })
     try:
@@ -222,7 +223,7 @@ def _tuner(sweep: SweepConfig | PipelineConfig, trials: list, workdir: Workdir, 
     run_config = _run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop))
     if is_study:
         return _study_tuner(sweep, workdir, trainable, names, {
-            **common, "seed": sweep.seeds[0], "resources": largest, "tags": {"search": "optuna"}})
+            **common, "seed": sweep.seeds[0], "resources": largest, "tags": {tagname.SEARCH: "optuna"}})
     if is_pipeline:
         from gcpi.platform.chains import ChainSearcher
 
@@ -235,7 +236,7 @@ def _tuner(sweep: SweepConfig | PipelineConfig, trials: list, workdir: Workdir, 
 
 def _study_tags(sweep: OptunaSweepConfig) -> dict[str, str]:
     """What the parent run of an Optuna sweep records: its spec (the end of the study reads it back)."""
-    return {"gcpi.search": "optuna", "gcpi.search_spec": sweep.search.model_dump_json()}
+    return {tagname.SEARCH: "optuna", tagname.SEARCH_SPEC: sweep.search.model_dump_json()}
 
 
 def _study_tuner(sweep: OptunaSweepConfig, workdir: Workdir, trainable: Any, names: dict, template: dict) -> Any:
@@ -297,7 +298,7 @@ def _payload(trial: TrialSpec | StageTrial, common: dict[str, Any], external: di
     if isinstance(trial, StageTrial):
         payload.update(stage=trial.stage, chain=trial.chain, parent=trial.parent, inputs=trial.inputs,
                        resources={"cpu": trial.resources.cpu, "gpu": trial.resources.gpu},
-                       tags={"stage": trial.stage, "chain": trial.chain})
+                       tags={tagname.STAGE: trial.stage, tagname.CHAIN: trial.chain})
     elif resources is not None:
         payload["resources"] = {"cpu": resources.cpu, "gpu": resources.gpu}
     return payload
@@ -326,12 +327,12 @@ def _restore(name: str, workdir: Workdir, address: str | None) -> list[dict[str,
     if parent is None or not tune.Tuner.can_restore(path):
         raise SweepError(f"no sweep {name!r} to resume in {workdir.tracking_uri} with Ray storage {path}")
     tags = mlflow.get_run(parent).data.tags
-    resources = json.loads(tags["gcpi.resources"])
+    resources = json.loads(tags[tagname.RESOURCES])
     _check_cores(resources["cpu"], address)
-    if tags.get("gcpi.search") == "optuna":  # an env: storage whose variable is unset here stops before Ray
+    if tags.get(tagname.SEARCH) == "optuna":  # an env: storage whose variable is unset here stops before Ray
         from gcpi.platform.search import OptunaSpec
 
-        _study_storage(OptunaSpec.model_validate_json(tags["gcpi.search_spec"]), workdir)
+        _study_storage(OptunaSpec.model_validate_json(tags[tagname.SEARCH_SPEC]), workdir)
     tracking.reopen(mlflow, parent)
     tracking.set_tags(mlflow, parent, status.process_tags())  # this driver owns it now
     _init_ray(address, resources["cpu"])
@@ -380,7 +381,7 @@ def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, 
     is KILLED and ``status.Stopped`` raised, naming ``gcpi resume``."""
     failed = 0
     tags = mlflow.get_run(parent).data.tags
-    spec = json.loads(tags["gcpi.search_spec"]) if tags.get("gcpi.search") == "optuna" else None
+    spec = json.loads(tags[tagname.SEARCH_SPEC]) if tags.get(tagname.SEARCH) == "optuna" else None
     pruning = spec is not None and spec.get("pruner", {}).get("algorithm", "none") != "none"
     for result in results:
         trial = result.config["trial"]
@@ -398,8 +399,8 @@ def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, 
         _stopped(mlflow, experiment, parent, name, workdir, interrupted)
     if spec is not None:
         _end_study(spec, mlflow, experiment, parent, name, workdir)
-    if "gcpi.pipeline" in tags:
-        _log_chains(mlflow, experiment, parent, name, json.loads(tags["gcpi.pipeline"]))
+    if tagname.PIPELINE in tags:
+        _log_chains(mlflow, experiment, parent, name, json.loads(tags[tagname.PIPELINE]))
     plot_sweep(mlflow, workdir.tracking_uri, parent, name)
     tracking.terminate(mlflow, parent, "FAILED" if failed else "FINISHED")
     return ledger.ledger_rows(workdir.tracking_uri, sweep=name)
@@ -450,13 +451,13 @@ def _end_study(raw: dict[str, Any], mlflow: Any, experiment: str, parent: str, n
 def _log_chains(mlflow: Any, experiment: str, parent: str, name: str, stages: list[str]) -> None:
     """The pipeline per chain on the parent run: ``pipeline/chains.json`` (chain -> stage -> run id and
     status) and ``pipeline/chains.txt`` (the same as a table)."""
-    query = f"tags.`gcpi.sweep` = '{name}' and tags.`mlflow.parentRunId` = '{parent}'"
+    query = f"tags.`{tagname.SWEEP}` = '{name}' and tags.`{tagname.PARENT_RUN}` = '{parent}'"
     chains: dict[str, dict[str, dict[str, str]]] = {}
     for run in sorted(mlflow.search_runs([experiment], query, max_results=50_000),
-                      key=lambda r: int(r.data.tags.get("gcpi.trial_index", "0"))):
+                      key=lambda r: int(r.data.tags.get(tagname.TRIAL_INDEX, "0"))):
         tags = run.data.tags
-        chains.setdefault(tags.get("gcpi.chain", "?"), {})[tags.get("gcpi.stage", "?")] = {
-            "run_id": run.info.run_id, "status": run.info.status, "trial_index": tags.get("gcpi.trial_index", "")}
+        chains.setdefault(tags.get(tagname.CHAIN, "?"), {})[tags.get(tagname.STAGE, "?")] = {
+            "run_id": run.info.run_id, "status": run.info.status, "trial_index": tags.get(tagname.TRIAL_INDEX, "")}
     # a downstream chain (a searched stage's variant) holds its upstream stages' runs too
     for chain, by_stage in chains.items():
         for other, runs in chains.items():
@@ -480,7 +481,8 @@ def _log_chains(mlflow: Any, experiment: str, parent: str, name: str, stages: li
 def _kill_orphans(mlflow: Any, experiment: str, parent: str, name: str) -> None:
     """Child runs still RUNNING once Tune is done (started after the driver's last snapshot, then forgotten
     by the restore) are KILLED: nothing will ever finish them."""
-    query = f"tags.`gcpi.sweep` = '{name}' and tags.`mlflow.parentRunId` = '{parent}' and attributes.status = 'RUNNING'"
+    query = (f"tags.`{tagname.SWEEP}` = '{name}' and tags.`{tagname.PARENT_RUN}` = '{parent}'"
+             " and attributes.status = 'RUNNING'")
     for run in mlflow.search_runs([experiment], query, max_results=50_000):
         tracking.terminate(mlflow, run.info.run_id, "KILLED")
 

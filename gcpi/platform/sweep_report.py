@@ -42,8 +42,9 @@ from rich.table import Table
 
 from gcpi.phases import PHASES, Phase
 from gcpi.platform import ledger, report, storage, tracking
+from gcpi.platform import tags as tagname
 from gcpi.platform.report_curves import Plot, curve_plots
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.workdir import Workdir, redacted
 
 REPORT_DIR = "report"
 """Where the report lies among the parent run's artifacts (``report/report.html``, ``report/report.pdf``)."""
@@ -121,27 +122,27 @@ def write_report(workdir: Workdir, name: str, out: str | Path | None = None, *, 
 
 def known_sweeps(client: Any) -> list[str]:
     """The names of every sweep (parent run) in the store."""
-    experiments = [e.experiment_id for e in ledger._paged(
+    experiments = [e.experiment_id for e in ledger.paged(
         lambda token: client.search_experiments(max_results=1000, page_token=token))]
     if not experiments:
         return []
-    parents = ledger._search_runs(client, experiments, "tags.`gcpi.kind` = 'sweep'")
-    return sorted({r.data.tags.get("gcpi.sweep", r.info.run_name) for r in parents})
+    parents = ledger.search_runs(client, experiments, f"tags.`{tagname.KIND}` = 'sweep'")
+    return sorted({r.data.tags.get(tagname.SWEEP, r.info.run_name) for r in parents})
 
 
 def _load(client: Any, workdir: Workdir, name: str) -> _Sweep:
     experiment = client.get_experiment_by_name(name)
     parent_id = None
     if experiment is not None and "'" not in name:
-        parent_id = tracking.find_run(client, experiment.experiment_id, {"gcpi.kind": "sweep", "gcpi.sweep": name})
+        parent_id = tracking.find_run(client, experiment.experiment_id, {tagname.KIND: "sweep", tagname.SWEEP: name})
     if parent_id is None:
         known = known_sweeps(client)
-        where = tracking._redacted(workdir.tracking_uri)
+        where = redacted(workdir.tracking_uri)
         listed = f"known sweeps: {', '.join(known)}" if known else "it holds no sweep"
         raise ReportError(f"no sweep {name!r} in {where}; {listed}")
     parent = client.get_run(parent_id)
     rows = ledger.ledger_rows(workdir.tracking_uri, sweep=name)
-    order = [p for p in parent.data.tags.get("gcpi.phase", "").split(">") if p]
+    order = [p for p in parent.data.tags.get(tagname.PHASE, "").split(">") if p]
     phases = list(dict.fromkeys([*order, *(p for p in PHASES if any(r["phase"] == p for r in rows)),
                                  *(r["phase"] for r in rows if r["phase"])]))
     rank = {p: i for i, p in enumerate(phases)}
@@ -317,12 +318,12 @@ def _compute(sweep: _Sweep) -> tuple[list[str], list[list[str]], str]:
         totals = ledger.totals(mine)
         body.append([phase or "-", *(str(counts.get(s, 0)) for s in statuses), str(totals["runs"]),
                      f"{totals['mean_hours']:.2f}", f"{totals['total_hours']:.2f}",
-                     ledger._hms(sum(r["wall_s"] for r in mine))])
+                     ledger.hms(sum(r["wall_s"] for r in mine))])
     totals = ledger.totals(sweep.rows)
     all_counts = _count(r["status"] for r in sweep.rows)
     body.append(["all", *(str(all_counts.get(s, 0)) for s in statuses), str(totals["runs"]),
                  f"{totals['mean_hours']:.2f}", f"{totals['total_hours']:.2f}",
-                 ledger._hms(sum(r["wall_s"] for r in sweep.rows))])
+                 ledger.hms(sum(r["wall_s"] for r in sweep.rows))])
     return (["phase", *(s.lower() for s in statuses), "runs", "mean h", "total h", "total h:mm:ss"], body,
             ledger.format_totals(totals))
 
@@ -331,7 +332,7 @@ def _upstream_name(client: Any, cache: dict[str, str], run_id: str) -> str:
     if run_id not in cache:
         try:
             run = client.get_run(run_id)
-            sweep = run.data.tags.get("gcpi.sweep")
+            sweep = run.data.tags.get(tagname.SWEEP)
             cache[run_id] = (run.info.run_name or "-") + (f", sweep {sweep}" if sweep else "")
         except MlflowException:
             cache[run_id] = "not in this store"
@@ -352,13 +353,13 @@ def _lineage(client: Any, sweep: _Sweep) -> tuple[list[str], list[list[str]]]:
             inputs.append(f"{artifact} ← {who} ({upstream[:8]})")
         datasets = []
         for item in (run.inputs.dataset_inputs if run.inputs else []) or []:
-            context = {t.key: t.value for t in item.tags}.get("mlflow.data.context", "")
+            context = {t.key: t.value for t in item.tags}.get(tagname.DATASET_CONTEXT, "")
             datasets.append(f"{item.dataset.name} @ {item.dataset.digest[:12]}" + (f" ({context})" if context else ""))
         tags = run.data.tags
         body.append([row["run_id"][:8], row["name"] or "-", row["phase"] or "-", row["stage"] or "-",
-                     tags.get("gcpi.chain", "-"), "-" if row["seed"] is None else str(row["seed"]),
+                     tags.get(tagname.CHAIN, "-"), "-" if row["seed"] is None else str(row["seed"]),
                      row["variant"] or "-", "\n".join(inputs) or "-", "\n".join(datasets) or "-",
-                     tags.get("gcpi.git_commit", "-")[:12] + ("-dirty" if tags.get("gcpi.git_commit", "")
+                     tags.get(tagname.GIT_COMMIT, "-")[:12] + ("-dirty" if tags.get(tagname.GIT_COMMIT, "")
                                                               .endswith("-dirty") else "")])
     return (["run", "name", "phase", "stage", "chain", "seed", "variant", "inputs (artifact ← run)",
              "MLflow datasets", "git commit"], body)
@@ -450,17 +451,17 @@ def render_html(client: Any, workdir: Workdir, sweep: _Sweep, plots: Sequence[Pl
     parent = sweep.parent
     tags, params = parent.data.tags, parent.data.params
     status_counts = ", ".join(f"{n} {s.lower()}" for s, n in _count(r["status"] for r in sweep.rows).items())
-    commits = sorted({sweep.runs[r["run_id"]].data.tags.get("gcpi.git_commit", "unknown") for r in sweep.rows}
-                     | {tags.get("gcpi.git_commit", "unknown")})
+    commits = sorted({sweep.runs[r["run_id"]].data.tags.get(tagname.GIT_COMMIT, "unknown") for r in sweep.rows}
+                     | {tags.get(tagname.GIT_COMMIT, "unknown")})
     totals_line = _compute(sweep)[2]
     meta = [
-        ("sweep", sweep.name), ("phases", tags.get("gcpi.phase", "-")),
+        ("sweep", sweep.name), ("phases", tags.get(tagname.PHASE, "-")),
         ("status", parent.info.status), ("trials", f"{len(sweep.rows)} ({status_counts or 'none yet'})"),
         ("seeds", params.get("seeds", "-")), ("searched", params.get("search", "-")),
         ("compute", totals_line),
         ("started", _time(parent.info.start_time)), ("ended", _time(parent.info.end_time)),
         ("parent run", parent.info.run_id), ("git commits", "\n".join(commits)),
-        ("tracking store", tracking._redacted(workdir.tracking_uri)),
+        ("tracking store", redacted(workdir.tracking_uri)),
         ("report made", dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC")),
     ]
     parts = [f"<h1>Sweep {_e(sweep.name)}</h1>",
@@ -504,7 +505,7 @@ def render_html(client: Any, workdir: Workdir, sweep: _Sweep, plots: Sequence[Pl
 
     parts.append('<h2 id="lineage">Lineage</h2>')
     parts.append('<p class="note">Which dataset and encoder each trial consumed (the run they came from, '
-                 '<code>gcpi.upstream.*</code>), the MLflow dataset inputs it logged and the code it ran.</p>')
+                 f'<code>{tagname.UPSTREAM}*</code>), the MLflow dataset inputs it logged and the code it ran.</p>')
     headers, body = _lineage(client, sweep)
     parts.append(_table_html(headers, body))
 
@@ -586,7 +587,7 @@ def _write_pdf(path: Path, sweep: _Sweep, plots: Sequence[Plot]) -> int:
     compute = _plain(headers, body)
     lineage = "\n".join(f"{r['run_id'][:8]}  {r['name'] or '-'}: " + (", ".join(
         f"{a} <- {u[:8]}" for a, u in r["upstream"].items()) or "-") for r in sweep.rows)
-    summary = (f"phases {sweep.parent.data.tags.get('gcpi.phase', '-')}, status {sweep.parent.info.status}, "
+    summary = (f"phases {sweep.parent.data.tags.get(tagname.PHASE, '-')}, status {sweep.parent.info.status}, "
                f"{len(sweep.rows)} trials, seeds {sweep.parent.data.params.get('seeds', '-')}\n"
                f"parent run {sweep.parent.info.run_id}\n\ncompute\n{compute}\n{line}\n\nlineage\n{lineage}")
     pages = 0

@@ -51,6 +51,7 @@ from mlflow.protos.databricks_pb2 import (
     ErrorCode,
 )
 
+from gcpi.platform import tags as tagname
 from gcpi.platform.workdir import (
     DISK_FULL_ERRNOS,
     NOT_WRITABLE_ERRNOS,
@@ -65,9 +66,6 @@ from gcpi.platform.workdir import (
 RUNS_EXPERIMENT = "runs"
 RETRY_ENV = "GCPI_TRACKING_RETRY_S"
 DEFAULT_RETRY_S = 120.0
-CREATE_TOKEN_TAG = "gcpi.create_token"
-"""A tag with a fresh id on every run ``RetryingClient.create_run`` makes: how a retry finds a run
-whose creation committed although its answer was lost."""
 T = TypeVar("T")
 
 _log = logging.getLogger(__name__)
@@ -189,7 +187,7 @@ def workdir_error(err: BaseException, store: str, call: str) -> WorkdirError | N
     elif filename is not None:
         where, is_workdir = Path(filename).parent, False
     else:  # a store that is no SQLite file (a server) reported it
-        return WorkdirError(f"tracking store {_redacted(store)} is {'full' if kind == 'full' else 'read-only'}: "
+        return WorkdirError(f"tracking store {redacted(store)} is {'full' if kind == 'full' else 'read-only'}: "
                             f"{reason} during {doing}")
     if kind == "full":
         return disk_full(where, doing, reason, workdir=is_workdir)
@@ -209,11 +207,6 @@ class _ReportedByGcpi(logging.Filter):
 
 
 logging.getLogger("mlflow.store.db.utils").addFilter(_ReportedByGcpi())
-
-
-def _redacted(uri: str) -> str:
-    """A tracking URI fit for an error message: no user info, no credential query value (``?token=***``)."""
-    return redacted(uri)
 
 
 def _retry(fn: Callable[[], T], store: str, call: str, recover: Callable[[], T | None] | None = None) -> T:
@@ -239,12 +232,12 @@ def _retry(fn: Callable[[], T], store: str, call: str, recover: Callable[[], T |
             reason = text.splitlines()[0][:300] if text else type(err).__name__
             if left <= 0:
                 raise TrackingUnavailable(
-                    f"tracking store {_redacted(store)} still busy or unreachable: {call} failed {attempts} "
+                    f"tracking store {redacted(store)} still busy or unreachable: {call} failed {attempts} "
                     f"times over {time.monotonic() - started:.1f} s ({RETRY_ENV}={limit:g}); last error: {reason}"
                 ) from err
             if attempts == 1:
                 _log.warning("tracking store %s busy (%s: %s); retrying for up to %g s",
-                             _redacted(store), call, reason, limit)
+                             redacted(store), call, reason, limit)
             time.sleep(min(left, delay * random.uniform(0.5, 1.5)))
             delay = min(2 * delay, 2.0)  # SQLite itself waits up to 20 s per try
 
@@ -293,10 +286,10 @@ class RetryingClient(MlflowClient):
                    run_name: str | None = None) -> Run:
         """``MlflowClient.create_run``, retried; a retry first looks for the run the last try may have made."""
         token = uuid.uuid4().hex
-        tagged = {**(tags or {}), CREATE_TOKEN_TAG: token}
+        tagged = {**(tags or {}), tagname.CREATE_TOKEN: token}
 
         def made() -> Run | None:
-            found = MlflowClient.search_runs(self, [experiment_id], f"tags.`{CREATE_TOKEN_TAG}` = '{token}'",
+            found = MlflowClient.search_runs(self, [experiment_id], f"tags.`{tagname.CREATE_TOKEN}` = '{token}'",
                                              run_view_type=ViewType.ALL, max_results=1)
             return found[0] if found else None
 
@@ -361,7 +354,7 @@ def experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None = 
             if found is None:
                 raise MlflowException(
                     f"experiment {name!r} could not be created in tracking store "
-                    f"{_redacted(mlflow.tracking_uri)} and is not there either: {redacted_text(err.message)}",
+                    f"{redacted(mlflow.tracking_uri)} and is not there either: {redacted_text(err.message)}",
                     error_code=err.error_code) from err
     if found.lifecycle_stage == "deleted":
         try:
@@ -395,7 +388,7 @@ def start_run(mlflow: MlflowClient, experiment: str, name: str, tags: Mapping[st
     """Create a run with ``tags`` (a child of ``parent_id`` if given); returns its id."""
     all_tags = {**base_tags(), **tags}
     if parent_id is not None:
-        all_tags["mlflow.parentRunId"] = parent_id
+        all_tags[tagname.PARENT_RUN] = parent_id
     run = mlflow.create_run(experiment, run_name=name, tags=all_tags)
     return run.info.run_id
 
@@ -453,4 +446,4 @@ def git_commit() -> str:
 
 def base_tags() -> dict[str, str]:
     """Tags every gcpi run carries: git commit and host."""
-    return {"gcpi.git_commit": git_commit(), "gcpi.host": socket.gethostname()}
+    return {tagname.GIT_COMMIT: git_commit(), tagname.HOST: socket.gethostname()}
