@@ -221,7 +221,7 @@ def test_metrics_on_demand_do_not_change_the_update():
     assert all(float(v) == 0.0 for v in m0.values()), m0  # metrics cost reductions: only on demand
     assert float(m1["critic_loss"]) > 0.0 and float(m1["alpha"]) == 1.0 and float(m1["entropy"]) != 0.0
     # the reported actor loss is the one the gradient came from: recomputed here from its parts
-    actor, critic = tqc._nets(cfg, 1)
+    actor, critic = tqc.nets(cfg, 1)
     noise = jax.random.normal(jax.random.split(state.key)[1], (2, 8, 1))[1]
     mean, log_std = actor.apply({"params": state.actor_params}, batch["obs"])
     action, log_prob = tqc.squash(mean, log_std, noise)
