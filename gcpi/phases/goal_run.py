@@ -299,29 +299,117 @@ def device_reward(config: GoalSections, inputs: Inputs, seed: int) -> tuple[tqc.
     return partial(reward_step, state_dim=state_dim, rule=cfg.distance, features=features), params, sampler
 
 
+Guide = guides.TrajectoryGuide | guides.PolicyGuide
+"""What guides the agent by subgoals (``subgoals.method``), if anything does."""
+
+
+@dataclasses.dataclass
+class GoalRun:
+    """One goal run's state between the online loop's hooks (its methods): the reward, the goal buffer, the
+    guide, figure 4.6's history and the step of the last evaluation."""
+
+    config: GoalSections
+    ctx: RunContext
+    reward: Reward | None  # on the host, for frozen rewards; None for an online encoder's (see observe)
+    visited: VisitedStates | DiscernBuffer | None
+    guide: Guide | None
+    evaluator: GoalEvaluator
+    growth: list[tuple[int, float]]  # figure 4.6: (step, mean z distance start -> goals), online rewards
+    evaluated_at: int = -1
+
+    def __post_init__(self) -> None:
+        self.state_dim = OBS_DIM[self.config.env.agent]
+        discern = isinstance(self.visited, DiscernBuffer)
+        self.distances = GoalDistances(self.config.train.n_envs, self.state_dim) if discern else None
+        self.online = self.config.goal.reward in ONLINE_REWARDS
+        self.online_reward = jax.jit(partial(goal_online.host_reward, rule=self.config.goal.distance))
+
+    def reward_of(self, batch: dict[str, np.ndarray]) -> np.ndarray:
+        """The stored transition's reward in a frozen space."""
+        obs, next_obs, d = batch["obs"], batch["next_obs"], self.state_dim
+        return self.reward(obs[:, :d], next_obs[:, :d], next_obs[:, d:])
+
+    def observe(self, aux: goal_online.OnlineEncoder, batch: dict[str, np.ndarray]) -> tuple[Any, np.ndarray]:
+        """The stored transition's reward in the online encoder of the last dispatch."""
+        obs, next_obs, d = batch["obs"], batch["next_obs"], self.state_dim
+        reward = self.online_reward(aux.learner.encoder, obs[:, :d], next_obs[:, :d], next_obs[:, d:])
+        return aux, np.asarray(reward)
+
+    def on_transition(self, batch: dict[str, np.ndarray]) -> None:
+        if self.visited is not None:
+            self.visited.add(batch["next_obs"][:, : self.state_dim])
+        if self.distances is not None:
+            self.distances.add(batch)
+
+    def on_report(self, metrics: dict[str, float], step: int) -> None:
+        if "train/repr_start_goal_distance" in metrics:
+            self.growth.append((step, metrics["train/repr_start_goal_distance"]))
+        if self.distances is not None and any(k.startswith("train/") for k in metrics):  # figure 4.7
+            metrics = {**metrics, **self.distances.metrics(), **self.visited.metrics(self.config.env.maze)}
+        self.ctx.progress(step, self.config.train.total_steps, metrics)  # first: a trial's ETA needs the total
+        self.ctx.report(metrics, step)
+
+    def on_checkpoint(self, snapshot: Snapshot) -> None:
+        state = {"online": snapshot_state(snapshot)}
+        if self.online:
+            state["online_encoder"] = goal_online.state_dict(snapshot.aux)
+            state["growth"] = np.asarray(self.growth, np.float64).reshape(-1, 2)
+        if self.visited is not None:
+            state["visited"] = self.visited.state_dict()
+        if self.guide is not None:
+            state.update(self.guide.state_dict())
+        self.ctx.save_checkpoint(state, snapshot.step)
+
+    def policy_of(self, agent: tqc.TQCState) -> Policy:
+        """The agent's policy, guided by the subgoals where there is a guide."""
+        policy = tqc_policy(agent)
+        return guides.guided(self.guide, policy, self.state_dim) if self.guide is not None else policy
+
+    def evaluate(self, agent: tqc.TQCState, step: int) -> dict[str, float]:
+        self.evaluated_at = step
+        return self.evaluator(self.policy_of(agent))
+
+    def hooks(self, envs: Any, aux_step: tqc.AuxStep | None, sample: tqc.Sampler | None) -> Hooks:
+        """The online loop's hooks of this run."""
+        view = guides.training_view(self.guide, envs, self.state_dim) if self.guide is not None else None
+        return Hooks(reward=None if self.online else self.reward_of, observe=self.observe if self.online else None,
+                     on_transition=self.on_transition, evaluate=self.evaluate, on_report=self.on_report,
+                     on_checkpoint=self.on_checkpoint, aux_step=aux_step, sample=sample, view=view)
+
+    def finish(self, result: Any, model_name: str) -> dict[str, float]:
+        """The final metrics (the final policy always evaluated), the model and the figures."""
+        metrics = dict(result.metrics)
+        if isinstance(self.visited, DiscernBuffer):  # the final buffer's size and coverage (figure 4.7)
+            metrics.update(self.visited.metrics(self.config.env.maze))
+        if self.evaluated_at != result.step:
+            final = {f"eval/{k}": v for k, v in self.evaluate(result.agent, result.step).items()}
+            self.ctx.report(final, result.step)
+            metrics.update(final)
+        self.ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, model_name)
+        if self.online and self.growth:
+            _log_growth_figure(self.growth, self.config.goal.reward, bool(self.config.encoder.tanh), self.ctx)
+        if isinstance(self.guide, guides.TrajectoryGuide) and self.config.subgoals.plot:
+            _log_subgoal_figures(self.guide, lambda: self.policy_of(result.agent), self.config.env,
+                                 self.evaluator.goals, self.ctx)
+        return metrics
+
+
 def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, float]:
     """The phase's run, its final agent logged as the model ``model_name``."""
-    env_cfg, eval_cfg, online_cfg, seed = config.env, config.evaluation, config.train, ctx.seed
+    env_cfg, online_cfg, seed = config.env, config.train, ctx.seed
     state_dim = OBS_DIM[env_cfg.agent]
     eval_goals = env_cfg.evaluation_goals()
     inputs = open_inputs(config, ctx)
     online = config.goal.reward in ONLINE_REWARDS
     reward = None if online else make_reward(config.goal, state_dim, seed, inputs.encoder)
     visited = goal_buffer(config, state_dim, seed)
-    distances = GoalDistances(online_cfg.n_envs, state_dim) if isinstance(visited, DiscernBuffer) else None
-    sampler = goal_sampler(config, inputs, eval_goals, visited)
-    envs = make_vector_env([
-        lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)
-    ])
     agent = tqc.init(jax.random.PRNGKey(seed), 2 * state_dim, ACT_DIM[env_cfg.agent],
                      tqc.with_decay_horizon(config.tqc, online_cfg.n_updates))
-    evaluator = GoalEvaluator(env_cfg, eval_goals, eval_cfg, seed)
 
     # the reward's parameters ride in the loop's auxiliary state: a resumed snapshot must carry them too
     aux_step, aux, sample = device_reward(config, inputs, seed)
     saved = ctx.load_checkpoint()
-    resume = None
-    growth: list[tuple[int, float]] = []  # figure 4.6: (step, mean z distance start -> goals), online rewards
+    resume, growth = None, []
     if saved is not None and "online" in saved:
         if online:
             aux = goal_online.restore(aux, saved["online_encoder"])
@@ -329,82 +417,21 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
         resume = restore_snapshot(saved["online"], agent, aux=aux)
         if visited is not None:
             visited.load(saved["visited"])
+    guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)  # may pre-train: before any env opens
 
-    def reward_fn(batch: dict[str, np.ndarray]) -> np.ndarray:
-        obs, next_obs = batch["obs"], batch["next_obs"]
-        return reward(obs[:, :state_dim], next_obs[:, :state_dim], next_obs[:, state_dim:])
-
-    online_reward = jax.jit(partial(goal_online.host_reward, rule=config.goal.distance))
-
-    def observe(aux: goal_online.OnlineEncoder, batch: dict[str, np.ndarray]) -> tuple[Any, np.ndarray]:
-        """The stored transition's reward in the encoder of the last dispatch."""
-        obs, next_obs = batch["obs"], batch["next_obs"]
-        z_reward = online_reward(aux.learner.encoder, obs[:, :state_dim], next_obs[:, :state_dim],
-                                 next_obs[:, state_dim:])
-        return aux, np.asarray(z_reward)
-
-    def on_transition(batch: dict[str, np.ndarray]) -> None:
-        if visited is not None:
-            visited.add(batch["next_obs"][:, :state_dim])
-        if distances is not None:
-            distances.add(batch)
-
-    def on_report(metrics: dict[str, float], step: int) -> None:
-        if "train/repr_start_goal_distance" in metrics:
-            growth.append((step, metrics["train/repr_start_goal_distance"]))
-        if distances is not None and any(k.startswith("train/") for k in metrics):  # figure 4.7, the buffer
-            metrics = {**metrics, **distances.metrics(), **visited.metrics(env_cfg.maze)}
-        ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
-        ctx.report(metrics, step)
-
-    def on_checkpoint(snapshot: Snapshot) -> None:
-        state = {"online": snapshot_state(snapshot)}
-        if online:
-            state["online_encoder"] = goal_online.state_dict(snapshot.aux)
-            state["growth"] = np.asarray(growth, np.float64).reshape(-1, 2)
-        if visited is not None:
-            state["visited"] = visited.state_dict()
-        if guide is not None:
-            state.update(guide.state_dict())
-        ctx.save_checkpoint(state, snapshot.step)
-
-    def policy_of(agent: tqc.TQCState) -> Policy:
-        policy = tqc_policy(agent)
-        return guides.guided(guide, policy, state_dim) if guide is not None else policy
-
-    last_eval = {"step": -1}
-
-    def evaluate(agent: tqc.TQCState, step: int) -> dict[str, float]:
-        last_eval["step"] = step
-        return evaluator(policy_of(agent))
-
-    guide: guides.TrajectoryGuide | guides.PolicyGuide | None = None
+    sampler = goal_sampler(config, inputs, eval_goals, visited)
+    envs = make_vector_env([lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)])
+    evaluator = GoalEvaluator(env_cfg, eval_goals, config.evaluation, seed)
     try:
-        guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)
-        if resume is None and eval_cfg.every:  # the curves start from the initial (random) policy
-            ctx.report({f"eval/{k}": v for k, v in evaluate(agent, 0).items()}, 0)
-        hooks = Hooks(reward=None if online else reward_fn, observe=observe if online else None,
-                      on_transition=on_transition, evaluate=evaluate, on_report=on_report,
-                      on_checkpoint=on_checkpoint, aux_step=aux_step, sample=sample,
-                      view=guides.training_view(guide, envs, state_dim) if guide is not None else None)
-        result = run_online(envs, agent, online_cfg, hooks, eval_every=eval_cfg.every, seed=seed, resume=resume,
-                            aux=aux)
-        metrics = dict(result.metrics)
-        if isinstance(visited, DiscernBuffer):  # the final buffer's size and coverage (figure 4.7)
-            metrics.update(visited.metrics(env_cfg.maze))
-        if last_eval["step"] != result.step:  # the final policy is always evaluated
-            final = {f"eval/{k}": v for k, v in evaluator(policy_of(result.agent)).items()}
-            ctx.report(final, result.step)
-            metrics.update(final)
-        ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, model_name)
-        if online and growth:
-            _log_growth_figure(growth, config.goal.reward, bool(config.encoder.tanh), ctx)
-        if isinstance(guide, guides.TrajectoryGuide) and config.subgoals.plot:
-            _log_subgoal_figures(guide, lambda: policy_of(result.agent), env_cfg, eval_goals, ctx)
+        run = GoalRun(config, ctx, reward, visited, guide, evaluator, growth)
+        if resume is None and config.evaluation.every:  # the curves start from the initial (random) policy
+            ctx.report({f"eval/{k}": v for k, v in run.evaluate(agent, 0).items()}, 0)
+        result = run_online(envs, agent, online_cfg, run.hooks(envs, aux_step, sample),
+                            eval_every=config.evaluation.every, seed=seed, resume=resume, aux=aux)
+        return run.finish(result, model_name)
     finally:
         envs.close()
         evaluator.close()
-    return metrics
 
 
 def _log_growth_figure(growth: list[tuple[int, float]], method: str, tanh: bool, ctx: RunContext) -> None:
