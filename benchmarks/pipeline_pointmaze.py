@@ -82,7 +82,10 @@ the square at a constant step size (the thesis') GC-pi 0.67 / 0.67 (4/6 non-star
 the square: the square's gradient vanishes at the goal, a likely reason, not measured); the square
 decayed to 0: 0.33 / 0.33 (2/6 both; second half 0.47 / 0.53: it learns slower, and the decay stops it
 first). At 150k with the square: GC-pi 0.83 / 0.50, with trajectory subgoals 0.33 / 0.17, with hindsight
-goals 0.50 / 0.17.
+goals 0.50 / 0.17. At 300k with the defaults (2026-12-24, ``--extra``), final success on the 6 non-start
+goals: GC-pi 4/6 and 5/6, with hindsight goals 0.5 6/6 and 6/6 ((0, 8) held, 0.18 and 0.30 units off),
+with trajectory subgoals 2/6 and 4/6, with the state beside the encoder (w = 1) 4/6 and 5/6
+(``docs/experiments.md``).
 
 Held out, the defaults, seeds 2, 3 and 4 (2026-12-23; 91 min for 2 and 3 with other work on the machine,
 58.6 min for 4), final success on the 6 non-start goals: GC-pi 2/6, 3/6, 4/6 (any-time 5/6 in each, (0, 8)
