@@ -16,8 +16,13 @@ loop's own ``steps_per_s`` reports after the first ``--warmup`` reports of learn
 variants take turns for ``--rounds`` rounds (the machine's drift hits all alike); the median over rounds
 and each online variant's ratio to ``frozen`` are printed (the issue's target: >= 0.70).
 
-    nice -n 5 python benchmarks/online_reward_speed.py                 # AntMaze, ~25 min on 2 cores
+    nice -n 5 python benchmarks/online_reward_speed.py                 # AntMaze, ~25 min on 2 cores (estimated)
     nice -n 5 python benchmarks/online_reward_speed.py --agent point --steps 6000
+
+Measured once so far, beside two benchmark trials on the 2 cores (2026-12-24; PointMaze, TQC 2x256 at batch
+512, 1000 steps, 1 round): frozen 45.6 steps/s, SimCLR 17.0 (0.37x), inverse dynamics 28.2 (0.62x). One
+SimCLR update on 512 pairs took 31 ms against 17 ms for the TQC update, about half of it the 1024 x 1024
+similarity matrix and its backward pass; the quiet AntMaze rounds (and ``--every 4``) are still to run.
 """
 
 from __future__ import annotations
