@@ -17,6 +17,7 @@ from mlflow.entities import Metric
 from gcpi.analysis.curves import goal_column_title, goal_title, mean_std_over_seeds, plot_goal_distances
 from gcpi.phases import PHASES
 from gcpi.platform import ledger
+from gcpi.platform.records import LEDGER_FIELDS
 
 T0 = 1_700_000_000_000  # ms; every run's start time is fixed so that the order is known
 GOALS = ("eval/goal_0_0/final_distance", "eval/goal_8_0/final_distance", "eval/goal_m4p5_8/final_distance")
@@ -74,7 +75,7 @@ def store(tmp_path_factory):
 def test_rows_newest_first_with_fields(store):
     rows = ledger.ledger_rows(store["uri"])
     assert [r["run_id"] for r in rows] == [store["failed"], store["single"], *reversed(store["trials"])]
-    assert all(tuple(r) == ledger.FIELDS for r in rows)
+    assert all(tuple(r) == LEDGER_FIELDS for r in rows)
     failed, single, trial1, trial0 = rows
     assert failed == {
         "run_id": store["failed"],
@@ -135,7 +136,7 @@ def test_formats(store):
     rows = ledger.ledger_rows(store["uri"])
     parsed = json.loads(ledger.format_rows(rows, "json"))
     assert isinstance(parsed, list) and len(parsed) == 4
-    assert all(set(r) == set(ledger.FIELDS) for r in parsed)
+    assert all(set(r) == set(LEDGER_FIELDS) for r in parsed)
     assert parsed[1]["seed"] == 7 and parsed[3]["metrics"]["eval/success"] == 1.0
 
     lines = list(csv.reader(io.StringIO(ledger.format_rows(rows, "csv"))))
@@ -159,7 +160,7 @@ def test_formats(store):
 
 
 def test_json_is_strict_with_nan():
-    row = {k: None for k in ledger.FIELDS} | {"metrics": {"loss": math.nan}, "wall_s": 1.0}
+    row = {k: None for k in LEDGER_FIELDS} | {"metrics": {"loss": math.nan}, "wall_s": 1.0}
     assert json.loads(ledger.format_rows([row], "json"))[0]["metrics"] == {"loss": None}
 
 
@@ -433,7 +434,7 @@ def _wide_rows() -> list[dict]:
     """Three runs with long sweep and variant names, every headline metric, one with lineage."""
     def row(i: int, **fields) -> dict:
         metrics = {c.metric: 0.1 * i + j / 100 for j, c in enumerate(ledger.HEADLINE)}
-        return {**{k: None for k in ledger.FIELDS}, "run_id": f"{i:08d}" + "ab" * 12,
+        return {**{k: None for k in LEDGER_FIELDS}, "run_id": f"{i:08d}" + "ab" * 12,
                 "name": f"represent-{i}", "sweep": LONG_SWEEP, "phase": "represent", "status": "FINISHED",
                 "seed": i, "variant": f"{LONG_VARIANT}-{i}", "upstream": {}, "wall_s": 3600.0 * i, "step": 1000 * i,
                 "metrics": metrics, **fields}

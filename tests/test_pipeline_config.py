@@ -15,6 +15,7 @@ from gcpi.platform import search
 from gcpi.platform.chains import ChainSearcher, external_references
 from gcpi.platform.config import ConfigError, load_sweep
 from gcpi.platform.pipeline import RunInput, expand_pipeline
+from gcpi.platform.records import SweepSite, TrialPayload
 
 EXPLORE = "    experiment: {train: {total_steps: 500, learning_starts: 100}}\n"
 
@@ -146,9 +147,10 @@ def chain(tmp_path):
     mlflow = MlflowClient(uri)
     experiment = mlflow.create_experiment("p")
     parent = mlflow.create_run(experiment).info.run_id
-    payloads = [{"index": t.index, "seed": t.seed, "config": t.config.model_dump(mode="json"), "inputs": t.inputs,
-                 "tags": {}, "sweep": "p", "experiment_id": experiment, "parent_run_id": parent,
-                 "tracking_uri": uri} for t in expand_pipeline(pipeline)]
+    site = SweepSite(sweep="p", experiment_id=experiment, parent_run_id=parent, workdir=str(tmp_path),
+                     tracking_uri=uri, storage=str(tmp_path / "ray"))
+    payloads = [TrialPayload(site=site, index=t.index, seed=t.seed, variant="default",
+                             config=t.config.model_dump(mode="json"), inputs=t.inputs) for t in expand_pipeline(pipeline)]
 
     def finish(index: int, status: str = "FINISHED") -> str:
         run = mlflow.create_run(experiment, tags={"gcpi.sweep": "p", "gcpi.trial_index": str(index),
@@ -344,7 +346,7 @@ def test_a_dotted_input_or_search_key_of_a_stage_is_one_key_for_set_and_errors_n
     path = tmp_path / "p.yaml"
     path.write_text(PIPELINE_WITH_INPUT)
     pipeline = load_sweep(path, ["stages.represent.inputs.data.dataset={run: abc}"])
-    assert pipeline._wiring[1] == {"data.dataset": RunInput(run="abc")}
+    assert pipeline.wiring[1] == {"data.dataset": RunInput(run="abc")}
     text = "stages.represent.inputs.data.datasett=explore"
     with pytest.raises(ConfigError) as err:
         load_sweep(path, [text])

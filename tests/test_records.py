@@ -4,6 +4,10 @@
   module of ``gcpi/platform`` spells one out in a string (a tag dict's key, a filter string, a built prefix).
 - No module of ``gcpi`` uses another module's ``_private`` name (``ledger._paged(...)``): what another
   module needs is public.
+- The platform's modules import one another without a circle, function-level (lazy) imports included: a
+  lazy import that only breaks a circle at import time still ties the two modules together.
+- No function outside a class sets an object's ``_private`` attribute (``sweep._source = src`` on a frozen,
+  validated config): what an object holds privately, only its own class's methods set.
 
 Both read the source with ``ast``, so comments and docstrings (prose about ``gcpi.kind``) do not count.
 """
@@ -11,6 +15,7 @@ Both read the source with ``ast``, so comments and docstrings (prose about ``gcp
 from __future__ import annotations
 
 import ast
+import graphlib
 import re
 from pathlib import Path
 
@@ -90,3 +95,54 @@ def test_no_module_uses_another_modules_private_names():
     found = [use for path in sources for use in _private_uses(path)]
     assert not found, ("another module's private name used (make it public in its module):\n"
                        + "\n".join(f"{file}:{line}: {name}" for file, name, line in found))
+
+
+def _private_stores(path: Path) -> list[tuple[str, str, int]]:
+    """``(file, "X._name", line)`` for each assignment to ``X._name`` (not ``self``, not a dunder) made by a
+    function that is not a method of a class, or at module level."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    methods = {id(node) for cls in ast.walk(tree) if isinstance(cls, ast.ClassDef)
+               for fn in cls.body if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)) for node in ast.walk(fn)}
+    found = []
+    for node in ast.walk(tree):
+        if id(node) in methods or not isinstance(node, (ast.Assign, ast.AugAssign, ast.AnnAssign)):
+            continue
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+        for target in (t for group in targets for t in (group.elts if isinstance(group, ast.Tuple) else [group])):
+            if (isinstance(target, ast.Attribute) and isinstance(target.value, ast.Name)
+                    and target.value.id not in ("self", "cls") and target.attr.startswith("_")
+                    and not target.attr.startswith("__")):
+                found.append((_relative(path), f"{target.value.id}.{target.attr}", node.lineno))
+    return found
+
+
+def test_no_function_sets_another_objects_private_attributes():
+    sources = sorted(GCPI.rglob("*.py"))
+    found = [store for path in sources for store in _private_stores(path)]
+    assert not found, ("a private attribute set from outside its class (give the class a method that returns "
+                       "the object built, e.g. SweepConfig.resolved):\n"
+                       + "\n".join(f"{file}:{line}: {name} = ..." for file, name, line in found))
+
+
+def _platform_imports(path: Path, modules: set[str]) -> set[str]:
+    """The platform modules ``path`` imports, at any level (``from gcpi.platform import ledger``,
+    ``from gcpi.platform.ledger import X``, ``import gcpi.platform.ledger``)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.ImportFrom) and node.module == "gcpi.platform":
+            found |= {alias.name for alias in node.names if alias.name in modules}
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("gcpi.platform."):
+            found.add(node.module.split(".")[2])
+        elif isinstance(node, ast.Import):
+            found |= {a.name.split(".")[2] for a in node.names if a.name.startswith("gcpi.platform.")}
+    return found - {path.stem}
+
+
+def test_the_platforms_modules_import_one_another_without_a_circle():
+    modules = {p.stem for p in PLATFORM.glob("*.py")} - {"__init__"}
+    graph = {p.stem: _platform_imports(p, modules) for p in PLATFORM.glob("*.py")}
+    assert graph["sweep"] and graph["kinds"], graph  # the walk finds imports at all
+    try:
+        list(graphlib.TopologicalSorter(graph).static_order())
+    except graphlib.CycleError as err:
+        raise AssertionError(f"an import circle among gcpi/platform's modules: {' -> '.join(err.args[1])}") from None

@@ -21,6 +21,7 @@ import yaml
 
 from gcpi.platform import search, tracking
 from gcpi.platform.config import ConfigError, load_sweep
+from gcpi.platform.records import SweepSite, TrialPayload
 from gcpi.platform.workdir import Workdir, redacted, redacted_text, url_credential
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,12 +63,15 @@ def _files_holding(directory: Path, needle: str) -> list[Path]:
 
 
 def _searcher(tmp_path: Path, workdir: Workdir):
+    from gcpi.platform import optuna_search  # imports Ray
+
     sweep = _sweep(tmp_path, f"env:{VAR}")
     spec = sweep.search
-    template = {"sweep": "s", "experiment_id": "0", "parent_run_id": "p", "workdir": str(workdir.root),
-                "tracking_uri": workdir.tracking_uri, "storage": workdir.storage, "seed": 0}
+    site = SweepSite(sweep="s", experiment_id="0", parent_run_id="p", workdir=str(workdir.root),
+                     tracking_uri=workdir.tracking_uri, storage=workdir.storage)
+    prototype = TrialPayload(site=site, index=-1, seed=0, variant="", config={})
     base = sweep.experiment_config.model_dump(mode="json") | {"seed": 0}
-    return spec, search.make_searcher(spec, "s", spec.storage_url(workdir.root), template, base)
+    return spec, optuna_search.make_searcher(spec, "s", spec.storage_url(workdir.root), prototype, base)
 
 
 # -- the study storage: the reference in Tune's pickles, the URL only where the study is opened -------

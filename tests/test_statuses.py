@@ -20,6 +20,7 @@ import yaml
 
 from gcpi.platform import runner, status, sweep, tracking
 from gcpi.platform.context import COMPLETE_METRIC
+from gcpi.platform.records import SweepSite, TrialPayload
 from gcpi.platform.runner import ResumeError, resolve_run_id, trial_identity
 from gcpi.platform.workdir import Workdir
 
@@ -111,8 +112,10 @@ def sweep_store(tmp_path):
 
 
 def _result(index: int, metrics: dict[str, float], error: Exception | None = None) -> SimpleNamespace:
-    """What ``_finish`` reads of a Ray Tune ``Result``."""
-    return SimpleNamespace(config={"trial": {"index": index}}, metrics=metrics, error=error)
+    """What ``_finish`` reads of a Ray Tune ``Result``: its trial's payload, metrics and error."""
+    site = SweepSite(sweep="s", experiment_id="0", parent_run_id="p", workdir="w", tracking_uri="u", storage="r")
+    payload = TrialPayload(site=site, index=index, seed=0, variant="default", config={})
+    return SimpleNamespace(config={"trial": payload.to_wire()}, metrics=metrics, error=error)
 
 
 def _statuses(store) -> list[str]:
@@ -160,16 +163,17 @@ def test_a_study_trial_stopped_before_its_end_is_marked_pruned_only_under_a_prun
     not PRUNED; Optuna is told PRUNED either way (an incomplete trial)."""
     import optuna
 
-    from gcpi.platform import search
+    from gcpi.platform import optuna_search
     from gcpi.platform.config import load_sweep
 
     path = tmp_path / "study.yaml"
     path.write_text(yaml.safe_dump(_study(pruner)))
     spec = load_sweep(path).search
     workdir = Workdir.resolve(tmp_path / "w").create()
-    template = {"sweep": "s", "experiment_id": "0", "parent_run_id": "p", "workdir": str(workdir.root),
-                "tracking_uri": workdir.tracking_uri, "storage": workdir.storage, "seed": 0}
-    searcher = search.make_searcher(spec, "s", f"sqlite:///{tmp_path / 'optuna.db'}", template, {"seed": 0})
+    site = SweepSite(sweep="s", experiment_id="0", parent_run_id="p", workdir=str(workdir.root),
+                     tracking_uri=workdir.tracking_uri, storage=workdir.storage)
+    prototype = TrialPayload(site=site, index=-1, seed=0, variant="", config={})
+    searcher = optuna_search.make_searcher(spec, "s", f"sqlite:///{tmp_path / 'optuna.db'}", prototype, {"seed": 0})
     pruned = []
     searcher._mark_pruned = pruned.append  # the MLflow side, recorded
     searcher.suggest("t0")

@@ -24,14 +24,15 @@ from ray.tune.search import Searcher
 from gcpi.platform import tags as tagname
 from gcpi.platform import tracking
 from gcpi.platform.pipeline import StageTrial, with_values
+from gcpi.platform.records import TrialPayload
 
 
 class ChainSearcher(Searcher):
     """Suggests the trials of a pipeline in dependency order (see the module docstring)."""
 
-    def __init__(self, payloads: list[dict[str, Any]], poll_s: float = 1.0) -> None:
+    def __init__(self, payloads: list[TrialPayload], poll_s: float = 1.0) -> None:
         super().__init__()
-        self._payloads = payloads  # every trial's spec (as sweep._payload builds it), by index
+        self._payloads = payloads  # every trial's payload (as its sweep kind builds it), by index
         self._poll_s = poll_s
         self._suggested: dict[str, int] = {}  # Tune trial id -> trial index
         self._failed: set[int] = set()  # errored for good in this driver's session
@@ -44,18 +45,18 @@ class ChainSearcher(Searcher):
         if any(i not in self._finished for i in self._ended):
             self._poll(force=True)  # a trial just returned: did it finish, or end early (a stop criterion)?
         taken = set(self._suggested.values())
-        pending = [p for p in self._payloads if p["index"] not in taken]
+        pending = [p for p in self._payloads if p.index not in taken]
         blocked = self._blocked(taken)
-        runnable = [p for p in pending if p["index"] not in blocked]
+        runnable = [p for p in pending if p.index not in blocked]
         if not runnable:
             return Searcher.FINISHED
         for fresh in (False, True):
             if fresh and not self._poll():
                 break
             for payload in runnable:
-                if all(i in self._finished for i in _needs(payload)):
-                    self._suggested[trial_id] = payload["index"]
-                    return {"trial": self._filled(payload)}
+                if all(i in self._finished for i in payload.upstream_trials()):
+                    self._suggested[trial_id] = payload.index
+                    return {"trial": self._filled(payload).to_wire()}
         return None  # waiting for an upstream stage
 
     def on_trial_complete(self, trial_id: str, result: Mapping[str, Any] | None = None, error: bool = False) -> None:
@@ -73,7 +74,7 @@ class ChainSearcher(Searcher):
             state = json.load(f)
         if not isinstance(state, dict) or state.get("format") != "gcpi-chains":
             raise ValueError(f"{checkpoint_path} is not a gcpi pipeline searcher state")
-        known = {p["index"] for p in self._payloads}
+        known = {p.index for p in self._payloads}
         self._suggested = {str(k): int(v) for k, v in state["suggested"].items() if int(v) in known}
         self._failed, self._ended, self._finished = set(), set(), {}
         self._polled_at = float("-inf")
@@ -84,8 +85,8 @@ class ChainSearcher(Searcher):
         dead = self._failed | {i for i in self._ended if i not in self._finished}
         blocked: set[int] = set()
         for payload in self._payloads:  # upstream trials come first: one pass settles every chain
-            index = payload["index"]
-            if index in dead or (index not in taken and any(i in blocked for i in _needs(payload))):
+            index = payload.index
+            if index in dead or (index not in taken and any(i in blocked for i in payload.upstream_trials())):
                 blocked.add(index)
         return blocked
 
@@ -96,25 +97,21 @@ class ChainSearcher(Searcher):
         if (not force and now - self._polled_at < self._poll_s) or not self._payloads:
             return False
         self._polled_at = now
-        spec = self._payloads[0]
-        mlflow = tracking.client(spec["tracking_uri"])
-        query = (f"tags.`{tagname.SWEEP}` = '{spec['sweep']}' and tags.`{tagname.PARENT_RUN}` = '{spec['parent_run_id']}'"
+        site = self._payloads[0].site
+        mlflow = tracking.client(site.tracking_uri)
+        query = (f"tags.`{tagname.SWEEP}` = '{site.sweep}' and tags.`{tagname.PARENT_RUN}` = '{site.parent_run_id}'"
                  " and attributes.status = 'FINISHED'")
-        for run in mlflow.search_runs([spec["experiment_id"]], query, max_results=50_000):
+        for run in mlflow.search_runs([site.experiment_id], query, max_results=50_000):
             index = run.data.tags.get(tagname.TRIAL_INDEX, "")
             if index.isdigit():
                 self._finished[int(index)] = run.info.run_id
         return True
 
-    def _filled(self, payload: dict[str, Any]) -> dict[str, Any]:
-        """The trial's spec with its input keys set to its upstream trials' artifacts."""
+    def _filled(self, payload: TrialPayload) -> TrialPayload:
+        """The trial's payload with its input keys set to its upstream trials' artifacts."""
         references = {key: f"run:{self._finished[source['trial']]}/{source['artifact']}"
-                      for key, source in payload["inputs"].items() if "trial" in source}
-        return {**payload, "config": with_values(payload["config"], references)}
-
-
-def _needs(payload: Mapping[str, Any]) -> list[int]:
-    return [source["trial"] for source in payload["inputs"].values() if "trial" in source]
+                      for key, source in payload.inputs.items() if "trial" in source}
+        return payload.with_config(with_values(payload.config, references))
 
 
 def external_references(trials: list[StageTrial], mlflow: Any) -> dict[int, dict[str, str]]:

@@ -118,9 +118,7 @@ def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = (),
     for key in space:  # a key outside the phase's sections would launch identical trials
         if problem := search_key_problem(key, type(experiment)):
             raise src.error((*where, key), problem)
-    sweep._experiment_config = experiment
-    sweep._experiment_file = exp_src.file
-    sweep._source = src
+    sweep = sweep.resolved(experiment, exp_src.file, src)
     if optuna:  # every value Optuna may draw makes a valid config
         check_searched_keys_read([experiment, *_validate_edges(sweep, experiment, src)], list(space), src, where)
     else:  # nothing runs on a bad config: every trial must validate, and have the keys its values require

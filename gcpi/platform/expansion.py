@@ -73,7 +73,7 @@ def _trial_config(sweep: SweepConfig, data: dict[str, Any], variant: dict[str, A
     except ValidationError as exc:
         err = exc.errors()[0]
         loc = error_loc(err)
-        src = sweep._source or Source("<sweep>", {})
+        src = sweep.file_source
         message = error_message(err, model, loc)
         paths = {key: tuple(key.split(".")) for key in variant}
         # the searched value holding the error, else one below the failing section

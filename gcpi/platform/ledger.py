@@ -35,11 +35,9 @@ from rich.table import Table
 from gcpi.phases import PHASES, Column
 from gcpi.platform import tags as tagname
 from gcpi.platform import tracking
+from gcpi.platform.records import LEDGER_FIELDS, LedgerRow
 from gcpi.platform.status import LOST, lost
 
-FIELDS = ("run_id", "sweep", "stage", "phase", "status", "seed", "variant", "name", "upstream", "wall_s", "step",
-          "metrics")
-"""The keys of one ledger row, in order (also the keys of every object in the JSON output)."""
 PRUNED = "PRUNED"
 """The status of a run tagged ``gcpi.pruned = "true"`` that its sweep stopped (MLflow: KILLED)."""
 STATUSES = ("RUNNING", "SCHEDULED", "FINISHED", PRUNED, "KILLED", "FAILED", LOST)
@@ -59,7 +57,7 @@ History = list[tuple[int, float]]
 
 
 def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents: bool = False,
-                phase: str | None = None, status: str | None = None) -> list[dict]:
+                phase: str | None = None, status: str | None = None) -> list[LedgerRow]:
     """Every gcpi run (kinds ``trial`` and ``run``; ``sweep`` parents on request) in every experiment,
     optionally only one sweep's, one phase's or those of one status (``PRUNED`` included), newest first."""
     client = tracking.client(tracking_uri)
@@ -82,7 +80,7 @@ def ledger_rows(tracking_uri: str, sweep: str | None = None, *, include_parents:
             and (status is None or r["status"] == status.upper())]
 
 
-def totals(rows: Iterable[dict]) -> dict:
+def totals(rows: Iterable[LedgerRow]) -> dict:
     """Compute totals as in the thesis (6.1): ``runs``, ``mean_hours``, ``total_hours``, ``total_days``."""
     hours = [row["wall_s"] / 3600 for row in rows]
     total = sum(hours)
@@ -94,7 +92,7 @@ def totals(rows: Iterable[dict]) -> dict:
     }
 
 
-def summary(rows: Iterable[dict]) -> dict:
+def summary(rows: Iterable[LedgerRow]) -> dict:
     """Counts by phase and status, compute hours per sweep, and the totals (:func:`totals`)::
 
         {"by_phase": [{"phase": "explore", "status": "FINISHED", "runs": 4}, ...],
@@ -127,15 +125,15 @@ def format_totals(summary: dict) -> str:
     )
 
 
-def format_rows(rows: list[dict], fmt: Literal["table", "json", "csv"], *, width: int | None = None) -> str:
+def format_rows(rows: list[LedgerRow], fmt: Literal["table", "json", "csv"], *, width: int | None = None) -> str:
     """Render ledger rows as a rich table followed by the summary (:func:`format_summary`), a JSON list
-    of rows (the :data:`FIELDS` of each), or CSV (:data:`CSV_COLUMNS`).
+    of rows (the ``records.LEDGER_FIELDS`` of each), or CSV (:data:`CSV_COLUMNS`).
 
     The table fits ``width`` columns (a terminal's) by moving the metric columns that do not fit into
     further tables (:func:`_table`), never by cutting a value; ``None``: as wide as it needs, one line a
     run (for a pipe or a file)."""
     if fmt == "json":
-        return json.dumps([_finite({k: row[k] for k in FIELDS}) for row in rows], indent=2, allow_nan=False)
+        return json.dumps([_finite({k: row[k] for k in LEDGER_FIELDS}) for row in rows], indent=2, allow_nan=False)
     if fmt == "csv":
         buffer = io.StringIO()
         writer = csv.writer(buffer, lineterminator="\n")
@@ -150,7 +148,7 @@ def format_rows(rows: list[dict], fmt: Literal["table", "json", "csv"], *, width
     raise ValueError(f"unknown ledger format {fmt!r}: expected 'table', 'json' or 'csv'")
 
 
-def format_summary(rows: list[dict], fmt: Literal["table", "json", "csv"], *,
+def format_summary(rows: list[LedgerRow], fmt: Literal["table", "json", "csv"], *,
                    width: int | None = None) -> str:
     """Render :func:`summary`: two small tables (runs by phase and status; compute per sweep) and the
     totals line last, at most ``width`` columns wide (``None``: as wide as they need); the JSON object;
@@ -250,7 +248,7 @@ def search_runs(client: MlflowClient, experiment_ids: list[str], filter_string: 
     )
 
 
-def _row(run: Run, now_ms: float, host: str) -> dict[str, Any]:
+def _row(run: Run, now_ms: float, host: str) -> LedgerRow:
     """One ledger row from an MLflow run (tags, latest metrics, timing)."""
     tags, metrics = run.data.tags, dict(run.data.metrics)
     start = run.info.start_time or now_ms
@@ -268,20 +266,20 @@ def _row(run: Run, now_ms: float, host: str) -> dict[str, Any]:
     elif lost(status, tags, host):
         status = LOST
     upstream = {k[len(tagname.UPSTREAM):]: v for k, v in sorted(tags.items()) if k.startswith(tagname.UPSTREAM)}
-    return {
-        "run_id": run.info.run_id,
-        "sweep": tags.get(tagname.SWEEP),
-        "stage": tags.get(tagname.STAGE),
-        "phase": tags.get(tagname.PHASE),
-        "status": status,
-        "seed": _int_or_none(tags.get(tagname.SEED)),
-        "variant": tags.get(tagname.VARIANT),
-        "name": run.info.run_name,
-        "upstream": upstream,
-        "wall_s": wall_s,
-        "step": step,
-        "metrics": metrics,
-    }
+    return LedgerRow(
+        run_id=run.info.run_id,
+        sweep=tags.get(tagname.SWEEP),
+        stage=tags.get(tagname.STAGE),
+        phase=tags.get(tagname.PHASE),
+        status=status,
+        seed=_int_or_none(tags.get(tagname.SEED)),
+        variant=tags.get(tagname.VARIANT),
+        name=run.info.run_name,
+        upstream=upstream,
+        wall_s=wall_s,
+        step=step,
+        metrics=metrics,
+    )
 
 
 def _inputs(upstream: dict[str, str], short: bool = False) -> str:
@@ -340,7 +338,7 @@ class _Column:
         return max(cell_len(line) for text in (self.header, *self.cells) for line in text.split("\n"))
 
 
-def _columns(rows: list[dict]) -> list[_Column]:
+def _columns(rows: list[LedgerRow]) -> list[_Column]:
     """The table's columns, ``run`` first: the run's own (text), then step, the headline metrics some row has
     and wall time (numbers); ``stage`` and ``inputs`` (lineage, short ids) only where a row has them."""
     lineage = [c for c in ("stage", "inputs") if any(r["stage" if c == "stage" else "upstream"] for r in rows)]
@@ -396,7 +394,7 @@ def _split(columns: list[_Column], width: int) -> list[list[tuple[_Column, int |
     return laid_out
 
 
-def _table(rows: list[dict], width: int | None) -> str:
+def _table(rows: list[LedgerRow], width: int | None) -> str:
     """The rows as plain-text rich tables (:func:`_columns`): one table where ``width`` allows (always
     where it is None); else the run's own columns and the metrics that fit beside them, then the other
     metrics in further tables, each led by the run id, so that no value is cut or squeezed."""

@@ -16,7 +16,7 @@ import math
 import types
 import typing
 from collections.abc import Collection
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, Self
 
 import numpy as np
 from pydantic import (
@@ -352,6 +352,14 @@ class SweepConfig(BaseModel):
                                  f"the sweep expands to {count} trials, more than {MAX_TRIALS}")
         return self
 
+    def resolved(self, experiment: RunConfig, experiment_file: str, source: Source) -> Self:
+        """A copy of this validated sweep with its experiment resolved (validated from ``experiment_file``) and
+        the ``source`` its errors point into: what ``load_sweep`` returns. The model itself stays as validated
+        (frozen); only the fresh copy, before anyone holds it, gets the three."""
+        copy = self.model_copy()
+        copy._experiment_config, copy._experiment_file, copy._source = experiment, experiment_file, source
+        return copy
+
     @property
     def experiment_config(self) -> RunConfig:
         """The validated experiment (``load_sweep`` resolves it)."""
@@ -368,3 +376,8 @@ class SweepConfig(BaseModel):
     def source(self) -> str:
         """The sweep file."""
         return self._source.file if self._source else "<sweep>"
+
+    @property
+    def file_source(self) -> Source:
+        """The sweep file's lines, where an error at one of its keys points."""
+        return self._source or Source("<sweep>", {})

@@ -1,11 +1,14 @@
-"""Ray Tune's ``OptunaSearch`` made to hand Tune gcpi trial specs (imported by the sweep driver only: it
-imports Ray). See ``gcpi.platform.search`` for what an Optuna sweep does."""
+"""Ray Tune's ``OptunaSearch`` made to hand Tune gcpi trial payloads, and the scheduler that prunes them
+(imported by the sweep driver only: it imports Ray and Optuna). ``gcpi.platform.search`` holds what a study
+is (its spec, space and end) and imports neither; see it for what an Optuna sweep does."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
+import optuna
 from optuna.storages import RDBStorage
 from ray.tune.search.optuna import OptunaSearch
 
@@ -13,8 +16,9 @@ from gcpi.platform import tracking
 from gcpi.platform.context import COMPLETE_METRIC
 from gcpi.platform.expansion import variant_label
 from gcpi.platform.pipeline import with_values
+from gcpi.platform.records import TrialPayload
 from gcpi.platform.runner import mark_pruned, trial_identity
-from gcpi.platform.search import OptunaSpec, decode, resolve_storage
+from gcpi.platform.search import OptunaSpec, decode, distributions, encode, resolve_storage
 
 
 class ReferencedStorage(RDBStorage):
@@ -51,26 +55,56 @@ class ReferencedStorage(RDBStorage):
         return object.__getattribute__(self, name)
 
 
+def make_searcher(spec: OptunaSpec, study_name: str, storage_url: str, prototype: TrialPayload,
+                  base_config: dict[str, Any]) -> GcpiOptunaSearch:
+    """The Tune searcher of ``spec``: an ``OptunaSearch`` that hands Tune complete gcpi trial payloads, each
+    ``prototype`` (where it logs, its seed and resources) with the trial's number, values and config.
+
+    Its storage holds the reference (``spec.storage``: ``env:VAR``), never the URL ``storage_url`` it
+    resolved to: Tune pickles the searcher (``tuner.pkl``, ``searcher-state-*.pkl``), and a restored one
+    reads the variable again when it first connects (:class:`ReferencedStorage`)."""
+    sampler = (optuna.samplers.GridSampler({k: [encode(v) for v in d.grid or ()] for k, d in spec.space.items()},
+                                           seed=spec.seed)
+               if spec.is_grid else optuna.samplers.TPESampler(seed=spec.seed))
+    sqlite = {"connect_args": {"timeout": 60}} if storage_url.startswith("sqlite") else {}
+    reference = spec.storage if spec.storage and spec.storage.startswith("env:") else storage_url
+    return GcpiOptunaSearch(spec, prototype, base_config, space=distributions(spec), metric=spec.metric,
+                            mode=spec.mode, sampler=sampler, study_name=study_name,
+                            storage=ReferencedStorage(reference, engine_kwargs=sqlite))
+
+
+def make_scheduler(spec: OptunaSpec) -> Any:
+    """Tune's ASHA for ``spec.pruner``, or None."""
+    if spec.pruner.algorithm == "none":
+        return None
+    from ray.tune.schedulers import ASHAScheduler
+
+    return ASHAScheduler(time_attr="env_step", metric=spec.metric, mode=spec.mode,
+                         grace_period=spec.pruner.grace_period, max_t=spec.pruner.max_t or 10**12,
+                         reduction_factor=spec.pruner.reduction_factor, stop_last_trials=False)
+
+
 class GcpiOptunaSearch(OptunaSearch):
     """``OptunaSearch`` whose suggestion is a gcpi trial spec (its index is the Optuna trial number); it
     skips results that do not carry the metric yet (before a trial's first evaluation) and tells Optuna
     PRUNED for a trial stopped before its phase's end (Ray's own tells COMPLETE with the last intermediate
     value); the ledger reads it PRUNED only where the study has a pruner (else a stop criterion ended it: KILLED)."""
 
-    def __init__(self, spec: OptunaSpec, template: dict[str, Any], base_config: dict[str, Any], **kwargs: Any) -> None:
-        self._gcpi = {"spec": spec, "template": template, "base_config": base_config}
+    def __init__(self, spec: OptunaSpec, prototype: TrialPayload, base_config: dict[str, Any], **kwargs: Any) -> None:
+        self._gcpi = {"spec": spec, "prototype": prototype, "base_config": base_config}
         super().__init__(**kwargs)
 
     def suggest(self, trial_id: str) -> dict[str, Any] | None:
         params = super().suggest(trial_id)
         if not isinstance(params, dict):
             return params
-        spec, template = self._gcpi["spec"], self._gcpi["template"]
+        spec, prototype = self._gcpi["spec"], self._gcpi["prototype"]
         values = decode(spec, params)
         number = self._ot_trials[trial_id].number
-        config = with_values(self._gcpi["base_config"], values) | {"name": f"{template['sweep']}-{number:03d}"}
-        return {"trial": {**template, "index": number, "variant": variant_label(values), "config": config,
-                          "search_values": values}}
+        config = with_values(self._gcpi["base_config"], values) | {"name": f"{prototype.site.sweep}-{number:03d}"}
+        trial = dataclasses.replace(prototype, index=number, variant=variant_label(values), config=config,
+                                    search_values=values)
+        return {"trial": trial.to_wire()}
 
     def on_trial_result(self, trial_id: str, result: dict) -> None:
         value = result.get(self._gcpi["spec"].metric)
@@ -89,10 +123,10 @@ class GcpiOptunaSearch(OptunaSearch):
         super().on_trial_complete(trial_id, None if stopped else result, error)
 
     def _mark_pruned(self, index: int) -> None:
-        template = self._gcpi["template"]
-        mlflow = tracking.client(template["tracking_uri"])
-        identity = trial_identity(template["sweep"], index, template["parent_run_id"])
-        if (run_id := tracking.find_run(mlflow, template["experiment_id"], identity)) is not None:
+        site = self._gcpi["prototype"].site
+        mlflow = tracking.client(site.tracking_uri)
+        identity = trial_identity(site.sweep, index, site.parent_run_id)
+        if (run_id := tracking.find_run(mlflow, site.experiment_id, identity)) is not None:
             mark_pruned(mlflow, run_id)
 
     def _told(self, trial_id: str) -> bool:

@@ -27,7 +27,7 @@ import dataclasses
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
 from pydantic import (
     BaseModel,
@@ -193,6 +193,13 @@ class PipelineConfig(BaseModel):
     def source(self) -> str:
         return self._source.file if self._source else "<pipeline>"
 
+    def resolved(self, source: Source, stages: list[SweepConfig], wiring: list[dict[str, Input]]) -> Self:
+        """A copy of this validated pipeline with its stages resolved (each a sweep of its own, and where each
+        stage's inputs come from) and the ``source`` its errors point into: what ``load_pipeline`` returns."""
+        copy = self.model_copy()
+        copy._source, copy._stages, copy._wiring = source, list(stages), list(wiring)
+        return copy
+
     def error(self, loc: tuple, message: str) -> ConfigError:
         """A ConfigError at ``loc`` of the pipeline file."""
         return (self._source or Source("<pipeline>", {})).error(loc, message)
@@ -210,8 +217,9 @@ def load_pipeline(data: dict[str, Any], lines: dict, file: str,
     parsed = [(text, _dotted_key_path(path), value) for text, path, value in parsed]
     into_files = [(t, p, v) for t, p, v in parsed if _into_stage_file(data, p)]
     src = Source(file, lines, overrides=apply_overrides(data, [o for o in parsed if o not in into_files]))
-    pipeline = validate(PipelineConfig, data, src)
-    pipeline._source = src
+    pipeline = validate(PipelineConfig, data, src).resolved(src, [], [])
+    stages: list[SweepConfig] = []
+    wirings: list[dict[str, Input]] = []
     for k, stage in enumerate(pipeline.pipeline):
         spec = pipeline.stages.get(stage, StageConfig())
         inner = [(t, p[3:], v) for t, p, v in into_files if p[1] == stage]
@@ -221,19 +229,20 @@ def load_pipeline(data: dict[str, Any], lines: dict, file: str,
         sweep = SweepConfig(name=f"{pipeline.name}.{stage}", experiment=experiment.model_dump(mode="json"),
                             seeds=pipeline.seeds, search=spec.search, num_samples=spec.num_samples,
                             search_seed=spec.search_seed, resources=spec.resources)
-        sweep._experiment_config, sweep._experiment_file = experiment, exp_src.file
         own = {path[2:]: text for path, text in src.overrides.items() if path[:2] == ("stages", stage)}
-        sweep._source = Source(file, lines, prefix=("stages", stage), overrides=own)  # override paths: relative
+        stage_src = Source(file, lines, prefix=("stages", stage), overrides=own)  # override paths: relative
+        sweep = sweep.resolved(experiment, exp_src.file, stage_src)
         # nothing runs on a bad config: every trial of every stage must validate, and have the keys its
         # values require (a wired input counts as given)
         searched = [*wiring, *spec.search]  # a wired key is empty here; a searched one is wrong at its search entry
         trials = expand_trials(sweep)
-        check_searched_keys_read([t.config for t in trials], list(spec.search), sweep._source)
+        check_searched_keys_read([t.config for t in trials], list(spec.search), stage_src)
         for trial in trials:
             check_required(trial.config, exp_src, searched=list(wiring))
-            check_references(trial.config, exp_src, searched, search=(sweep._source, ("search",)))
-        pipeline._stages.append(sweep)
-        pipeline._wiring.append(wiring)
+            check_references(trial.config, exp_src, searched, search=(stage_src, ("search",)))
+        stages.append(sweep)
+        wirings.append(wiring)
+    pipeline = pipeline.resolved(src, stages, wirings)
     if (count := len(expand_pipeline(pipeline))) > MAX_TRIALS:
         raise src.error(("pipeline",), f"the pipeline expands to {count} trials, more than {MAX_TRIALS}")
     return pipeline

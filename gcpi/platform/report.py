@@ -7,28 +7,29 @@ import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TextIO
 
 from rich.console import Console
 from rich.table import Table
 
 from gcpi.phases import PHASES, Phase
 from gcpi.platform import ledger
+from gcpi.platform.records import LedgerRow
 from gcpi.platform.workdir import Workdir
 
 RUN_COLUMNS = ("run", "seed", "variant", "status", "steps")
 
 
-def _sorted_runs(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def _sorted_runs(rows: Sequence[LedgerRow]) -> list[LedgerRow]:
     return sorted(rows, key=lambda r: (r.get("variant") or "", r.get("seed") or 0))
 
 
-def _run_cells(row: dict[str, Any]) -> tuple[str, ...]:
+def _run_cells(row: LedgerRow) -> tuple[str, ...]:
     """The cells of :data:`RUN_COLUMNS` for one ledger row."""
     return row["run_id"][:8], str(row.get("seed")), row.get("variant") or "-", row["status"], str(row["step"])
 
 
-def results_table(phase: Phase, rows: Sequence[dict[str, Any]]) -> Table:
+def results_table(phase: Phase, rows: Sequence[LedgerRow]) -> Table:
     """One row per run of ``phase``: seed, variant, status, steps, then the phase's metric columns."""
     names = [m for row in rows for m in row["metrics"]]
     columns = [(column, metric, title) for column in phase.columns for metric, title in column.expand(names)]
@@ -42,7 +43,7 @@ def results_table(phase: Phase, rows: Sequence[dict[str, Any]]) -> Table:
     return table
 
 
-def print_results(workdir: Workdir, rows: Sequence[dict[str, Any]] | None = None,
+def print_results(workdir: Workdir, rows: Sequence[LedgerRow] | None = None,
                   run_ids: Sequence[str] | None = None, out: TextIO | None = None) -> None:
     """Print the results table of ``rows`` (or of ``run_ids``) and the command that opens the MLflow UI."""
     if rows is None:

@@ -12,7 +12,6 @@ import io
 import math
 import re
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any
 
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter
@@ -20,6 +19,7 @@ from matplotlib.ticker import EngFormatter
 from gcpi.analysis.curves import goal_title, mean_std_over_seeds
 from gcpi.phases import PHASES
 from gcpi.platform import ledger
+from gcpi.platform.records import LedgerRow
 
 # A metric per evaluation target: ``eval/goal_8_0/final_distance`` (the evaluation's naming, docs/architecture.md).
 GOAL_METRIC = re.compile(r"(?P<prefix>.+/)goal_(?P<target>[^/]+)/(?P<kind>[^/]+)")
@@ -48,7 +48,7 @@ def png(fig: Figure) -> bytes:
     return buffer.getvalue()
 
 
-def _group_label(row: dict[str, Any], several_phases: bool) -> str:
+def _group_label(row: LedgerRow, several_phases: bool) -> str:
     variant = row["variant"] if row["variant"] and row["variant"] != "default" else ""
     phase = row["phase"] or "-"
     if several_phases or not variant:
@@ -56,7 +56,7 @@ def _group_label(row: dict[str, Any], several_phases: bool) -> str:
     return variant
 
 
-def _histories(tracking_uri: str, rows: Iterable[dict[str, Any]],
+def _histories(tracking_uri: str, rows: Iterable[LedgerRow],
                wanted: Callable[[str], bool]) -> dict[str, dict[str, ledger.History]]:
     """Each run's history of each of its metrics ``wanted`` accepts."""
     out: dict[str, dict[str, ledger.History]] = {}
@@ -107,7 +107,7 @@ def _kinds(names: Iterable[str]) -> list[str]:
     return [k for k in KIND_ORDER if k in found] + sorted(found - set(KIND_ORDER))
 
 
-def curve_plots(tracking_uri: str, name: str, rows: list[dict[str, Any]], phases: Sequence[str]) -> list[Plot]:
+def curve_plots(tracking_uri: str, name: str, rows: list[LedgerRow], phases: Sequence[str]) -> list[Plot]:
     """The per-goal curves (a figure per per-goal metric, a panel per goal) and each phase's headline
     curves (a figure per phase, a panel per headline metric with two or more points)."""
     plots: list[Plot] = []

@@ -19,6 +19,7 @@ from gcpi.platform import tags as tagname
 from gcpi.platform.config import RunConfig, flatten, from_dict
 from gcpi.platform.context import COMPLETE_METRIC, RUN_ID, LocalContext, TuneContext
 from gcpi.platform.naming import run_name
+from gcpi.platform.records import TrialPayload
 from gcpi.platform.workdir import Workdir, enable_compilation_cache
 
 
@@ -145,18 +146,18 @@ def run_trial(params: Mapping[str, Any]) -> None:
 
     # one "Checkpoint successfully created at: ..." line per checkpoint in the sweep's log, at INFO
     logging.getLogger("ray.train").setLevel(logging.WARNING)
-    spec = params["trial"]
-    workdir = Workdir.resolve(spec["workdir"], spec["tracking_uri"], spec["storage"])
+    trial = TrialPayload.from_wire(params["trial"])
+    site = trial.site
+    workdir = Workdir.resolve(site.workdir, site.tracking_uri, site.storage)
     enable_compilation_cache(workdir.jax_cache)
-    config = from_dict(spec["config"], file=f"trial {spec['index']} of sweep {spec['sweep']}")
+    config = from_dict(trial.config, file=f"trial {trial.index} of sweep {site.sweep}")
     mlflow = tracking.client(workdir.tracking_uri)
-    identity = trial_identity(spec["sweep"], spec["index"], spec["parent_run_id"])
-    run_id = tracking.find_run(mlflow, spec["experiment_id"], identity)
+    identity = trial_identity(site.sweep, trial.index, site.parent_run_id)
+    run_id = tracking.find_run(mlflow, site.experiment_id, identity)
     node = ray_node_id()
     tags = run_tags(config, "trial", {
-        tagname.SWEEP: spec["sweep"], tagname.TRIAL_INDEX: spec["index"], tagname.VARIANT: spec["variant"],
-        tagname.TRIAL_ID: tune.get_context().get_trial_id(), tagname.NODE: node, tagname.NODES: node,
-        **spec.get("tags", {})})
+        tagname.SWEEP: site.sweep, tagname.TRIAL_INDEX: trial.index, tagname.VARIANT: trial.variant,
+        tagname.TRIAL_ID: tune.get_context().get_trial_id(), tagname.NODE: node, tagname.NODES: node, **trial.tags})
     resumed = run_id is not None  # a retry after a crash, or a restored sweep: continue the trial's own run
     if resumed:
         # Finished, or pruned, while the driver was down (Tune's last snapshot still had it running): it is
@@ -168,8 +169,8 @@ def run_trial(params: Mapping[str, Any]) -> None:
             return
         tags[tagname.NODES] = node_history(earlier.data.tags.get(tagname.NODES, ""), node)
     if not resumed:
-        run_id = tracking.start_run(mlflow, spec["experiment_id"], run_name(config, spec["variant"]), tags,
-                                    parent_id=spec["parent_run_id"])
+        run_id = tracking.start_run(mlflow, site.experiment_id, run_name(config, trial.variant), tags,
+                                    parent_id=site.parent_run_id)
     with run_ownership(workdir, run_id):
         if resumed:
             _continue(mlflow, run_id, tags)

@@ -167,7 +167,7 @@ def distributions(spec: OptunaSpec) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, dim in spec.space.items():
         if dim.choice is not None or dim.grid is not None:
-            out[key] = CategoricalDistribution([_encode(v) for v in dim.choice or dim.grid or ()])
+            out[key] = CategoricalDistribution([encode(v) for v in dim.choice or dim.grid or ()])
         elif dim.uniform is not None:
             out[key] = FloatDistribution(*dim.uniform)
         elif dim.loguniform is not None:
@@ -177,7 +177,8 @@ def distributions(spec: OptunaSpec) -> dict[str, Any]:
     return out
 
 
-def _encode(value: Any) -> Any:
+def encode(value: Any) -> Any:
+    """A choice's value as Optuna holds it: a scalar as itself, anything else as its JSON text."""
     return value if isinstance(value, _SCALARS) else json.dumps(value, sort_keys=True)
 
 
@@ -186,7 +187,7 @@ def decode(spec: OptunaSpec, params: Mapping[str, Any]) -> dict[str, Any]:
     values = {}
     for key, value in params.items():
         dim = spec.space[key]
-        raw = {_encode(v): v for v in dim.choice or dim.grid or ()}
+        raw = {encode(v): v for v in dim.choice or dim.grid or ()}
         values[key] = copy.deepcopy(raw[value]) if raw else value
     return values
 
@@ -199,41 +200,6 @@ def edge_variants(spec: OptunaSpec) -> list[dict[str, Any]]:
         values = dim.choice or dim.grid or [*(dim.uniform or dim.loguniform or dim.randint or ())]
         variants += [{key: value} for value in values]
     return variants
-
-
-# -- the searcher -------------------------------------------------------------------------------------
-
-
-def make_searcher(spec: OptunaSpec, study_name: str, storage_url: str, template: dict[str, Any],
-                  base_config: dict[str, Any]) -> Any:
-    """The Tune searcher of ``spec``: an ``OptunaSearch`` that hands Tune complete gcpi trial specs.
-
-    Its storage holds the reference (``spec.storage``: ``env:VAR``), never the URL ``storage_url`` it
-    resolved to: Tune pickles the searcher (``tuner.pkl``, ``searcher-state-*.pkl``), and a restored one
-    reads the variable again when it first connects (``optuna_search.ReferencedStorage``)."""
-    import optuna
-
-    from gcpi.platform.optuna_search import GcpiOptunaSearch, ReferencedStorage
-
-    sampler = (optuna.samplers.GridSampler({k: [_encode(v) for v in d.grid or ()] for k, d in spec.space.items()},
-                                           seed=spec.seed)
-               if spec.is_grid else optuna.samplers.TPESampler(seed=spec.seed))
-    sqlite = {"connect_args": {"timeout": 60}} if storage_url.startswith("sqlite") else {}
-    reference = spec.storage if spec.storage and spec.storage.startswith("env:") else storage_url
-    return GcpiOptunaSearch(spec, template, base_config, space=distributions(spec), metric=spec.metric,
-                            mode=spec.mode, sampler=sampler, study_name=study_name,
-                            storage=ReferencedStorage(reference, engine_kwargs=sqlite))
-
-
-def make_scheduler(spec: OptunaSpec) -> Any:
-    """Tune's ASHA for ``spec.pruner``, or None."""
-    if spec.pruner.algorithm == "none":
-        return None
-    from ray.tune.schedulers import ASHAScheduler
-
-    return ASHAScheduler(time_attr="env_step", metric=spec.metric, mode=spec.mode,
-                         grace_period=spec.pruner.grace_period, max_t=spec.pruner.max_t or 10**12,
-                         reduction_factor=spec.pruner.reduction_factor, stop_last_trials=False)
 
 
 # -- the end of a study -----------------------------------------------------------------------------

@@ -8,6 +8,10 @@ whose worker is killed is retried from its last checkpoint up to ``max_failures`
 (``FailureConfig``). After the driver dies, ``resume`` restores the Tune experiment
 (``Tuner.restore``, errored and unfinished trials resumed) and finishes the sweep. At the end the
 driver settles every trial's MLflow status and puts the thesis-style plot on the parent run.
+
+What differs between a grid, an Optuna study and a pipeline (their trials, Tuner, parent tags, resume checks
+and end) is the sweep's kind, ``gcpi.platform.kinds``, whose docstring also lists where each piece of a
+sweep's resume state lives.
 """
 
 from __future__ import annotations
@@ -27,18 +31,14 @@ from typing import Any, NoReturn
 from gcpi.ownership import Ownership
 from gcpi.platform import ledger, status, tracking
 from gcpi.platform import tags as tagname
-from gcpi.platform.config import ConfigError, SweepConfig, TrialSpec, expand_trials, variant_label
+from gcpi.platform.config import ConfigError, SweepConfig
 from gcpi.platform.context import COMPLETE_METRIC, worker_environment
-from gcpi.platform.models import NAME_PATTERN, Resources
-from gcpi.platform.pipeline import PipelineConfig, StageTrial, expand_pipeline, with_values
+from gcpi.platform.kinds import GridSweep, SweepError, kind_of, kind_of_parent
+from gcpi.platform.models import NAME_PATTERN
+from gcpi.platform.pipeline import PipelineConfig
+from gcpi.platform.records import LedgerRow, SweepSite, TrialPayload
 from gcpi.platform.runner import mark_pruned, run_trial, trial_identity
-from gcpi.platform.search import OptunaSweepConfig
 from gcpi.platform.workdir import Workdir
-
-
-class SweepError(RuntimeError):
-    """A sweep that cannot start or resume (no such sweep, nothing to restore)."""
-
 
 LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 """What keeps a local Ray on loopback. Ray 2.x binds its gRPC servers (GCS, raylets, workers) and agents
@@ -155,7 +155,7 @@ def _parent_run(mlflow: Any, experiment: str, name: str) -> str | None:
     return tracking.find_run(mlflow, experiment, {tagname.KIND: "sweep", tagname.SWEEP: name})
 
 
-def run_sweep(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str | None = None) -> list[dict[str, Any]]:
+def run_sweep(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str | None = None) -> list[LedgerRow]:
     """Run every trial of ``sweep`` on Ray Tune; returns the sweep's ledger rows when it ends.
 
     The driver owns the sweep (``sweep_ownership``) from before it looks for an earlier parent run to
@@ -165,18 +165,14 @@ def run_sweep(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: st
         return _start(sweep, workdir, address)
 
 
-def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str | None) -> list[dict[str, Any]]:
+def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str | None) -> list[LedgerRow]:
     from ray import tune
 
     _quiet_tune()
-    is_pipeline, is_study = isinstance(sweep, PipelineConfig), isinstance(sweep, OptunaSweepConfig)
-    trials = expand_pipeline(sweep) if is_pipeline else [] if is_study else expand_trials(sweep)
-    largest = _largest([t.resources for t in trials] if is_pipeline else [sweep.resources])
-    _check_cores(largest["cpu"], address)
+    kind = kind_of(sweep)
+    _check_cores(kind.largest["cpu"], address)
     mlflow = tracking.client(workdir.tracking_uri)
-    external = _external(sweep, trials, mlflow) if is_pipeline else {}
-    if is_study:
-        _study_storage(sweep.search, workdir)  # an env: storage whose variable is unset stops here, nothing made
+    kind.check(mlflow, workdir)  # a bad input or an unset storage variable stops here, nothing made
     experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root)
     earlier = _parent_run(mlflow, experiment, sweep.name)
     if earlier is not None:
@@ -184,127 +180,34 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
             raise SweepError(f"sweep {sweep.name!r} already exists in {workdir.tracking_uri}: "
                              f"`gcpi resume {sweep.name}` continues it, or choose another name")
         tracking.terminate(mlflow, earlier, "FAILED")  # it died before Tune started: nothing to resume
-    phases = sweep.pipeline if is_pipeline else [sweep.experiment_config.phase]
     parent = tracking.start_run(mlflow, experiment, sweep.name, {
-        tagname.KIND: "sweep", tagname.SWEEP: sweep.name, tagname.PHASE: ">".join(phases), **status.process_tags(),
-        tagname.RESOURCES: json.dumps(largest), tagname.MAX_CONCURRENT: str(sweep.max_concurrent),
-        **({tagname.PIPELINE: json.dumps(phases)} if is_pipeline else {}),
-        **(_study_tags(sweep) if is_study else {}),
-    })
+        tagname.KIND: "sweep", tagname.SWEEP: sweep.name, tagname.PHASE: ">".join(kind.phases),
+        **status.process_tags(), tagname.RESOURCES: json.dumps(kind.largest),
+        tagname.MAX_CONCURRENT: str(sweep.max_concurrent), **kind.parent_tags()})
+    site = SweepSite(sweep=sweep.name, experiment_id=experiment, parent_run_id=parent, workdir=str(workdir.root),
+                     tracking_uri=workdir.tracking_uri, storage=workdir.storage)
     try:
-        tuner = _tuner(sweep, trials, workdir, {"sweep": sweep.name, "experiment_id": experiment,
-                                                 "parent_run_id": parent}, external, largest, address)
+        tuner = _tuner(kind, site, workdir, address)
         results, interrupted = status.graceful_fit(tuner)
     except KeyboardInterrupt as err:
         _stopped(mlflow, experiment, parent, sweep.name, workdir, getattr(err, "signum", None))
     return _finish(results, mlflow, experiment, parent, sweep.name, workdir, interrupted)
 
 
-def _tuner(sweep: SweepConfig | PipelineConfig, trials: list, workdir: Workdir, identity: dict[str, str],
-           external: dict[int, dict[str, str]], largest: dict[str, float], address: str | None) -> Any:
-    """The parent run's params and sweep file, the local Ray (or the cluster joined), and the Tuner of the
-    sweep's kind: a grid of explicit trials, a pipeline's chain searcher, or an Optuna study."""
-    from ray import tune
-
-    is_pipeline, is_study = isinstance(sweep, PipelineConfig), isinstance(sweep, OptunaSweepConfig)
-    mlflow, parent = tracking.client(workdir.tracking_uri), identity["parent_run_id"]
-    count = sweep.search.num_samples if is_study else len(trials)
-    tracking.log_params(mlflow, parent, {"seeds": json.dumps(sweep.seeds), "trials": str(count),
-                                         "search": json.dumps(_searched(sweep))})
-    mlflow.log_artifact(parent, sweep.source)
-    common = {**identity, "workdir": str(workdir.root), "tracking_uri": workdir.tracking_uri,
-              "storage": workdir.storage}
-    payloads = [_payload(t, common, external.get(t.index, {}), sweep.resources if not is_pipeline else None)
-                for t in trials]
-
-    _init_ray(address, largest["cpu"])
-    trainable = _trainable(largest["cpu"], largest["gpu"])
+def _tuner(kind: GridSweep, site: SweepSite, workdir: Workdir, address: str | None) -> Any:
+    """The parent run's params and sweep file, the local Ray (or the cluster joined), and the kind's Tuner."""
+    sweep = kind.sweep
+    mlflow = tracking.client(workdir.tracking_uri)
+    tracking.log_params(mlflow, site.parent_run_id, {"seeds": json.dumps(sweep.seeds), "trials": str(kind.trial_count),
+                                                     "search": json.dumps(kind.searched())})
+    mlflow.log_artifact(site.parent_run_id, sweep.source)
+    _init_ray(address, kind.largest["cpu"])
     names = {"trial_name_creator": _trial_name, "trial_dirname_creator": _trial_name}
-    run_config = _run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop))
-    if is_study:
-        return _study_tuner(sweep, workdir, trainable, names, {
-            **common, "seed": sweep.seeds[0], "resources": largest, "tags": {tagname.SEARCH: "optuna"}})
-    if is_pipeline:
-        from gcpi.platform.chains import ChainSearcher
-
-        tune_config = tune.TuneConfig(search_alg=ChainSearcher(payloads), num_samples=len(payloads),
-                                      max_concurrent_trials=sweep.max_concurrent or None, **names)
-        return tune.Tuner(trainable, tune_config=tune_config, run_config=run_config)
-    return tune.Tuner(trainable, param_space={"trial": tune.grid_search(payloads)}, run_config=run_config,
-                      tune_config=tune.TuneConfig(max_concurrent_trials=sweep.max_concurrent or None, **names))
+    return kind.tuner(_trainable(kind.largest["cpu"], kind.largest["gpu"]),
+                      _run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop)), site, workdir, names)
 
 
-def _study_tags(sweep: OptunaSweepConfig) -> dict[str, str]:
-    """What the parent run of an Optuna sweep records: its spec (the end of the study reads it back)."""
-    return {tagname.SEARCH: "optuna", tagname.SEARCH_SPEC: sweep.search.model_dump_json()}
-
-
-def _study_tuner(sweep: OptunaSweepConfig, workdir: Workdir, trainable: Any, names: dict, template: dict) -> Any:
-    """A Tuner asking Optuna for each trial (``gcpi.platform.search``), ASHA pruning if asked."""
-    from ray import tune
-
-    from gcpi.platform import search
-
-    spec = sweep.search
-    base = sweep.experiment_config.model_dump(mode="json") | {"seed": sweep.seeds[0]}
-    searcher = search.make_searcher(spec, sweep.name, _study_storage(spec, workdir), template, base)
-    tune_config = tune.TuneConfig(search_alg=searcher, scheduler=search.make_scheduler(spec),
-                                  num_samples=spec.num_samples, max_concurrent_trials=sweep.max_concurrent or None,
-                                  **names)
-    return tune.Tuner(trainable, tune_config=tune_config,
-                      run_config=_run_config(sweep.name, workdir, sweep.max_failures, dict(sweep.stop)))
-
-
-def _study_storage(spec: Any, workdir: Workdir) -> str:
-    try:
-        return spec.storage_url(workdir.root)
-    except KeyError as err:
-        raise SweepError(err.args[0]) from None
-
-
-def _largest(resources: list[Resources]) -> dict[str, float]:
-    """The largest CPU and GPU counts of any trial (what the local Ray must have, what a restore assumes)."""
-    return {"cpu": max(r.cpu for r in resources), "gpu": max(r.gpu for r in resources)}
-
-
-def _searched(sweep: SweepConfig | PipelineConfig) -> dict[str, Any]:
-    """The search dimensions, per stage for a pipeline, as logged on the parent run."""
-    def dims(search: dict) -> dict:
-        return {k: v.model_dump(exclude_none=True) for k, v in search.items()}
-    if isinstance(sweep, OptunaSweepConfig):
-        return sweep.search.model_dump(mode="json", exclude_none=True)
-    if isinstance(sweep, PipelineConfig):
-        return {stage: dims(s.search) for stage, s in zip(sweep.pipeline, sweep.stage_sweeps, strict=True) if s.search}
-    return dims(sweep.search)
-
-
-def _external(pipeline: PipelineConfig, trials: list[StageTrial], mlflow: Any) -> dict[int, dict[str, str]]:
-    """The pipeline's ``{run}`` and ``{sweep}`` inputs as references, or a ConfigError at the input's line."""
-    from gcpi.platform.chains import external_references
-
-    try:
-        return external_references(trials, mlflow)
-    except LookupError as err:
-        where, _, message = str(err.args[0]).partition(": ")
-        raise pipeline.error(tuple(where.split(".")), message) from None
-
-
-def _payload(trial: TrialSpec | StageTrial, common: dict[str, Any], external: dict[str, str],
-             resources: Resources | None) -> dict[str, Any]:
-    """What a Tune trial receives: who it is, its config, where it logs, what it reserves."""
-    config = trial.config.model_dump(mode="json")
-    payload = {"index": trial.index, "seed": trial.seed, "variant": variant_label(trial.variant),
-               "config": with_values(config, external) if external else config, **common}
-    if isinstance(trial, StageTrial):
-        payload.update(stage=trial.stage, chain=trial.chain, parent=trial.parent, inputs=trial.inputs,
-                       resources={"cpu": trial.resources.cpu, "gpu": trial.resources.gpu},
-                       tags={tagname.STAGE: trial.stage, tagname.CHAIN: trial.chain})
-    elif resources is not None:
-        payload["resources"] = {"cpu": resources.cpu, "gpu": resources.gpu}
-    return payload
-
-
-def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> list[dict[str, Any]]:
+def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> list[LedgerRow]:
     """Restore sweep ``name`` from Ray storage and finish it: errored and unfinished trials resume."""
     if not re.fullmatch(NAME_PATTERN, name):
         raise ConfigError("gcpi resume", None, "NAME", f"{name!r} is not a sweep name (letters, digits, _ . -, "
@@ -316,7 +219,7 @@ def resume_sweep(name: str, workdir: Workdir, address: str | None = None) -> lis
         return _restore(name, workdir, address)
 
 
-def _restore(name: str, workdir: Workdir, address: str | None) -> list[dict[str, Any]]:
+def _restore(name: str, workdir: Workdir, address: str | None) -> list[LedgerRow]:
     from ray import tune
 
     _quiet_tune()
@@ -329,10 +232,7 @@ def _restore(name: str, workdir: Workdir, address: str | None) -> list[dict[str,
     tags = mlflow.get_run(parent).data.tags
     resources = json.loads(tags[tagname.RESOURCES])
     _check_cores(resources["cpu"], address)
-    if tags.get(tagname.SEARCH) == "optuna":  # an env: storage whose variable is unset here stops before Ray
-        from gcpi.platform.search import OptunaSpec
-
-        _study_storage(OptunaSpec.model_validate_json(tags[tagname.SEARCH_SPEC]), workdir)
+    kind_of_parent(tags).check_restore(tags, workdir)  # e.g. a study storage's variable unset: before Ray
     tracking.reopen(mlflow, parent)
     tracking.set_tags(mlflow, parent, status.process_tags())  # this driver owns it now
     _init_ray(address, resources["cpu"])
@@ -363,29 +263,30 @@ def _tune_path(workdir: Workdir, name: str) -> str:
 
 
 def _trial_name(trial: Any) -> str:
-    spec = trial.config["trial"]
-    stage = f"-{spec['stage']}" if spec.get("stage") else ""
-    return f"{spec['sweep']}-{spec['index']:03d}{stage}-s{spec['seed']}"
+    payload = TrialPayload.from_wire(trial.config["trial"])
+    stage = f"-{payload.stage}" if payload.stage else ""
+    return f"{payload.site.sweep}-{payload.index:03d}{stage}-s{payload.seed}"
 
 
 def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir,
-            interrupted: int | None = None) -> list[dict]:
-    """Settle trial statuses in MLflow, end an Optuna study (its best trial on the parent run), plot the seed
-    bands on the parent run, close it; returns the sweep's ledger rows.
+            interrupted: int | None = None) -> list[LedgerRow]:
+    """Settle trial statuses in MLflow, add what the sweep's kind adds at its end (an Optuna study's best trial,
+    a pipeline's chains), plot the seed bands on the parent run, close it; returns the sweep's ledger rows.
 
     A trial's run that its own process left RUNNING is settled by ``status.settled``: FINISHED only if its
     last result says its phase reached its end, FAILED if it raised, else KILLED (the sweep was interrupted,
     or a stop criterion ended it). A trial a pruning scheduler stopped early is KILLED and tagged pruned,
     unless the sweep was interrupted (``interrupted``: the signal that stopped ``Tuner.fit``): then it may have
     been stopped by the interrupt instead, and the next ``_finish`` settles it. An interrupted sweep's parent
-    is KILLED and ``status.Stopped`` raised, naming ``gcpi resume``."""
+    is KILLED and ``status.Stopped`` raised, naming ``gcpi resume``. Child runs still RUNNING once Tune is done
+    are KILLED (``_kill_orphans``)."""
     failed = 0
     tags = mlflow.get_run(parent).data.tags
-    spec = json.loads(tags[tagname.SEARCH_SPEC]) if tags.get(tagname.SEARCH) == "optuna" else None
-    pruning = spec is not None and spec.get("pruner", {}).get("algorithm", "none") != "none"
+    kind = kind_of_parent(tags)
+    pruning = kind.pruning(tags)
     for result in results:
-        trial = result.config["trial"]
-        run_id = tracking.find_run(mlflow, experiment, trial_identity(name, trial["index"], parent))
+        index = TrialPayload.from_wire(result.config["trial"]).index
+        run_id = tracking.find_run(mlflow, experiment, trial_identity(name, index, parent))
         complete = bool((result.metrics or {}).get(COMPLETE_METRIC))
         if result.error is not None:
             failed += 1
@@ -397,10 +298,8 @@ def _finish(results: Any, mlflow: Any, experiment: str, parent: str, name: str, 
             tracking.terminate(mlflow, run_id, status.settled(reached_end=complete, failed=result.error is not None))
     if interrupted is not None:
         _stopped(mlflow, experiment, parent, name, workdir, interrupted)
-    if spec is not None:
-        _end_study(spec, mlflow, experiment, parent, name, workdir)
-    if tagname.PIPELINE in tags:
-        _log_chains(mlflow, experiment, parent, name, json.loads(tags[tagname.PIPELINE]))
+    _kill_orphans(mlflow, experiment, parent, name)
+    kind.finish(tags, mlflow, experiment, parent, name, workdir)
     plot_sweep(mlflow, workdir.tracking_uri, parent, name)
     tracking.terminate(mlflow, parent, "FAILED" if failed else "FINISHED")
     return ledger.ledger_rows(workdir.tracking_uri, sweep=name)
@@ -424,58 +323,6 @@ def _stopped(mlflow: Any, experiment: str, parent: str, name: str, workdir: Work
 def _where(workdir: Workdir) -> str:
     """`` --workdir DIR`` where the workdir is not the default one (what a printed command must add)."""
     return "" if Workdir.resolve().root == workdir.root else f" --workdir {shlex.quote(str(workdir.root))}"
-
-
-def _end_study(raw: dict[str, Any], mlflow: Any, experiment: str, parent: str, name: str, workdir: Workdir) -> None:
-    """Tell FAIL to the study's trials that never reported, print its best trial, tag it on the parent run
-    with its runnable config (the trial's own ``config.yaml``) and Optuna's plots."""
-    from gcpi.platform import search
-
-    spec = search.OptunaSpec.model_validate(raw)
-    study = search.settle_study(spec, name, _study_storage(spec, workdir))
-    _kill_orphans(mlflow, experiment, parent, name)
-    best = search.best_summary(spec, study)
-    if best is None:
-        print(f"study {name}: no trial completed ({len(study.trials)} trials)", flush=True)
-        return
-    run_id = tracking.find_run(mlflow, experiment, trial_identity(name, best["number"], parent))
-    with tempfile.TemporaryDirectory(prefix="gcpi-best-") as tmp:
-        config_yaml = Path(mlflow.download_artifacts(run_id, "config.yaml", tmp)).read_text() if run_id else ""
-    search.log_best(mlflow, parent, best, config_yaml, study, run_id)
-    values = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in best["values"].items())
-    print(f"study {name}: {best['trials']} trials ({best['complete']} complete, {best['pruned']} pruned, "
-          f"{best['failed']} failed); best trial {best['number']}: {spec.metric} = {best['score']:.4g} with {values}"
-          f" (run {run_id}); its config: the parent run's artifact best/best.yaml", flush=True)
-
-
-def _log_chains(mlflow: Any, experiment: str, parent: str, name: str, stages: list[str]) -> None:
-    """The pipeline per chain on the parent run: ``pipeline/chains.json`` (chain -> stage -> run id and
-    status) and ``pipeline/chains.txt`` (the same as a table)."""
-    query = f"tags.`{tagname.SWEEP}` = '{name}' and tags.`{tagname.PARENT_RUN}` = '{parent}'"
-    chains: dict[str, dict[str, dict[str, str]]] = {}
-    for run in sorted(mlflow.search_runs([experiment], query, max_results=50_000),
-                      key=lambda r: int(r.data.tags.get(tagname.TRIAL_INDEX, "0"))):
-        tags = run.data.tags
-        chains.setdefault(tags.get(tagname.CHAIN, "?"), {})[tags.get(tagname.STAGE, "?")] = {
-            "run_id": run.info.run_id, "status": run.info.status, "trial_index": tags.get(tagname.TRIAL_INDEX, "")}
-    # a downstream chain (a searched stage's variant) holds its upstream stages' runs too
-    for chain, by_stage in chains.items():
-        for other, runs in chains.items():
-            if other != chain and chain.startswith(other + " "):
-                for stage, entry in runs.items():
-                    by_stage.setdefault(stage, entry)
-    leaves = {c: s for c, s in chains.items() if not any(o != c and o.startswith(c + " ") for o in chains)}
-    width = max([len("chain"), *(len(c) for c in leaves)])
-    lines = [f"{'chain':<{width}}  " + "  ".join(f"{stage:<20}" for stage in stages)]
-    for chain, by_stage in leaves.items():
-        cells = [f"{by_stage[s]['run_id'][:8]} {by_stage[s]['status']:<11}" if s in by_stage else f"{'-':<20}"
-                 for s in stages]
-        lines.append(f"{chain:<{width}}  " + "  ".join(cells))
-    lines = [line.rstrip() for line in lines]
-    with tempfile.TemporaryDirectory(prefix="gcpi-chains-") as tmp:
-        (Path(tmp) / "chains.json").write_text(json.dumps({"stages": stages, "chains": leaves}, indent=2))
-        (Path(tmp) / "chains.txt").write_text("\n".join(lines) + "\n")
-        mlflow.log_artifacts(parent, tmp, "pipeline")
 
 
 def _kill_orphans(mlflow: Any, experiment: str, parent: str, name: str) -> None:

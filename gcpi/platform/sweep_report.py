@@ -43,6 +43,7 @@ from rich.table import Table
 from gcpi.phases import PHASES, Phase
 from gcpi.platform import ledger, report, storage, tracking
 from gcpi.platform import tags as tagname
+from gcpi.platform.records import LedgerRow
 from gcpi.platform.report_curves import Plot, curve_plots
 from gcpi.platform.workdir import Workdir, redacted
 
@@ -78,7 +79,7 @@ class _Sweep:
 
     name: str
     parent: Run
-    rows: list[dict[str, Any]]  # ledger rows of its trials, in report order
+    rows: list[LedgerRow]  # ledger rows of its trials, in report order
     runs: dict[str, Run]  # run id -> the trial's MLflow run
     phases: list[str]  # in the sweep's order
 
@@ -223,7 +224,7 @@ def _no_progress_bar() -> Any:
 def _artifact_plots(client: Any, workdir: Workdir, sweep: _Sweep, max_images: int) -> tuple[list[Plot], list[str]]:
     """The PNG artifacts of the trials (grouped by artifact path, the trials in report order) and of the
     parent run (its ``report/`` left out), up to ``max_images``; the names of those left out."""
-    found: list[tuple[str, Run, dict[str, Any] | None]] = []
+    found: list[tuple[str, Run, LedgerRow | None]] = []
     for row in sweep.rows:
         run = sweep.runs[row["run_id"]]
         found += [(path, run, row) for path in _Artifacts(client, workdir, run).files((".png",))]
@@ -254,7 +255,7 @@ def _artifact_plots(client: Any, workdir: Workdir, sweep: _Sweep, max_images: in
     return plots, omitted
 
 
-def _who(run: Run, row: dict[str, Any] | None) -> str:
+def _who(run: Run, row: LedgerRow | None) -> str:
     if row is None:
         return f"the sweep's parent run {run.info.run_id[:8]}"
     seed = "" if row["seed"] is None else f", seed {row['seed']}"
@@ -273,15 +274,15 @@ def _cells(table: Table) -> tuple[list[str], list[bool], list[list[str]]]:
     return headers, right, [list(r) for r in zip(*columns, strict=True)] if columns else []
 
 
-def _phase_columns(phase: Phase, rows: Sequence[dict[str, Any]]) -> list[tuple[Any, str, str]]:
+def _phase_columns(phase: Phase, rows: Sequence[LedgerRow]) -> list[tuple[Any, str, str]]:
     names = [m for row in rows for m in row["metrics"]]
     return [(column, metric, title) for column in phase.columns for metric, title in column.expand(names)]
 
 
-def _spread_table(phase: Phase, rows: Sequence[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
+def _spread_table(phase: Phase, rows: Sequence[LedgerRow]) -> tuple[list[str], list[list[str]]]:
     """Per variant: how many runs, their statuses, and each of the phase's columns as mean +- std over them."""
     columns = _phase_columns(phase, rows)
-    groups: dict[str, list[dict[str, Any]]] = {}
+    groups: dict[str, list[LedgerRow]] = {}
     for row in rows:
         groups.setdefault(row["variant"] or "-", []).append(row)
     body = []

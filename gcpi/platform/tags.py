@@ -44,7 +44,7 @@ PID = "gcpi.pid"
 RESTARTS = "gcpi.restarts"
 """How many times a run that crashed was reopened and continued; written by ``runner._continue``."""
 
-# -- a sweep's trials (runner.run_trial, sweep._payload) --------------------------------------------------
+# -- a sweep's trials (runner.run_trial, kinds.*.payloads) ------------------------------------------------
 
 SWEEP = "gcpi.sweep"
 """The name of the sweep a trial belongs to, or that a sweep's parent run is; written by ``runner.run_trial``
@@ -59,10 +59,10 @@ VARIANT = "gcpi.variant"
 ``runner.run_trial``, the ledger's ``variant``."""
 STAGE = "gcpi.stage"
 """The pipeline stage a trial is (a pipeline sweep's trials only); written by ``runner.run_trial`` from the
-trial spec ``sweep._payload`` makes, the ledger's ``stage``."""
+trial payload ``kinds.PipelineSweep.payloads`` makes, the ledger's ``stage``."""
 CHAIN = "gcpi.chain"
 """The chain (one path through a pipeline's stages and their variants) a pipeline trial belongs to; written
-like ``STAGE``, read by ``sweep._log_chains`` and the sweep report."""
+like ``STAGE``, read by ``kinds.PipelineSweep.finish`` and the sweep report."""
 NODE = "gcpi.node"
 """The Ray node id of the node a trial's latest attempt runs on (with ``HOST``, that node's host name);
 written by ``runner.run_trial``."""
@@ -97,7 +97,7 @@ TRAINS_ON = "gcpi.trains_on"
 """What a privileged run trains on (``eval_goal``, ``eval_goals``); written from a phase's
 ``Phase.tags`` (``phase_tag("trains_on")``), read by nothing in the platform."""
 
-# -- a sweep's parent run (sweep._start, sweep._finish, search.log_best) -----------------------------------
+# -- a sweep's parent run (sweep._start, kinds, search.log_best) ---------------------------------------------
 
 RESOURCES = "gcpi.resources"
 """JSON ``{"cpu": ..., "gpu": ...}``: the largest trial's resources; written by ``sweep._start``, read by
@@ -106,14 +106,14 @@ MAX_CONCURRENT = "gcpi.max_concurrent"
 """The sweep's ``max_concurrent`` (0: no limit); written by ``sweep._start``."""
 PIPELINE = "gcpi.pipeline"
 """JSON list of a pipeline sweep's stages in order (only on a pipeline's parent); written by ``sweep._start``,
-read by ``sweep._finish`` (it logs the chains)."""
+read by ``kinds.kind_of_parent`` and ``kinds.PipelineSweep.finish`` (the chains)."""
 SEARCH = "gcpi.search"
 """``"optuna"`` on an Optuna study's parent run and on each of its trials; written by ``sweep._start``
-(parent) and ``runner.run_trial`` (trials, from the trial template), read by ``sweep._restore`` and
-``sweep._finish``."""
+(parent, ``kinds.StudySweep.parent_tags``) and ``runner.run_trial`` (trials, from the study's prototype
+payload), read by ``kinds.kind_of_parent``."""
 SEARCH_SPEC = "gcpi.search_spec"
-"""JSON of an Optuna sweep's ``search`` section, on its parent; written by ``sweep._start``, read by
-``sweep._restore`` and ``sweep._finish`` (the end of the study)."""
+"""JSON of an Optuna sweep's ``search`` section, on its parent; written by ``sweep._start``
+(``kinds.StudySweep.parent_tags``), read by ``kinds.StudySweep`` on a resume and at the study's end."""
 STUDY_TRIALS = "gcpi.study.trials"
 """How many trials the ended Optuna study had; written by ``search.log_best`` on the parent."""
 BEST = "gcpi.best."
