@@ -17,9 +17,12 @@ $(VENV)/.installed-bench: $(VENV)/.installed-dev
 	$(PY) -m pip install -q -e '.[bench]'
 	touch $@
 
-# The whole suite; the 15 slowest tests are listed at the end (it has a ~25-minute budget in CI).
+# The whole suite; the 15 slowest tests are listed at the end (it has a ~25-minute budget in CI). Its test files
+# run in TEST_WORKERS processes (pytest-xdist), each file whole in one of them (its module fixtures built once):
+# most tests are one busy core (an XLA compile, a subprocess starting), so two workers fill a 2-core machine.
+TEST_WORKERS ?= 2
 test: $(VENV)/.installed-dev
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 # The edit loop's subset: every test but those that run whole sweeps, pipelines, clusters or many processes
 # (minutes each); make test runs them all.

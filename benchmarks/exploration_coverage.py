@@ -47,7 +47,7 @@ def _run(config: dict) -> dict:
     """One explore run in this worker; returns its coverage curve and wall time."""
     from gcpi.phases import explore
     from gcpi.phases.context import MemoryContext
-    from gcpi.platform.config import from_dict
+    from gcpi.platform.config.loading import from_dict
 
     with tempfile.TemporaryDirectory(prefix="gcpi-coverage-") as tmp:
         ctx = MemoryContext(seed=config["seed"], workdir=tmp, run_id=f"{config['name']}-{config['seed']}",
@@ -81,7 +81,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from gcpi.analysis.coverage import Coverage
-    from gcpi.platform.context import worker_environment
+    from gcpi.platform.services.context import worker_environment
 
     cells_total = Coverage("umaze").cells_total()
     os.environ.update(worker_environment(1))  # the workers inherit it before JAX starts: one core each

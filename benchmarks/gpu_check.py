@@ -155,8 +155,9 @@ def pipeline_sweep(name: str, sizes: Sizes, gpu_share: float) -> dict[str, Any]:
 
 def sweep_figures(sizes: Sizes, gpu_share: float, workdir: Path) -> dict[str, Any]:
     """Run :func:`pipeline_sweep` with ``gcpi sweep`` and read each trial's figures back from the ledger."""
-    from gcpi.platform import ledger, tracking
-    from gcpi.platform.workdir import Workdir
+    from gcpi.platform.ledger import rows as ledger
+    from gcpi.platform.ledger import tracking
+    from gcpi.platform.services.workdir import Workdir
 
     name = f"gpu-check-{time.strftime('%Y%m%d-%H%M%S')}"
     workdir.mkdir(parents=True, exist_ok=True)

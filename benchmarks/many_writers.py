@@ -1,7 +1,7 @@
 """How many writers one SQLite tracking store takes: 1 to 32 processes logging to it at once.
 
 Each writer is a process of ``tests/test_many_writers.py``'s kind: it opens the store through
-``gcpi.platform.tracking``, makes a run and, released with the others, logs ``--steps`` reports of ``--keys``
+``gcpi.platform.ledger.tracking``, makes a run and, released with the others, logs ``--steps`` reports of ``--keys``
 metrics (one ``log_batch`` each, as ``ctx.report`` does) as fast as it can; every metric is then counted
 back. Printed per writer count: the wall time, the store's throughput (batches and metrics per second, all
 writers together), the latency of one report (p50, p99, max) and the failures the client retried ("database

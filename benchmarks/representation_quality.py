@@ -94,7 +94,7 @@ from gcpi.data.store import Dataset, DatasetCorrupt
 from gcpi.phases import explore, represent
 from gcpi.phases import represent_learners as rl
 from gcpi.phases.context import MemoryContext
-from gcpi.platform.config import from_dict
+from gcpi.platform.config.loading import from_dict
 
 MAZES = ("pointmaze", "antmaze")
 EVAL_SEED = 0  # the represent runs' ctx.seed: their scores read the dataset states of sample_rows(.., 0, 2)

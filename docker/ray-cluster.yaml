@@ -39,7 +39,7 @@
 #     address, localhost, 127.0.0.1): a page that points another name at the head (DNS rebinding)
 #     is refused.
 #   * Secrets: the sweep driver passes its trials only gcpi's own variables that hold no secret
-#     (gcpi/platform/sweep.py, _init_ray), and gcpi refuses a tracking or storage URI with a password
+#     (gcpi/platform/execution/sweep.py, _init_ray), and gcpi refuses a tracking or storage URI with a password
 #     in it. A secret a trial needs is the worker node's own: the instance profile for the bucket, or
 #     a 0600 file in file_mounts that its client reads (~/.mlflow/credentials for an MLflow server
 #     with auth, ~/.pgpass for Postgres, ~/.aws/credentials); never a value in this file.

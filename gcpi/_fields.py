@@ -2,7 +2,7 @@
 
 Every config section is a frozen dataclass next to the code it configures (``TQCConfig`` beside TQC,
 ``OnlineConfig`` beside the loop, ...): defaults, bounds and documentation live there, once. The
-platform's config models (``gcpi/platform/config.py``) read this metadata to validate YAML and to
+platform's config models (``gcpi/platform/config/loading.py``) read this metadata to validate YAML and to
 print the documented defaults.
 """
 

@@ -21,7 +21,7 @@ Records of gcpi before version 2 (``{"path": "<absolute path>", "run_id": ...}``
 :func:`gcpi.data.store.dataset_location`, which still opens them (:func:`is_legacy`).
 
 This module is shared by the platform's contexts and :class:`gcpi.phases.context.MemoryContext`; the
-remote storage and MLflow side live in :mod:`gcpi.platform.storage`.
+remote storage and MLflow side live in :mod:`gcpi.platform.services.storage`.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ FORMAT, VERSION = "gcpi-location", 2
 DATASETS = "datasets"  # the workdir's (and the storage's) folder of published directories
 CACHE = "cache"  # <workdir>/cache/<uri>: copies downloaded from the storage
 _MAX_BYTES = 64 << 10
-_RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,255}")  # MLflow's run-id rule (gcpi.platform.context.RUN_ID)
+_RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,255}")  # MLflow's run-id rule (gcpi.platform.services.context.RUN_ID)
 _PART = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,254}")
 _HEX64 = re.compile(r"[0-9a-f]{64}")
 

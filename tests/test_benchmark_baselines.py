@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcpi.platform.config import load_sweep
-from gcpi.platform.expansion import expand_trials
+from gcpi.platform.config.expansion import expand_trials
+from gcpi.platform.config.loading import load_sweep
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "baselines_pointmaze.py"
 _SPEC = importlib.util.spec_from_file_location("baselines_pointmaze_benchmark", _PATH)

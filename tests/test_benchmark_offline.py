@@ -8,8 +8,8 @@ from pathlib import Path
 
 import yaml
 
-from gcpi.platform.config import load_sweep
-from gcpi.platform.pipeline import expand_pipeline
+from gcpi.platform.config.loading import load_sweep
+from gcpi.platform.config.pipeline import expand_pipeline
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "offline_pointmaze.py"
 _SPEC = importlib.util.spec_from_file_location("offline_pointmaze_benchmark", _PATH)

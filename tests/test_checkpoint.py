@@ -15,7 +15,7 @@ import pytest
 from gcpi import envs
 from gcpi.algorithms import tqc
 from gcpi.phases import baseline, online
-from gcpi.platform import checkpoint
+from gcpi.platform.services import checkpoint
 
 SMALL = tqc.TQCConfig(hidden=(32, 32), batch_size=32)
 CAPACITY = 256  # smaller than the 300 steps taken below: the snapshot at 300 holds a wrapped ring
@@ -279,7 +279,7 @@ def test_a_damaged_checkpoint_falls_back_to_a_complete_old_twin_with_a_warning(t
         bad.unlink()
     else:  # a power loss's zero-length file, a torn manifest
         bad.write_bytes(bad.read_bytes()[: 0 if damage == "empty_state" else 20])
-    with caplog.at_level(logging.WARNING, logger="gcpi.platform.checkpoint"):
+    with caplog.at_level(logging.WARNING, logger="gcpi.platform.services.checkpoint"):
         assert checkpoint.exists(path)
         assert_trees_equal(previous, checkpoint.load(path))
     assert str(bad) in caplog.text and "previous checkpoint" in caplog.text

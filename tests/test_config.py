@@ -17,7 +17,7 @@ from gcpi.phases import DEFAULT_PHASE, PHASES
 from gcpi.phases.baseline import BaselineConfig, BaselineSections
 from gcpi.phases.explore import ExploreSections
 from gcpi.phases.online import OnlineConfig
-from gcpi.platform.config import (
+from gcpi.platform.config.loading import (
     ConfigError,
     RunConfig,
     defaults_yaml,
@@ -31,8 +31,8 @@ from gcpi.platform.config import (
     to_yaml,
     variant_label,
 )
-from gcpi.platform.pipeline import PipelineConfig, expand_pipeline
-from gcpi.platform.search import OptunaSweepConfig
+from gcpi.platform.config.pipeline import PipelineConfig, expand_pipeline
+from gcpi.platform.config.search import OptunaSweepConfig
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:

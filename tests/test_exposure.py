@@ -14,9 +14,10 @@ import warnings
 
 import pytest
 
-from gcpi.platform import sweep, tracking
-from gcpi.platform.sweep import LOOPBACK_ENV, SweepError
-from gcpi.platform.workdir import UnsafeWorkdirWarning, Workdir
+from gcpi.platform.execution import sweep
+from gcpi.platform.execution.sweep import LOOPBACK_ENV, SweepError
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services.workdir import UnsafeWorkdirWarning, Workdir
 
 
 def test_a_local_ray_that_would_not_stay_on_loopback_is_refused_and_shut_down(monkeypatch):

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcpi.platform.config import load_sweep
+from gcpi.platform.config.loading import load_sweep
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))

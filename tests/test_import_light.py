@@ -2,7 +2,7 @@
 
 Each test runs a fresh interpreter under ``python -X importtime`` and reads the modules it imported: loading
 and validating experiments of every phase, sweeps (a grid, the demo pipeline, an Optuna study) and a bad file
-(``gcpi.platform.config``); ``gcpi defaults`` and ``gcpi run bad.yaml`` through the CLI's ``main``; and
+(``gcpi.platform.config.loading``); ``gcpi defaults`` and ``gcpi run bad.yaml`` through the CLI's ``main``; and
 ``gcpi ledger`` on a store with runs, which reads MLflow (its import is the command's cost) and nothing of
 the learners'. The config dataclasses live in light modules (``gcpi/*/configs.py``, the phase modules), the
 learners and loops (JAX, flax, scikit-learn, MuJoCo) load when a run starts, Ray and MLflow when a sweep or
@@ -61,7 +61,7 @@ VALIDATE = """
     import yaml
 
     from gcpi.phases import PHASES
-    from gcpi.platform.config import ConfigError, expand_trials, load_run, load_sweep, to_yaml
+    from gcpi.platform.config.loading import ConfigError, expand_trials, load_run, load_sweep, to_yaml
 
     root = Path(sys.argv[1])
     for name, phase in PHASES.items():  # every phase's model, defaults, checks and inputs
@@ -87,7 +87,7 @@ VALIDATE = """
 
 def test_validating_configs_imports_no_learner_ray_or_mlflow(files):
     modules, out = _imports(VALIDATE, str(files))
-    assert "gcpi.platform.config" in modules and "pydantic" in modules  # the check saw the validation
+    assert "gcpi.platform.config.loading" in modules and "pydantic" in modules  # the check saw the validation
     assert "trials 4" in out and "pipeline PipelineConfig" in out and "optuna OptunaSweepConfig" in out
     assert "bad.yaml:3: tqc.gamma" in out
     assert not _of(modules, LEARNERS + PLATFORM), _of(modules, LEARNERS + PLATFORM)
@@ -141,7 +141,7 @@ LEDGER = """
 def test_gcpi_ledger_reads_mlflow_and_nothing_of_the_learners(tmp_path):
     modules, out = _imports(LEDGER, str(tmp_path))
     assert out.split() == ["0", "True"], out
-    assert "gcpi.platform.ledger" in modules and "mlflow" in modules
+    assert "gcpi.platform.ledger.rows" in modules and "mlflow" in modules
     learners = tuple(p for p in LEARNERS if p != "scipy")  # MLflow's own models module reads scipy.sparse
     assert not _of(modules, learners + ("ray", "optuna")), _of(modules, learners + ("ray", "optuna"))
-    assert "gcpi.platform.config" not in modules  # the config models are not the ledger's
+    assert "gcpi.platform.config.loading" not in modules  # the config models are not the ledger's

@@ -9,7 +9,7 @@ import pytest
 from powerloss import PowerLoss, crash_points
 
 from gcpi.data import Dataset, DatasetWriter
-from gcpi.platform import checkpoint
+from gcpi.platform.services import checkpoint
 
 OBS, ACT = 4, 2
 

@@ -16,7 +16,7 @@ from mlflow.entities import Metric
 
 from gcpi.analysis.curves import goal_column_title, goal_title, mean_std_over_seeds, plot_goal_distances
 from gcpi.phases import PHASES
-from gcpi.platform import ledger
+from gcpi.platform.ledger import rows as ledger
 from gcpi.platform.records import LEDGER_FIELDS
 
 T0 = 1_700_000_000_000  # ms; every run's start time is fixed so that the order is known
@@ -221,8 +221,8 @@ def test_goal_title():
 def test_results_name_the_report_of_a_sweep_and_not_of_single_runs(tmp_path):
     import io
 
-    from gcpi.platform.report import print_results
-    from gcpi.platform.workdir import Workdir
+    from gcpi.platform.ledger.report import print_results
+    from gcpi.platform.services.workdir import Workdir
 
     workdir = Workdir.resolve(tmp_path / "runs")
     row = lambda sweep: {"run_id": "1" * 32, "name": "goal-s0", "sweep": sweep, "stage": None, "upstream": {},
@@ -410,13 +410,13 @@ def test_a_sweep_whose_trials_finished_or_were_pruned_exits_0(lineage_store, tmp
     import types
 
     from gcpi.platform import cli
-    from gcpi.platform import config as cfg
+    from gcpi.platform.config import loading as cfg
 
     rows = {r["name"]: r for r in ledger.ledger_rows(lineage_store["uri"], "a")}
     outcome = [rows["a-done"], rows["a-pruned"]]
     stub = types.SimpleNamespace(SweepError=RuntimeError, resume_sweep=None,
                                  run_sweep=lambda sweep, workdir, address=None: list(outcome))
-    monkeypatch.setitem(sys.modules, "gcpi.platform.sweep", stub)
+    monkeypatch.setitem(sys.modules, "gcpi.platform.execution.sweep", stub)
     monkeypatch.setattr(cfg, "load_sweep", lambda path, overrides, check=None: None)
     argv = ["sweep", "s.yaml", "--workdir", str(tmp_path / "w")]
     assert cli.main(argv) == 0

@@ -22,11 +22,11 @@ from gcpi._published import PublishedCorrupt
 from gcpi.algorithms.representation import encoder
 from gcpi.data import Dataset, DatasetCorrupt
 from gcpi.data.artifacts import load_encoder
-from gcpi.platform import tracking
-from gcpi.platform.config import from_dict
-from gcpi.platform.context import LocalContext
-from gcpi.platform.runner import run_local
-from gcpi.platform.workdir import Workdir, enable_compilation_cache
+from gcpi.platform.config.loading import from_dict
+from gcpi.platform.execution.runner import run_local
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services.context import LocalContext
+from gcpi.platform.services.workdir import Workdir, enable_compilation_cache
 
 TOTAL = 1000
 EXPLORE = {

@@ -1,6 +1,6 @@
 """Many writers on one SQLite tracking store lose no metric (issue 16, section 2).
 
-8 processes, as 8 trials of a sweep would, each open the store through ``gcpi.platform.tracking``, make a
+8 processes, as 8 trials of a sweep would, each open the store through ``gcpi.platform.ledger.tracking``, make a
 run and then, all released at once, log 200 reports of 5 metrics (one ``log_batch`` each, as
 ``ctx.report`` does): every one of the 8,000 metrics must be in the store, counted back with a fresh MLflow
 client, at its step with its value. Each writer also counts the store's transient failures it retried
@@ -28,7 +28,7 @@ EXPERIMENT = "writers"
 WRITER = """
 import json, sys, time
 from pathlib import Path
-from gcpi.platform import tracking
+from gcpi.platform.ledger import tracking
 
 uri, index, steps, keys, signals = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), Path(sys.argv[5])
 retried = []

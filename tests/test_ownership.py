@@ -19,9 +19,11 @@ import pytest
 import yaml
 
 from gcpi.ownership import OwnedError, Ownership
-from gcpi.platform import cli, runner, tracking
-from gcpi.platform.context import LocalContext
-from gcpi.platform.workdir import Workdir
+from gcpi.platform import cli
+from gcpi.platform.execution import runner
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services.context import LocalContext
+from gcpi.platform.services.workdir import Workdir
 
 HOLD = textwrap.dedent("""
     import sys, time

@@ -19,7 +19,7 @@ import pytest
 
 from gcpi.phases import DEFAULT_PHASE, PHASES, Phase
 from gcpi.phases.context import RunContext
-from gcpi.platform.config import experiment_model, flatten, from_dict
+from gcpi.platform.config.loading import experiment_model, flatten, from_dict
 
 ROOT = Path(__file__).parents[1]
 PHASE_MODULES = {name: phase.run.__module__ for name, phase in PHASES.items()}
@@ -103,7 +103,7 @@ def _code_of(path: Path) -> tuple[list[str], list[str], list[str]]:
     return imports, strings, names
 
 
-PLATFORM_FILES = sorted((ROOT / "gcpi/platform").glob("*.py"))
+PLATFORM_FILES = sorted((ROOT / "gcpi/platform").rglob("*.py"))
 
 
 @pytest.mark.parametrize("path", PLATFORM_FILES, ids=lambda p: p.name)

@@ -15,7 +15,7 @@ import pytest
 from test_represent_platform import EXPLORE as SMALL_EXPLORE
 from test_sweep import gcpi, kill_sweep_when, runs_of, write
 
-from gcpi.platform import ledger
+from gcpi.platform.ledger import rows as ledger
 
 PIPELINE = "pipe"
 STUDY = "study"

@@ -11,10 +11,10 @@ import pytest
 from mlflow import MlflowClient
 from ray.tune.search import Searcher
 
-from gcpi.platform import search
-from gcpi.platform.chains import ChainSearcher, external_references
-from gcpi.platform.config import ConfigError, load_sweep
-from gcpi.platform.pipeline import RunInput, expand_pipeline
+from gcpi.platform.config import search
+from gcpi.platform.config.loading import ConfigError, load_sweep
+from gcpi.platform.config.pipeline import RunInput, expand_pipeline
+from gcpi.platform.execution.chains import ChainSearcher, external_references
 from gcpi.platform.records import SweepSite, TrialPayload
 
 EXPLORE = "    experiment: {train: {total_steps: 500, learning_starts: 100}}\n"
@@ -275,9 +275,10 @@ def test_a_restored_trial_whose_run_ended_reports_it_and_never_runs_again(tmp_pa
     import sys
     import types
 
-    from gcpi.platform import runner, tracking
-    from gcpi.platform.config import from_dict
-    from gcpi.platform.workdir import Workdir
+    from gcpi.platform.config.loading import from_dict
+    from gcpi.platform.execution import runner
+    from gcpi.platform.ledger import tracking
+    from gcpi.platform.services.workdir import Workdir
 
     workdir = Workdir.resolve(tmp_path / "w").create()
     mlflow = tracking.client(workdir.tracking_uri)

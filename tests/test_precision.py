@@ -20,7 +20,7 @@ import pytest
 from gcpi.algorithms import replay, tqc
 from gcpi.algorithms.intrinsic import e3b, motivation, rnd
 from gcpi.phases import online
-from gcpi.platform.config import ConfigError, from_dict
+from gcpi.platform.config.loading import ConfigError, from_dict
 
 # config value -> the precision StableHLO prints for it
 HLO_NAME = {"float32": "HIGHEST", "tensorfloat32": "HIGH", "bfloat16": "DEFAULT"}

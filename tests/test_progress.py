@@ -1,11 +1,11 @@
-"""What a sweep prints while it runs (gcpi/platform/progress.py): a line per trial event, the running trials
+"""What a sweep prints while it runs (gcpi/platform/execution/progress.py): a line per trial event, the running trials
 every ``every_s`` seconds with only the metrics they have, and every column of every trial in the workdir's
 log. Fake trials and a fake clock: nothing runs."""
 
 import io
 from types import SimpleNamespace
 
-from gcpi.platform.progress import SweepProgress, duration_cell, number_cell
+from gcpi.platform.execution.progress import SweepProgress, duration_cell, number_cell
 
 COLUMNS = [("env_step", "steps", number_cell(".0f")), ("steps_per_s", "steps/s", number_cell(".0f")),
            ("eval/success", "success", number_cell(".2f")), ("eta_s", "eta", duration_cell)]

@@ -67,7 +67,7 @@ def test_tag_names_are_spelled_only_in_the_tags_module():
 
 def _imported_names(tree: ast.Module) -> set[str]:
     """The names an import of a gcpi module binds in the module: ``from gcpi.platform import ledger`` binds
-    ``ledger``, ``import gcpi.platform.ledger as ledger`` binds ``ledger``, ``import gcpi.x`` binds ``gcpi``."""
+    ``ledger``, ``import gcpi.platform.ledger.rows as ledger`` binds ``ledger``, ``import gcpi.x`` binds ``gcpi``."""
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and (node.level > 0 or (node.module or "").split(".")[0] == "gcpi"):
@@ -124,24 +124,33 @@ def test_no_function_sets_another_objects_private_attributes():
                        + "\n".join(f"{file}:{line}: {name} = ..." for file, name, line in found))
 
 
+def _module_name(path: Path) -> str:
+    """``gcpi.platform.ledger.rows`` for ``gcpi/platform/ledger/rows.py`` (a package: its ``__init__``'s name)."""
+    parts = path.relative_to(GCPI.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
 def _platform_imports(path: Path, modules: set[str]) -> set[str]:
-    """The platform modules ``path`` imports, at any level (``from gcpi.platform import ledger``,
-    ``from gcpi.platform.ledger import X``, ``import gcpi.platform.ledger``)."""
+    """The platform modules ``path`` imports, at any level (``from gcpi.platform.ledger import rows``,
+    ``from gcpi.platform.ledger.rows import X``, ``import gcpi.platform.ledger.rows``); a package's own
+    ``__init__`` counts for nothing (it is imported on the way to every module in it)."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-        if isinstance(node, ast.ImportFrom) and node.module == "gcpi.platform":
-            found |= {alias.name for alias in node.names if alias.name in modules}
-        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("gcpi.platform."):
-            found.add(node.module.split(".")[2])
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("gcpi.platform"):
+            found |= {f"{node.module}.{alias.name}" for alias in node.names} & modules
+            found |= {node.module} & modules
         elif isinstance(node, ast.Import):
-            found |= {a.name.split(".")[2] for a in node.names if a.name.startswith("gcpi.platform.")}
-    return found - {path.stem}
+            found |= {alias.name for alias in node.names} & modules
+    packages = {_module_name(p) for p in PLATFORM.rglob("__init__.py")}
+    return found - packages - {_module_name(path)}
 
 
 def test_the_platforms_modules_import_one_another_without_a_circle():
-    modules = {p.stem for p in PLATFORM.glob("*.py")} - {"__init__"}
-    graph = {p.stem: _platform_imports(p, modules) for p in PLATFORM.glob("*.py")}
-    assert graph["sweep"] and graph["kinds"], graph  # the walk finds imports at all
+    sources = [p for p in PLATFORM.rglob("*.py") if p.name != "__init__.py"]
+    modules = {_module_name(p) for p in sources}
+    graph = {_module_name(p): _platform_imports(p, modules) for p in sources}
+    sweep = graph["gcpi.platform.execution.sweep"]
+    assert {"gcpi.platform.execution.kinds", "gcpi.platform.ledger.rows"} <= sweep, sweep  # the walk finds imports
     try:
         list(graphlib.TopologicalSorter(graph).static_order())
     except graphlib.CycleError as err:

@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcpi.platform import tracking
-from gcpi.platform.config import ConfigError, load_run, load_sweep
-from gcpi.platform.references import LedgerCheck, reference_problem
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.config.loading import ConfigError, load_run, load_sweep
+from gcpi.platform.config.references import LedgerCheck, reference_problem
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services.workdir import Workdir
 
 GCPI = [sys.executable, "-m", "gcpi.platform.cli"]
 

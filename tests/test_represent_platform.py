@@ -12,8 +12,8 @@ from test_sweep import client, gcpi, runs_of, write
 from gcpi.algorithms.representation import encoder
 from gcpi.data import Dataset
 from gcpi.data.artifacts import load_encoder
-from gcpi.platform.config import from_dict
-from gcpi.platform.runner import run_tags
+from gcpi.platform.config.loading import from_dict
+from gcpi.platform.execution.runner import run_tags
 
 EXPLORE = {
     "phase": "explore", "name": "explore-small",

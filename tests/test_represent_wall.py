@@ -18,7 +18,7 @@ import pytest
 
 from gcpi.phases import explore, represent
 from gcpi.phases.context import MemoryContext
-from gcpi.platform.config import from_dict
+from gcpi.platform.config.loading import from_dict
 
 EXPLORE = {"phase": "explore", "env": {"agent": "point", "maze": "umaze", "max_episode_steps": 200},
            "tqc": {"hidden": [64, 64], "batch_size": 128},

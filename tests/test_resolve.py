@@ -13,9 +13,9 @@ import pytest
 from mlflow.exceptions import MlflowException
 
 from gcpi._published import LocationRefused, PublishedCorrupt
-from gcpi.platform import tracking
-from gcpi.platform.context import LocalContext
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services.context import LocalContext
+from gcpi.platform.services.workdir import Workdir
 
 
 @pytest.fixture

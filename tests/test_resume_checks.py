@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from gcpi.platform import tracking
-from gcpi.platform.config import experiment_model, flatten
-from gcpi.platform.runner import ResumeError, check_resumable
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.config.loading import experiment_model, flatten
+from gcpi.platform.execution.runner import ResumeError, check_resumable
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services.workdir import Workdir
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Run names in the MLflow UI: phase, the variant that matters, seed (``gcpi.platform.naming``).
+"""Run names in the MLflow UI: phase, the variant that matters, seed (``gcpi.platform.services.naming``).
 
 The naming function on configs built from dicts; the names a real in-process run and a trial (with
 Ray's trial context and the phase stubbed out) give their MLflow runs.
@@ -14,9 +14,11 @@ import pytest
 import yaml
 
 from gcpi.phases import PHASES, Phase
-from gcpi.platform import naming, runner, tracking
-from gcpi.platform.config import expand_trials, from_dict, load_sweep, variant_label
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.config.loading import expand_trials, from_dict, load_sweep, variant_label
+from gcpi.platform.execution import runner
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services import naming
+from gcpi.platform.services.workdir import Workdir
 
 
 def config(phase: str, **sections):

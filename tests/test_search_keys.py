@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcpi.platform.config import ConfigError, expand_trials, load_sweep
+from gcpi.platform.config.loading import ConfigError, expand_trials, load_sweep
 
 
 def sweep_file(tmp_path: Path, represent: dict, search: dict, optuna: bool = False) -> Path:

@@ -19,10 +19,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcpi.platform import search, tracking
-from gcpi.platform.config import ConfigError, load_sweep
+from gcpi.platform.config import search
+from gcpi.platform.config.loading import ConfigError, load_sweep
+from gcpi.platform.ledger import tracking
 from gcpi.platform.records import SweepSite, TrialPayload
-from gcpi.platform.workdir import Workdir, redacted, redacted_text, url_credential
+from gcpi.platform.services.workdir import Workdir, redacted, redacted_text, url_credential
 
 ROOT = Path(__file__).resolve().parents[1]
 MARKER = "hunter2-7f3a9c"  # the password: it must appear in no byte gcpi writes
@@ -63,7 +64,7 @@ def _files_holding(directory: Path, needle: str) -> list[Path]:
 
 
 def _searcher(tmp_path: Path, workdir: Workdir):
-    from gcpi.platform import optuna_search  # imports Ray
+    from gcpi.platform.execution import optuna_search  # imports Ray
 
     sweep = _sweep(tmp_path, f"env:{VAR}")
     spec = sweep.search
@@ -135,7 +136,7 @@ def test_a_literal_storage_url_is_its_own_reference(tmp_path):
 def test_the_runtime_env_carries_only_the_allowed_gcpi_variables(monkeypatch, tmp_path):
     import ray
 
-    from gcpi.platform import sweep
+    from gcpi.platform.execution import sweep
 
     seen: dict = {}
     monkeypatch.setattr(ray, "is_initialized", lambda: False)
@@ -279,7 +280,7 @@ def test_a_tracking_error_names_the_store_redacted(monkeypatch):
 
 
 def test_a_dataset_source_is_logged_redacted():
-    from gcpi.platform import storage
+    from gcpi.platform.services import storage
 
     entity = storage.dataset_entity("d", "0" * 64, f"s3://bucket/datasets/r?X-Amz-Signature={MARKER}", None, None)
     assert MARKER not in entity.source and "X-Amz-Signature=***" in entity.source

@@ -18,11 +18,12 @@ from types import SimpleNamespace
 import pytest
 import yaml
 
-from gcpi.platform import runner, status, sweep, tracking
-from gcpi.platform.context import COMPLETE_METRIC
+from gcpi.platform.execution import runner, status, sweep
+from gcpi.platform.execution.runner import ResumeError, resolve_run_id, trial_identity
+from gcpi.platform.ledger import tracking
 from gcpi.platform.records import SweepSite, TrialPayload
-from gcpi.platform.runner import ResumeError, resolve_run_id, trial_identity
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.services.context import COMPLETE_METRIC
+from gcpi.platform.services.workdir import Workdir
 
 
 def test_a_run_is_finished_only_when_its_phase_reached_its_end():
@@ -163,8 +164,8 @@ def test_a_study_trial_stopped_before_its_end_is_marked_pruned_only_under_a_prun
     not PRUNED; Optuna is told PRUNED either way (an incomplete trial)."""
     import optuna
 
-    from gcpi.platform import optuna_search
-    from gcpi.platform.config import load_sweep
+    from gcpi.platform.config.loading import load_sweep
+    from gcpi.platform.execution import optuna_search
 
     path = tmp_path / "study.yaml"
     path.write_text(yaml.safe_dump(_study(pruner)))
@@ -188,7 +189,7 @@ def test_a_study_trial_stopped_before_its_end_is_marked_pruned_only_under_a_prun
 
 
 def test_a_running_run_whose_process_is_gone_reads_lost_in_the_ledger_and_a_live_or_remote_one_running(tmp_path):
-    from gcpi.platform import ledger
+    from gcpi.platform.ledger import rows as ledger
 
     workdir = Workdir.resolve(tmp_path / "w").create()
     mlflow = tracking.client(workdir.tracking_uri)
@@ -259,7 +260,7 @@ def test_a_crashed_gcpi_run_is_failed_and_its_traceback_ends_with_the_command_th
                                                                                                   saved, what):
     import numpy as np
 
-    from gcpi.platform.config import experiment_model
+    from gcpi.platform.config.loading import experiment_model
 
     def crash(config: object, ctx: object) -> dict[str, float]:
         if saved:

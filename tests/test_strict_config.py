@@ -19,8 +19,8 @@ import pytest
 
 from gcpi.phases import PHASES
 from gcpi.platform import cli
-from gcpi.platform.config import ConfigError, expand_trials, load_run, load_sweep, to_yaml
-from gcpi.platform.yaml_source import MAX_FILE_BYTES
+from gcpi.platform.config.loading import ConfigError, expand_trials, load_run, load_sweep, to_yaml
+from gcpi.platform.config.yaml_source import MAX_FILE_BYTES
 
 SWEEPS = Path(__file__).parents[1] / "sweeps"
 
@@ -174,7 +174,7 @@ CASES = [
 @pytest.fixture
 def no_runs(monkeypatch: pytest.MonkeyPatch) -> None:
     """``gcpi run`` / ``gcpi sweep`` fail the test instead of running: a bad config must stop before."""
-    from gcpi.platform import runner, sweep
+    from gcpi.platform.execution import runner, sweep
 
     def refuse(*_args: object, **_kwargs: object) -> typing.NoReturn:
         raise AssertionError("the config passed validation and would have run")

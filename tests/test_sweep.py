@@ -21,7 +21,7 @@ import pytest
 import yaml
 from mlflow import MlflowClient
 
-from gcpi.platform import trial_checkpoints
+from gcpi.platform.execution import trial_checkpoints
 
 GCPI = [sys.executable, "-m", "gcpi.platform.cli"]
 TIMING = {"steps_per_s", "wall_s", "eta_s"}
@@ -220,7 +220,7 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_with_no_gap_or_duplicate
     for run in runs.values():
         assert_complete_history(mlflow, run.info.run_id, killed_sweep["total"])
     # checkpoints at 400, 800, 1200 per trial: Tune deleted no directory (a snapshot may still name one), the
-    # trials emptied all but the newest two (gcpi.platform.trial_checkpoints)
+    # trials emptied all but the newest two (gcpi.platform.execution.trial_checkpoints)
     trial_dirs = sorted(p for p in (killed_sweep["workdir"] / "tune" / "ksweep").glob("ksweep-*") if p.is_dir())
     assert len(trial_dirs) == 2, trial_dirs
     for trial_dir in trial_dirs:

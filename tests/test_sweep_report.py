@@ -25,10 +25,10 @@ from matplotlib.figure import Figure
 from mlflow.entities import Dataset, DatasetInput, InputTag, Param
 from PIL import Image
 
-from gcpi.platform import tracking
 from gcpi.platform.cli import main
-from gcpi.platform.sweep_report import write_report
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.ledger import tracking
+from gcpi.platform.ledger.sweep_report import write_report
+from gcpi.platform.services.workdir import Workdir
 
 SWEEP = "toy"
 T0 = 1_700_000_000_000

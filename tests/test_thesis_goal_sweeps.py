@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gcpi.platform.config import load_sweep
-from gcpi.platform.pipeline import PipelineConfig, expand_pipeline
+from gcpi.platform.config.loading import load_sweep
+from gcpi.platform.config.pipeline import PipelineConfig, expand_pipeline
 
 SWEEPS = Path(__file__).parents[1] / "sweeps" / "thesis"
 

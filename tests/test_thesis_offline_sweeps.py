@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from gcpi.platform.config import load_sweep
-from gcpi.platform.pipeline import PipelineConfig, expand_pipeline
+from gcpi.platform.config.loading import load_sweep
+from gcpi.platform.config.pipeline import PipelineConfig, expand_pipeline
 
 SWEEPS = Path(__file__).parents[1] / "sweeps" / "thesis"
 EXPLORE_DATASET = {"sweep": "thesis-explore-dataset", "select": "best", "metric": "explore/coverage", "mode": "max"}

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from gcpi.platform.config import load_sweep
-from gcpi.platform.expansion import expand_trials
+from gcpi.platform.config.expansion import expand_trials
+from gcpi.platform.config.loading import load_sweep
 
 SWEEPS = Path(__file__).parents[1] / "sweeps" / "thesis"
 

@@ -1,7 +1,7 @@
 """Many writers on one SQLite tracking store (issue 12, section 6).
 
 A process holds the database locked (``BEGIN EXCLUSIVE``: no reads, no writes) for 25 s while 8 trial
-processes create experiments and runs and log to them through ``gcpi.platform.tracking``: none may
+processes create experiments and runs and log to them through ``gcpi.platform.ledger.tracking``: none may
 fail and no metric may be lost. Unit tests: a real error is raised at once, a store that stays busy
 past ``GCPI_TRACKING_RETRY_S`` gives one clear error naming the store and the call, and a retried
 ``create_run`` never makes a second run.
@@ -24,7 +24,7 @@ from mlflow.entities import Experiment, Run
 from mlflow.exceptions import MlflowException
 from mlflow.protos.databricks_pb2 import RESOURCE_ALREADY_EXISTS, TEMPORARILY_UNAVAILABLE, ErrorCode
 
-from gcpi.platform import tracking
+from gcpi.platform.ledger import tracking
 
 ROOT = Path(__file__).resolve().parents[1]
 WRITERS = 8
@@ -44,7 +44,7 @@ db.execute("COMMIT")
 WRITER = """
 import sys, time
 from pathlib import Path
-from gcpi.platform import tracking
+from gcpi.platform.ledger import tracking
 
 uri, index, signals = sys.argv[1], int(sys.argv[2]), Path(sys.argv[3])
 warm = index % 2 == 1  # warm writers open the store before the lock; cold ones meet it on their first call
@@ -287,7 +287,7 @@ def test_the_retry_deadline_must_be_a_finite_number_of_seconds(monkeypatch: pyte
 
 OPENER = """
 import sys, time
-from gcpi.platform import tracking
+from gcpi.platform.ledger import tracking
 while time.time() < float(sys.argv[2]):  # start together
     time.sleep(0.005)
 client = tracking.client(sys.argv[1])

@@ -17,9 +17,10 @@ import pyarrow.fs
 import pytest
 from ray import tune
 
-from gcpi.platform import checkpoint, trial_checkpoints
-from gcpi.platform.sweep import _run_config
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.execution import trial_checkpoints
+from gcpi.platform.execution.sweep import _run_config
+from gcpi.platform.services import checkpoint
+from gcpi.platform.services.workdir import Workdir
 
 FS = pyarrow.fs.LocalFileSystem()
 
@@ -78,7 +79,7 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_one_before(tmp_path, capl
     data = bytearray(damaged.read_bytes())
     data[-1] ^= 0xFF
     damaged.write_bytes(bytes(data))
-    with caplog.at_level(logging.WARNING, logger="gcpi.platform.trial_checkpoints"):
+    with caplog.at_level(logging.WARNING, logger="gcpi.platform.execution.trial_checkpoints"):
         assert trial_checkpoints.load_newest(handed(trial, 0))["step"] == 200
     assert "checkpoint_000002" in caplog.text and "trying the one before" in caplog.text
 

@@ -53,9 +53,10 @@ from test_sweep import (
 )
 
 from gcpi.data import Dataset
-from gcpi.platform import runner, tracking
-from gcpi.platform import sweep as sweep_module
-from gcpi.platform.sweep import LOOPBACK_ENV
+from gcpi.platform.execution import runner
+from gcpi.platform.execution import sweep as sweep_module
+from gcpi.platform.execution.sweep import LOOPBACK_ENV
+from gcpi.platform.ledger import tracking
 
 RAY = str(Path(sys.executable).with_name("ray"))
 PRODUCE, CONSUME = "produce", "consume"

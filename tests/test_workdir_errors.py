@@ -33,8 +33,8 @@ import pytest
 import sqlalchemy.pool
 from sqlalchemy import event
 
-from gcpi.platform import tracking
-from gcpi.platform.workdir import Workdir, WorkdirError
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services.workdir import Workdir, WorkdirError
 
 ROOT = Path(__file__).resolve().parents[1]
 GCPI = [sys.executable, "-m", "gcpi.platform.cli"]

@@ -29,7 +29,7 @@ metadata:
   name: gcpi-config
   labels: {app.kubernetes.io/part-of: gcpi, app.kubernetes.io/component: tracking}
 data:
-  # What gcpi reads (gcpi/platform/workdir.py): the tracking store and the Ray storage. A trial gets
+  # What gcpi reads (gcpi/platform/services/workdir.py): the tracking store and the Ray storage. A trial gets
   # both from its driver; every gcpi pod loads them so `gcpi ledger` works there too.
   MLFLOW_TRACKING_URI: http://gcpi-mlflow:5000
   GCPI_STORAGE: s3://YOUR-BUCKET/gcpi

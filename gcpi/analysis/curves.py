@@ -1,7 +1,7 @@
 """Learning curves with seed bands: the thesis' per-goal distance figures (4.1, 4.2).
 
 Pure matplotlib on its Agg canvas (no pyplot, no global state, nothing shown); inputs are the
-``(step, value)`` histories that :func:`gcpi.platform.ledger.sweep_goal_histories` returns.
+``(step, value)`` histories that :func:`gcpi.platform.ledger.rows.sweep_goal_histories` returns.
 """
 
 from __future__ import annotations

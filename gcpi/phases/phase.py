@@ -49,7 +49,7 @@ class Phase:
     description: str = ""
     # dotted keys (``section.field``) whose values name a run in the MLflow UI, after the phase and before
     # the seed: ``("represent.method", "represent.negatives")`` -> ``represent-temporal_distance-gmm-s0``;
-    # a value ``none`` or empty is left out (gcpi.platform.naming.run_name)
+    # a value ``none`` or empty is left out (gcpi.platform.services.naming.run_name)
     label: tuple[str, ...] = ()
     # tags the platform puts on a run of this config (``gcpi.<name>``), e.g. privileged inputs
     tags: Callable[[Any], Mapping[str, str]] | None = None

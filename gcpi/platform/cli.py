@@ -17,7 +17,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from gcpi.platform.workdir import DEFAULT_WORKDIR, Workdir
+from gcpi.platform.services.workdir import DEFAULT_WORKDIR, Workdir
 
 EXIT_CONFIG = 2
 
@@ -126,15 +126,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gcpi`` console script."""
     args = _parser().parse_args(argv)
     if args.command == "run" and args.threads:
-        from gcpi.platform.context import worker_environment
+        from gcpi.platform.services.context import worker_environment
 
         os.environ.update(worker_environment(args.threads))  # before JAX starts its backend
     from gcpi._durable import FileCorrupt
     from gcpi._fields import ConfigKeyError
     from gcpi.ownership import OwnedError
-    from gcpi.platform import status
-    from gcpi.platform.workdir import WorkdirError
-    from gcpi.platform.yaml_source import ConfigError  # not .config: the ledger needs no config models
+    from gcpi.platform.config.yaml_source import ConfigError  # not .config: the ledger needs no config models
+    from gcpi.platform.execution import status
+    from gcpi.platform.services.workdir import WorkdirError
 
     try:
         if args.command not in ("run", "sweep", "resume"):
@@ -189,7 +189,7 @@ def _dispatch(args: argparse.Namespace) -> int:
     # Ray and MLflow load only after a config is validated
     if args.command == "defaults":
         from gcpi.phases import PHASES
-        from gcpi.platform import config as cfg
+        from gcpi.platform.config import loading as cfg
 
         if args.phase is not None and args.phase not in PHASES:
             print(f"gcpi: defaults: unknown phase {args.phase!r} (expected one of: {', '.join(PHASES)})",
@@ -198,14 +198,14 @@ def _dispatch(args: argparse.Namespace) -> int:
         print(cfg.defaults_yaml(args.phase), end="")
         return 0
     if args.command == "run":
-        from gcpi.platform import config as cfg
-        from gcpi.platform.references import LedgerCheck
+        from gcpi.platform.config import loading as cfg
+        from gcpi.platform.config.references import LedgerCheck
 
         workdir = _workdir(args)
         config = cfg.load_run(args.file, args.overrides, check=LedgerCheck(workdir))
         # the runner (JAX, MLflow) loads once the config is good: a bad one is told in well under a second
-        from gcpi.platform.report import print_results
-        from gcpi.platform.runner import ResumeError, run_local
+        from gcpi.platform.execution.runner import ResumeError, run_local
+        from gcpi.platform.ledger.report import print_results
 
         try:
             run_id, _ = run_local(config, workdir, show_progress=not args.no_progress, resume_run=args.resume,
@@ -218,12 +218,12 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command in ("sweep", "resume"):
         workdir = _workdir(args)
         if args.command == "sweep":  # validated before Ray, MLflow and JAX load, as a run is
-            from gcpi.platform import config as cfg
-            from gcpi.platform.references import LedgerCheck
+            from gcpi.platform.config import loading as cfg
+            from gcpi.platform.config.references import LedgerCheck
 
             sweep = cfg.load_sweep(args.file, args.overrides, check=LedgerCheck(workdir))
-        from gcpi.platform.report import print_results
-        from gcpi.platform.sweep import SweepError, resume_sweep, run_sweep
+        from gcpi.platform.execution.sweep import SweepError, resume_sweep, run_sweep
+        from gcpi.platform.ledger.report import print_results
 
         try:
             if args.command == "sweep":
@@ -242,7 +242,7 @@ def _dispatch(args: argparse.Namespace) -> int:
                   "last checkpoints", file=sys.stderr)
         return 1
     if args.command == "ledger":
-        from gcpi.platform import ledger
+        from gcpi.platform.ledger import rows as ledger
 
         # a workdir or ledger that is not there is named, never made (MLflow would create both)
         rows = ledger.ledger_rows(_workdir(args).require_ledger().tracking_uri, sweep=args.sweep, phase=args.phase,
@@ -253,7 +253,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         print(formatter(rows, args.format, width=width).rstrip("\n"))
         return 0
     if args.command == "report":
-        from gcpi.platform.sweep_report import ReportError, describe, write_report
+        from gcpi.platform.ledger.sweep_report import ReportError, describe, write_report
 
         workdir = _workdir(args).require_ledger()  # never made by a report
         if not args.no_log:  # before the figures are drawn: logging the report on its sweep writes the ledger

@@ -4,7 +4,7 @@ Layout (docs/architecture.md): one experiment per sweep (single ``gcpi run`` run
 per sweep (tag ``gcpi.kind=sweep``); a child run per trial (``gcpi.kind=trial``, MLflow's
 ``mlflow.parentRunId``), tagged with phase, seed, sweep, trial id, variant, git commit and host;
 params are the flattened config; metrics use the env step as step. Only ``MlflowClient`` is used
-(no global mlflow state), so any tracking URI works. The read side is ``gcpi.platform.ledger``.
+(no global mlflow state), so any tracking URI works. The read side is ``gcpi.platform.ledger.rows``.
 
 Many writers share one store (Ray Tune trials on one SQLite file, or one tracking server), so
 ``client()`` returns a ``RetryingClient``: every call it makes is retried on a transient store error
@@ -51,8 +51,9 @@ from mlflow.protos.databricks_pb2 import (
     ErrorCode,
 )
 
+import gcpi
 from gcpi.platform import tags as tagname
-from gcpi.platform.workdir import (
+from gcpi.platform.services.workdir import (
     DISK_FULL_ERRNOS,
     NOT_WRITABLE_ERRNOS,
     WorkdirError,
@@ -433,7 +434,7 @@ def terminate(mlflow: MlflowClient, run_id: str, status: str = "FINISHED") -> No
 @functools.cache
 def git_commit() -> str:
     """The commit of the gcpi checkout (with ``-dirty`` for local changes), or ``unknown``."""
-    root = Path(__file__).resolve().parents[2]
+    root = Path(gcpi.__file__).resolve().parents[1]  # the checkout holding the gcpi package
     try:
         sha = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                              timeout=10, check=True).stdout.strip()

@@ -26,7 +26,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from gcpi.platform import checkpoint
+from gcpi.platform.services import checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +100,7 @@ def hollow_older(fs: Any, saved_path: str, keep: int = KEEP) -> list[str]:
 
 def load_newest(handed: Any) -> Mapping[str, Any]:
     """The newest complete checkpoint in the trial directory of ``handed`` (the ``tune.Checkpoint`` Tune
-    restored the trial from), as :func:`gcpi.platform.checkpoint.load` reads it; a damaged one is skipped with
+    restored the trial from), as :func:`gcpi.platform.services.checkpoint.load` reads it; a damaged one is skipped with
     a warning. Raises the first damage found, or FileNotFoundError, when none is complete."""
     from ray import tune
 

@@ -10,7 +10,7 @@ conventions (``gcpi.kind``, ``gcpi.sweep``, ``wall_s``, ...), and:
   ``encoder``): the row's ``upstream``;
 - ``gcpi.stage``: the pipeline stage a run is, where it is one: the row's ``stage``;
 - ``gcpi.host`` and ``gcpi.pid``: a run MLflow has RUNNING whose process on this machine is gone (SIGKILLed,
-  out of memory) is ``LOST`` (:func:`gcpi.platform.status.lost`), resumable as a failed one.
+  out of memory) is ``LOST`` (:func:`gcpi.platform.execution.status.lost`), resumable as a failed one.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ from rich.table import Table
 
 from gcpi.phases import PHASES, Column
 from gcpi.platform import tags as tagname
-from gcpi.platform import tracking
+from gcpi.platform.execution.status import LOST, lost
+from gcpi.platform.ledger import tracking
 from gcpi.platform.records import LEDGER_FIELDS, LedgerRow
-from gcpi.platform.status import LOST, lost
 
 PRUNED = "PRUNED"
 """The status of a run tagged ``gcpi.pruned = "true"`` that its sweep stopped (MLflow: KILLED)."""

@@ -1,6 +1,6 @@
 """Where published data and artifacts live, beyond one machine's filesystem; lineage as MLflow datasets.
 
-Three things the contexts (``gcpi.platform.context``) build on:
+Three things the contexts (``gcpi.platform.services.context``) build on:
 
 * **Remote storage** for directories a run publishes (``ctx.log_dataset``, :mod:`gcpi._published`):
   when the workdir's storage (``--storage`` / ``GCPI_STORAGE``) is a URI (``s3://``, ``gs://``,
@@ -39,7 +39,7 @@ from mlflow.entities import Dataset as MlflowDataset
 from gcpi._durable import sha256_file
 from gcpi._published import CACHE, MANIFEST, PublishedCorrupt, local_copy, mismatch
 from gcpi.platform import tags as tagname
-from gcpi.platform.workdir import Workdir, redacted
+from gcpi.platform.services.workdir import Workdir, redacted
 
 DIGEST_CHARS = 36  # MLflow's limit on a dataset digest (mlflow.utils.validation.MAX_DATASET_DIGEST_SIZE)
 PRODUCED, TRAINING = "produced", "training"  # mlflow.data.context of the producer's and a consumer's input

@@ -1,5 +1,5 @@
 """Ray Tune's ``OptunaSearch`` made to hand Tune gcpi trial payloads, and the scheduler that prunes them
-(imported by the sweep driver only: it imports Ray and Optuna). ``gcpi.platform.search`` holds what a study
+(imported by the sweep driver only: it imports Ray and Optuna). ``gcpi.platform.config.search`` holds what a study
 is (its spec, space and end) and imports neither; see it for what an Optuna sweep does."""
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ import optuna
 from optuna.storages import RDBStorage
 from ray.tune.search.optuna import OptunaSearch
 
-from gcpi.platform import tracking
-from gcpi.platform.context import COMPLETE_METRIC
-from gcpi.platform.expansion import variant_label
-from gcpi.platform.pipeline import with_values
+from gcpi.platform.config.expansion import variant_label
+from gcpi.platform.config.pipeline import with_values
+from gcpi.platform.config.search import OptunaSpec, decode, distributions, encode, resolve_storage
+from gcpi.platform.execution.runner import mark_pruned, trial_identity
+from gcpi.platform.ledger import tracking
 from gcpi.platform.records import TrialPayload
-from gcpi.platform.runner import mark_pruned, trial_identity
-from gcpi.platform.search import OptunaSpec, decode, distributions, encode, resolve_storage
+from gcpi.platform.services.context import COMPLETE_METRIC
 
 
 class ReferencedStorage(RDBStorage):

@@ -8,7 +8,7 @@ directory ``GCPI_JAX_CACHE`` names, one cache for every workdir).
 Any MLflow tracking URI (``--tracking-uri`` / ``MLFLOW_TRACKING_URI``: an ``mlflow server``,
 Postgres) and any Ray storage URI (``--storage`` / ``GCPI_STORAGE``: ``s3://...``) replace the
 embedded ones; a storage URI also receives published directories under ``<storage>/datasets/``
-(:mod:`gcpi.platform.storage`), so a trial on a node without this filesystem can download them.
+(:mod:`gcpi.platform.services.storage`), so a trial on a node without this filesystem can download them.
 
 Neither URI may carry a credential (:func:`url_credential`): both are written into Tune's state, the
 trials' specs and messages. A password comes from the environment of the process that connects instead
@@ -29,7 +29,7 @@ import warnings
 from pathlib import Path
 from urllib.parse import parse_qsl, urlsplit
 
-from gcpi.platform.yaml_source import ConfigError
+from gcpi.platform.config.yaml_source import ConfigError
 
 DEFAULT_WORKDIR = "gcpi-runs"
 

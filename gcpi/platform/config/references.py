@@ -132,7 +132,7 @@ class LedgerCheck:
             uri = self._workdir.tracking_uri
             if uri.startswith("sqlite:") and not (self._workdir.root / "mlflow.db").exists():
                 return None
-            from gcpi.platform import tracking
+            from gcpi.platform.ledger import tracking
 
             self._client = tracking.client(uri)
         return self._client

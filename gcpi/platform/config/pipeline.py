@@ -17,7 +17,7 @@ stage whose phase produces it (``Phase.outputs``), or named in ``inputs``:
   with the best ``metric``).
 
 The driver fills a stage's input keys with ``run:<upstream run id>/<artifact>`` when the upstream
-trial has finished (``gcpi.platform.chains.ChainSearcher``), so the phase reads it like any reference.
+trial has finished (``gcpi.platform.execution.chains.ChainSearcher``), so the phase reads it like any reference.
 """
 
 from __future__ import annotations
@@ -42,8 +42,13 @@ from pydantic import (
 
 from gcpi._fields import ConfigKeyError
 from gcpi.phases import PHASES
-from gcpi.platform.expansion import check_required, check_searched_keys_read, expand_trials, variant_label
-from gcpi.platform.models import (
+from gcpi.platform.config.expansion import (
+    check_required,
+    check_searched_keys_read,
+    expand_trials,
+    variant_label,
+)
+from gcpi.platform.config.models import (
     MAX_TRIALS,
     MAX_VALUES,
     NAME_PATTERN,
@@ -60,8 +65,8 @@ from gcpi.platform.models import (
     unique_seeds,
     validate_experiment,
 )
-from gcpi.platform.references import check_references
-from gcpi.platform.yaml_source import (
+from gcpi.platform.config.references import check_references
+from gcpi.platform.config.yaml_source import (
     ConfigError,
     Source,
     apply_overrides,

@@ -41,11 +41,13 @@ from rich.console import Console
 from rich.table import Table
 
 from gcpi.phases import PHASES, Phase
-from gcpi.platform import ledger, report, storage, tracking
 from gcpi.platform import tags as tagname
+from gcpi.platform.ledger import report, tracking
+from gcpi.platform.ledger import rows as ledger
+from gcpi.platform.ledger.report_curves import Plot, curve_plots
 from gcpi.platform.records import LedgerRow
-from gcpi.platform.report_curves import Plot, curve_plots
-from gcpi.platform.workdir import Workdir, redacted
+from gcpi.platform.services import storage
+from gcpi.platform.services.workdir import Workdir, redacted
 
 REPORT_DIR = "report"
 """Where the report lies among the parent run's artifacts (``report/report.html``, ``report/report.pdf``)."""

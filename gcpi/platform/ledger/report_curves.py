@@ -18,7 +18,7 @@ from matplotlib.ticker import EngFormatter
 
 from gcpi.analysis.curves import goal_title, mean_std_over_seeds
 from gcpi.phases import PHASES
-from gcpi.platform import ledger
+from gcpi.platform.ledger import rows as ledger
 from gcpi.platform.records import LedgerRow
 
 # A metric per evaluation target: ``eval/goal_8_0/final_distance`` (the evaluation's naming, docs/architecture.md).

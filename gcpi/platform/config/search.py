@@ -35,8 +35,15 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, m
 
 from gcpi._fields import ConfigKeyError
 from gcpi.platform import tags as tagname
-from gcpi.platform.models import MAX_TRIALS, FiniteFloat, Search, Seed, SweepConfig, reserved_search_key
-from gcpi.platform.workdir import redacted, url_credential
+from gcpi.platform.config.models import (
+    MAX_TRIALS,
+    FiniteFloat,
+    Search,
+    Seed,
+    SweepConfig,
+    reserved_search_key,
+)
+from gcpi.platform.services.workdir import redacted, url_credential
 
 _SCALARS = (bool, int, float, str, type(None))
 
@@ -258,7 +265,7 @@ def plot_study(study: Any, directory: Path) -> list[Path]:
 def log_best(mlflow: Any, parent: str, summary: dict[str, Any], best_config_yaml: str, study: Any,
              best_run: str | None) -> None:
     """Tag the parent run with the best trial and log ``best/best.yaml`` and Optuna's plots on it."""
-    from gcpi.platform import tracking
+    from gcpi.platform.ledger import tracking
 
     tags = {tagname.BEST_SCORE: repr(summary["score"]), tagname.BEST_TRIAL: str(summary["number"]),
             tagname.BEST_VALUES: json.dumps(summary["values"]), tagname.STUDY_TRIALS: str(summary["trials"])}

@@ -20,14 +20,14 @@ from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
 from gcpi.phases import DEFAULT_PHASE, PHASES
-from gcpi.platform.expansion import (
+from gcpi.platform.config.expansion import (
     TrialSpec,
     check_required,
     check_searched_keys_read,
     expand_trials,
     variant_label,
 )
-from gcpi.platform.models import (
+from gcpi.platform.config.models import (
     RunConfig,
     Search,
     SweepConfig,
@@ -36,10 +36,10 @@ from gcpi.platform.models import (
     section_model,
     validate_experiment,
 )
-from gcpi.platform.pipeline import PipelineConfig, load_pipeline
-from gcpi.platform.references import check_references
-from gcpi.platform.search import OptunaSweepConfig, edge_variants, is_optuna
-from gcpi.platform.yaml_source import (
+from gcpi.platform.config.pipeline import PipelineConfig, load_pipeline
+from gcpi.platform.config.references import check_references
+from gcpi.platform.config.search import OptunaSweepConfig, edge_variants, is_optuna
+from gcpi.platform.config.yaml_source import (
     ConfigError,
     Source,
     apply_overrides,
@@ -81,7 +81,7 @@ def load_run(path: str | os.PathLike[str], overrides: Sequence[str] = (), check:
 def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = (),
                check: Check | None = None) -> SweepConfig | OptunaSweepConfig | PipelineConfig:
     """The sweep file at ``path``, its experiment resolved and every trial validated; a file with a
-    ``pipeline`` key is a chained pipeline (``gcpi.platform.pipeline``).
+    ``pipeline`` key is a chained pipeline (``gcpi.platform.config.pipeline``).
 
     Overrides address the sweep (``seeds=[0]``, ``search.tqc.gamma={uniform: [0.9, 0.99]}``); those under
     ``experiment.`` address the experiment (``experiment.train.total_steps=500``).

@@ -17,8 +17,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from gcpi.phases import PHASES
-from gcpi.platform.models import RunConfig, SweepConfig
-from gcpi.platform.yaml_source import Source, error_loc, error_message, overlap, set_path
+from gcpi.platform.config.models import RunConfig, SweepConfig
+from gcpi.platform.config.yaml_source import Source, error_loc, error_message, overlap, set_path
 
 
 @dataclasses.dataclass(frozen=True)

@@ -22,8 +22,8 @@ from typing import Any
 from ray.tune.search import Searcher
 
 from gcpi.platform import tags as tagname
-from gcpi.platform import tracking
-from gcpi.platform.pipeline import StageTrial, with_values
+from gcpi.platform.config.pipeline import StageTrial, with_values
+from gcpi.platform.ledger import tracking
 from gcpi.platform.records import TrialPayload
 
 

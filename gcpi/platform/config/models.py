@@ -34,7 +34,7 @@ from pydantic import (
 
 from gcpi._fields import MAX_SEED, ConfigKeyError
 from gcpi.phases import DEFAULT_PHASE, PHASES
-from gcpi.platform.yaml_source import Source, validate
+from gcpi.platform.config.yaml_source import Source, validate
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 

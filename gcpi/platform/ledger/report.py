@@ -13,9 +13,9 @@ from rich.console import Console
 from rich.table import Table
 
 from gcpi.phases import PHASES, Phase
-from gcpi.platform import ledger
+from gcpi.platform.ledger import rows as ledger
 from gcpi.platform.records import LedgerRow
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.services.workdir import Workdir
 
 RUN_COLUMNS = ("run", "seed", "variant", "status", "steps")
 

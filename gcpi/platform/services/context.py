@@ -6,7 +6,7 @@ re-reports the steps between its checkpoint and its crash; the context drops met
 already logged, so a run's metric history has no gap and no duplicate (the values kept for those
 steps are the first attempt's).
 
-Data and lineage (``gcpi.platform.storage``, ``gcpi._published``). ``log_dataset`` publishes a
+Data and lineage (``gcpi.platform.services.storage``, ``gcpi._published``). ``log_dataset`` publishes a
 directory the run wrote under ``<workdir>/datasets/<run id>``: a pointer artifact (the manifest and a
 location record with a URI relative to the workdir and the storage), an upload to a remote storage, and
 an MLflow dataset input of context ``produced``. ``resolve("run:<id>/<artifact>")`` downloads the
@@ -34,11 +34,13 @@ from mlflow.entities import DatasetInput, InputTag
 
 from gcpi import _published
 from gcpi._durable import sha256_file
-from gcpi.platform import checkpoint, status, storage, tracking, trial_checkpoints
 from gcpi.platform import tags as tagname
-from gcpi.platform.config import RunConfig, flatten, to_yaml
-from gcpi.platform.references import parse_run_reference
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.config.loading import RunConfig, flatten, to_yaml
+from gcpi.platform.config.references import parse_run_reference
+from gcpi.platform.execution import status, trial_checkpoints
+from gcpi.platform.ledger import tracking
+from gcpi.platform.services import checkpoint, storage
+from gcpi.platform.services.workdir import Workdir
 
 
 class MlflowContext:

@@ -10,7 +10,7 @@ whose worker is killed is retried from its last checkpoint up to ``max_failures`
 driver settles every trial's MLflow status and puts the thesis-style plot on the parent run.
 
 What differs between a grid, an Optuna study and a pipeline (their trials, Tuner, parent tags, resume checks
-and end) is the sweep's kind, ``gcpi.platform.kinds``, whose docstring also lists where each piece of a
+and end) is the sweep's kind, ``gcpi.platform.execution.kinds``, whose docstring also lists where each piece of a
 sweep's resume state lives.
 """
 
@@ -29,16 +29,18 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from gcpi.ownership import Ownership
-from gcpi.platform import ledger, status, tracking
 from gcpi.platform import tags as tagname
-from gcpi.platform.config import ConfigError, SweepConfig
-from gcpi.platform.context import COMPLETE_METRIC, worker_environment
-from gcpi.platform.kinds import GridSweep, SweepError, kind_of, kind_of_parent
-from gcpi.platform.models import NAME_PATTERN
-from gcpi.platform.pipeline import PipelineConfig
+from gcpi.platform.config.loading import ConfigError, SweepConfig
+from gcpi.platform.config.models import NAME_PATTERN
+from gcpi.platform.config.pipeline import PipelineConfig
+from gcpi.platform.execution import status
+from gcpi.platform.execution.kinds import GridSweep, SweepError, kind_of, kind_of_parent
+from gcpi.platform.execution.runner import mark_pruned, run_trial, trial_identity
+from gcpi.platform.ledger import rows as ledger
+from gcpi.platform.ledger import tracking
 from gcpi.platform.records import LedgerRow, SweepSite, TrialPayload
-from gcpi.platform.runner import mark_pruned, run_trial, trial_identity
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.services.context import COMPLETE_METRIC, worker_environment
+from gcpi.platform.services.workdir import Workdir
 
 LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 """What keeps a local Ray on loopback. Ray 2.x binds its gRPC servers (GCS, raylets, workers) and agents
@@ -63,7 +65,7 @@ def _init_ray(address: str | None, cpus_per_trial: float) -> None:
         _loopback_ray()
     import ray
 
-    from gcpi.platform.workdir import url_credential
+    from gcpi.platform.services.workdir import url_credential
 
     if ray.is_initialized():
         return
@@ -138,7 +140,7 @@ def _trial_resources(config: dict[str, Any], default: dict[str, float]) -> Any:
 def _run_config(name: str, workdir: Workdir, max_failures: int, stop: dict[str, float]) -> Any:
     from ray import tune
 
-    from gcpi.platform.progress import SweepProgress, duration_cell, number_cell
+    from gcpi.platform.execution.progress import SweepProgress, duration_cell, number_cell
 
     columns = [("env_step", "steps", number_cell(".0f")), ("steps_per_s", "steps/s", number_cell(".0f")),
                *((c.metric, c.title, c.cell) for c in ledger.HEADLINE), ("eta_s", "eta", duration_cell)]

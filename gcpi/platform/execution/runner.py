@@ -14,13 +14,15 @@ from typing import Any
 
 from gcpi.ownership import Ownership
 from gcpi.phases import PHASES
-from gcpi.platform import checkpoint, status, tracking
 from gcpi.platform import tags as tagname
-from gcpi.platform.config import RunConfig, flatten, from_dict
-from gcpi.platform.context import COMPLETE_METRIC, RUN_ID, LocalContext, TuneContext
-from gcpi.platform.naming import run_name
+from gcpi.platform.config.loading import RunConfig, flatten, from_dict
+from gcpi.platform.execution import status
+from gcpi.platform.ledger import tracking
 from gcpi.platform.records import TrialPayload
-from gcpi.platform.workdir import Workdir, enable_compilation_cache
+from gcpi.platform.services import checkpoint
+from gcpi.platform.services.context import COMPLETE_METRIC, RUN_ID, LocalContext, TuneContext
+from gcpi.platform.services.naming import run_name
+from gcpi.platform.services.workdir import Workdir, enable_compilation_cache
 
 
 def run_tags(config: RunConfig, kind: str, extra: Mapping[str, Any] | None = None) -> dict[str, str]:

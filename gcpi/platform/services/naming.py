@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from gcpi.phases import PHASES
-from gcpi.platform.config import RunConfig
+from gcpi.platform.config.loading import RunConfig
 
 DEFAULT_NAME: str = RunConfig.model_fields["name"].default
 """``name`` of an experiment that gives none (``run``): its run is named by :func:`run_name`."""

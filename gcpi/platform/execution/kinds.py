@@ -1,7 +1,7 @@
 """The kinds of sweep, one class each: a grid or random search of explicit trials (:class:`GridSweep`), an
 Optuna study (:class:`StudySweep`), a pipeline of chained stages (:class:`PipelineSweep`).
 
-The sweep driver (``gcpi.platform.sweep``) runs every kind the same way -- one parent run, one Tune
+The sweep driver (``gcpi.platform.execution.sweep``) runs every kind the same way -- one parent run, one Tune
 experiment, ``run_trial`` for each trial, statuses settled at the end -- and asks the kind for what differs:
 its trials and their payloads, the Tuner that hands them out, what its parent run records, what a resume
 checks first and what its end adds. A fourth kind is one more class here and one more entry in ``KINDS``.
@@ -34,15 +34,16 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from gcpi.platform import search, tracking
 from gcpi.platform import tags as tagname
-from gcpi.platform.config import SweepConfig, TrialSpec, expand_trials, variant_label
-from gcpi.platform.models import Resources
-from gcpi.platform.pipeline import PipelineConfig, StageTrial, expand_pipeline, with_values
+from gcpi.platform.config import search
+from gcpi.platform.config.loading import SweepConfig, TrialSpec, expand_trials, variant_label
+from gcpi.platform.config.models import Resources
+from gcpi.platform.config.pipeline import PipelineConfig, StageTrial, expand_pipeline, with_values
+from gcpi.platform.config.search import OptunaSpec, OptunaSweepConfig
+from gcpi.platform.execution.runner import trial_identity
+from gcpi.platform.ledger import tracking
 from gcpi.platform.records import SweepSite, TrialPayload
-from gcpi.platform.runner import trial_identity
-from gcpi.platform.search import OptunaSpec, OptunaSweepConfig
-from gcpi.platform.workdir import Workdir
+from gcpi.platform.services.workdir import Workdir
 
 
 class SweepError(RuntimeError):
@@ -120,7 +121,7 @@ class GridSweep:
 
 class StudySweep(GridSweep):
     """An Optuna study: Tune asks Optuna for each trial's values (``optuna_search``); its end tags the best
-    trial on the parent run (``gcpi.platform.search``)."""
+    trial on the parent run (``gcpi.platform.config.search``)."""
 
     sweep: OptunaSweepConfig
 
@@ -147,7 +148,7 @@ class StudySweep(GridSweep):
         number, values and config Optuna's suggestion gives it."""
         from ray import tune
 
-        from gcpi.platform import optuna_search
+        from gcpi.platform.execution import optuna_search
 
         spec, seed = self.sweep.search, self.sweep.seeds[0]
         base = self.sweep.experiment_config.model_dump(mode="json") | {"seed": seed}
@@ -214,7 +215,7 @@ class PipelineSweep(GridSweep):
 
     def check(self, mlflow: Any, workdir: Workdir) -> None:
         """The pipeline's ``{run}`` and ``{sweep}`` inputs as references, or a ConfigError at the input's line."""
-        from gcpi.platform.chains import external_references
+        from gcpi.platform.execution.chains import external_references
 
         try:
             self._external = external_references(self.trials, mlflow)
@@ -241,7 +242,7 @@ class PipelineSweep(GridSweep):
     def tuner(self, trainable: Any, run_config: Any, site: SweepSite, workdir: Workdir, names: dict) -> Any:
         from ray import tune
 
-        from gcpi.platform.chains import ChainSearcher
+        from gcpi.platform.execution.chains import ChainSearcher
 
         payloads = self.payloads(site)
         tune_config = tune.TuneConfig(search_alg=ChainSearcher(payloads), num_samples=len(payloads),
