@@ -16,13 +16,22 @@ loop's own ``steps_per_s`` reports after the first ``--warmup`` reports of learn
 variants take turns for ``--rounds`` rounds (the machine's drift hits all alike); the median over rounds
 and each online variant's ratio to ``frozen`` are printed (the issue's target: >= 0.70).
 
-    nice -n 5 python benchmarks/online_reward_speed.py                 # AntMaze, ~25 min on 2 cores (estimated)
+    nice -n 5 python benchmarks/online_reward_speed.py --every 4       # AntMaze, 25 min on 2 cores
     nice -n 5 python benchmarks/online_reward_speed.py --agent point --steps 6000
 
-Measured once so far, beside two benchmark trials on the 2 cores (2026-12-24; PointMaze, TQC 2x256 at batch
-512, 1000 steps, 1 round): frozen 45.6 steps/s, SimCLR 17.0 (0.37x), inverse dynamics 28.2 (0.62x). One
-SimCLR update on 512 pairs took 31 ms against 17 ms for the TQC update, about half of it the 1024 x 1024
-similarity matrix and its backward pass; the quiet AntMaze rounds (and ``--every 4``) are still to run.
+Measured (2026-12-24, AntMaze U, TQC 2x256 at batch 512, 1 env, utd 1, 4000 steps a run, 3 rounds, alone on the
+shared 2-core machine but for ~4 min of unit tests during round 1; median over rounds, per-round ratios in
+brackets):
+
+    frozen              62.1 steps/s
+    simclr              25.9 steps/s   0.42x  (0.51 0.48 0.40)
+    inverse_dynamics    39.1 steps/s   0.63x  (0.70 0.75 0.61)
+    simclr/4            47.4 steps/s   0.76x  (0.78 0.78 0.74)
+
+SimCLR learning on every batch, as the thesis' 4.2 ran it, keeps 42% of the frozen run's speed: one update on
+512 pairs costs more than the TQC update it rides with (31 ms against 17 ms, timed alone on PointMaze's sizes),
+about half of it the 1024 x 1024 similarity matrix and its backward pass, and a CPU has nothing idle to hide it
+in. Learning on every 4th batch (``goal.repr_every: 4``) keeps 76%. Inverse dynamics (one small MLP) 63%.
 """
 
 from __future__ import annotations

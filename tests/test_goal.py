@@ -251,6 +251,32 @@ def test_a_run_with_an_encoder_reward_resumes_from_its_checkpoint_to_the_end_of_
     np.testing.assert_array_equal(reward[:120], expected[:120])  # the part before the kill, restored
 
 
+def goal_table(ctx) -> list[list[str]]:
+    """The rows of the run's ``figures/goal_distances.csv`` (its figure beside it)."""
+    figures = {a.relative_to(ctx.workdir / "artifacts").as_posix(): a for a in ctx.artifacts}
+    assert "figures/goal_distances.png" in figures, sorted(figures)
+    return [line.split(",") for line in figures["figures/goal_distances.csv"].read_text().splitlines()]
+
+
+def test_a_run_logs_its_own_distance_to_each_goal_over_training_and_keeps_it_across_a_resume(corridor):
+    ds, encoder_dir = corridor
+    config = goal_config(ds, encoder_dir, evaluation={"every": 120})
+    whole = MemoryContext(seed=5)
+    goal.run(config, whole)
+    header, *rows = goal_table(whole)
+    labels = [f"goal_{x}_{y}" for x, y in ((0, 0), (4, 0), (8, 0), (8, 4), (8, 8), (4, 8), (0, 8))]
+    assert header == ["step", *labels] and [int(r[0]) for r in rows] == [0, 120, 240]
+    reported = {step: m for step, m in whole.reports if "eval/final_distance" in m}
+    for row in rows:  # each row is what the run reported at that step, goal by goal
+        np.testing.assert_allclose([float(d) for d in row[1:]],
+                                   [reported[int(row[0])][f"eval/{label}/final_distance"] for label in labels],
+                                   rtol=1e-5)
+    resumed = MemoryContext(seed=5)
+    resumed.checkpoints = [whole.checkpoints[0]]  # killed after step 120: the evaluations at 0 and 120 are held
+    goal.run(config, resumed)
+    assert [int(r[0]) for r in goal_table(resumed)[1:]] == [0, 120, 240]
+
+
 def test_a_trajectory_guided_run_conditions_each_step_on_a_subgoal_of_the_dataset(corridor):
     ds, encoder_dir = corridor
     ctx = MemoryContext(seed=1)

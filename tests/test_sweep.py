@@ -450,8 +450,12 @@ def test_gcpi_ui_serves_the_sweep_on_loopback_only(killed_sweep):
         request = urllib.request.Request(base + "/ajax-api/2.0/mlflow/experiments/search", method="POST",
                                          data=b'{"max_results": 100}', headers={"Content-Type": "application/json"})
         with urllib.request.urlopen(request, timeout=20) as response:
-            names = [e["name"] for e in json.load(response)["experiments"]]
-        assert "ksweep" in names
+            experiments = {e["name"]: e for e in json.load(response)["experiments"]}
+        assert "ksweep" in experiments
+        # the UI opens it as model training (its runs), not MLflow 3's GenAI view, and shows what it is
+        tags = {t["key"]: t["value"] for t in experiments["ksweep"].get("tags", [])}
+        assert tags["mlflow.experimentKind"] == "custom_model_development", tags
+        assert tags["mlflow.note.content"].startswith("`gcpi sweep` ksweep, a sweep of "), tags
         assert listening_addresses(port) == {"127.0.0.1"}
     finally:
         os.killpg(proc.pid, signal.SIGTERM)

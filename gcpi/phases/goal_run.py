@@ -306,7 +306,7 @@ Guide = guides.TrajectoryGuide | guides.PolicyGuide
 @dataclasses.dataclass
 class GoalRun:
     """One goal run's state between the online loop's hooks (its methods): the reward, the goal buffer, the
-    guide, figure 4.6's history and the step of the last evaluation."""
+    guide, figure 4.6's history, every evaluation's distance to each goal and the step of the last one."""
 
     config: GoalSections
     ctx: RunContext
@@ -315,6 +315,7 @@ class GoalRun:
     guide: Guide | None
     evaluator: GoalEvaluator
     growth: list[tuple[int, float]]  # figure 4.6: (step, mean z distance start -> goals), online rewards
+    evaluations: np.ndarray  # (n, 1 + goals): the step, then the final distance to each goal (evaluator.labels)
     evaluated_at: int = -1
 
     def __post_init__(self) -> None:
@@ -354,6 +355,7 @@ class GoalRun:
         if self.online:
             state["online_encoder"] = goal_online.state_dict(snapshot.aux)
             state["growth"] = np.asarray(self.growth, np.float64).reshape(-1, 2)
+        state["evaluations"] = self.evaluations
         if self.visited is not None:
             state["visited"] = self.visited.state_dict()
         if self.guide is not None:
@@ -367,7 +369,10 @@ class GoalRun:
 
     def evaluate(self, agent: tqc.TQCState, step: int) -> dict[str, float]:
         self.evaluated_at = step
-        return self.evaluator(self.policy_of(agent))
+        metrics = self.evaluator(self.policy_of(agent))
+        row = [step, *(metrics[f"{label}/final_distance"] for label in self.evaluator.labels)]
+        self.evaluations = np.vstack([self.evaluations[self.evaluations[:, 0] != step], row])
+        return metrics
 
     def hooks(self, envs: Any, aux_step: tqc.AuxStep | None, sample: tqc.Sampler | None) -> Hooks:
         """The online loop's hooks of this run."""
@@ -386,6 +391,7 @@ class GoalRun:
             self.ctx.report(final, result.step)
             metrics.update(final)
         self.ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, model_name)
+        _log_goal_figure(self.evaluations, self.evaluator.labels, self.ctx)
         if self.online and self.growth:
             _log_growth_figure(self.growth, self.config.goal.reward, bool(self.config.encoder.tanh), self.ctx)
         if isinstance(self.guide, guides.TrajectoryGuide) and self.config.subgoals.plot:
@@ -409,12 +415,13 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     # the reward's parameters ride in the loop's auxiliary state: a resumed snapshot must carry them too
     aux_step, aux, sample = device_reward(config, inputs, seed)
     saved = ctx.load_checkpoint()
-    resume, growth = None, []
+    resume, growth, evaluations = None, [], None
     if saved is not None and "online" in saved:
         if online:
             aux = goal_online.restore(aux, saved["online_encoder"])
             growth = [(int(a), float(b)) for a, b in np.asarray(saved["growth"]).reshape(-1, 2)]
         resume = restore_snapshot(saved["online"], agent, aux=aux)
+        evaluations = saved.get("evaluations")  # a checkpoint of before it held none: the curve restarts here
         if visited is not None:
             visited.load(saved["visited"])
     guide = guides.make_guide(config, inputs, eval_goals, ctx, saved)  # may pre-train: before any env opens
@@ -422,8 +429,10 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     sampler = goal_sampler(config, inputs, eval_goals, visited)
     envs = make_vector_env([lambda: GoalConditioned(env_cfg.make(), sampler) for _ in range(online_cfg.n_envs)])
     evaluator = GoalEvaluator(env_cfg, eval_goals, config.evaluation, seed)
+    if evaluations is None:
+        evaluations = np.zeros((0, 1 + len(evaluator.labels)))
     try:
-        run = GoalRun(config, ctx, reward, visited, guide, evaluator, growth)
+        run = GoalRun(config, ctx, reward, visited, guide, evaluator, growth, np.asarray(evaluations, np.float64))
         if resume is None and config.evaluation.every:  # the curves start from the initial (random) policy
             ctx.report({f"eval/{k}": v for k, v in run.evaluate(agent, 0).items()}, 0)
         result = run_online(envs, agent, online_cfg, run.hooks(envs, aux_step, sample),
@@ -432,6 +441,24 @@ def train(config: GoalSections, ctx: RunContext, model_name: str) -> dict[str, f
     finally:
         envs.close()
         evaluator.close()
+
+
+def _log_goal_figure(evaluations: np.ndarray, labels: list[str], ctx: RunContext) -> None:
+    """The run's own distance to each evaluation goal over training (the thesis' figures; a sweep's parent shows
+    the mean over its seeds), as ``figures/goal_distances.png`` and its ``.csv``."""
+    from gcpi.analysis.curves import plot_goal_distances
+
+    steps = evaluations[:, 0].astype(np.int64)
+    history = {f"eval/{label}/final_distance": list(zip(steps.tolist(), evaluations[:, 1 + g].tolist(), strict=True))
+               for g, label in enumerate(labels)}
+    with tempfile.TemporaryDirectory(prefix="gcpi-goals-") as tmp:
+        table = Path(tmp) / "goal_distances.csv"
+        table.write_text(",".join(["step", *labels]) + "\n"
+                         + "".join(f"{s}," + ",".join(f"{d:.6g}" for d in row[1:]) + "\n"
+                                   for s, row in zip(steps, evaluations, strict=True)))
+        ctx.log_artifact(plot_goal_distances({ctx.name or "this run": [history]}, Path(tmp) / "goal_distances.png",
+                                             title=f"{ctx.name}: final distance to each goal"), "figures")
+        ctx.log_artifact(table, "figures")
 
 
 def _log_growth_figure(growth: list[tuple[int, float]], method: str, tanh: bool, ctx: RunContext) -> None:

@@ -284,7 +284,9 @@ def _ui(workdir: Workdir, host: str, port: int) -> int:
     env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     if workdir.tracking_uri.startswith("sqlite:"):
         command += ["--default-artifact-root", workdir.artifacts.as_uri()]
-    print(f"MLflow UI for {workdir.tracking_uri} on http://{host}:{port}  (Ctrl-C stops it)", flush=True)
+    # the model-training view of the experiments (MLflow 3 may open on its GenAI view, with traces and no runs)
+    print(f"MLflow UI for {workdir.tracking_uri} on http://{host}:{port}/#/experiments?workflowType=machine_learning"
+          "  (Ctrl-C stops it)", flush=True)
     # The server runs in a process group of its own, and SIGTERM, SIGINT and SIGHUP to gcpi (a
     # supervisor, `docker stop`, Ctrl-C) are passed on to the whole group: mlflow ui and its uvicorn
     # worker stop with gcpi instead of living on, orphaned, on the port.

@@ -149,3 +149,12 @@ DATASET_CONTEXT = "mlflow.data.context"
 """MLflow's tag on a run's dataset *input* (not a run tag; ``mlflow.utils.mlflow_tags.MLFLOW_DATASET_CONTEXT``):
 ``produced`` or ``training`` (``storage.PRODUCED``, ``storage.TRAINING``); written by the run context, read by
 ``storage.produced_entity`` and the sweep report."""
+EXPERIMENT_KIND = "mlflow.experimentKind"
+"""MLflow's *experiment* tag that picks the UI's mode for an experiment: gcpi's are ``custom_model_development``
+(:data:`MODEL_TRAINING`: runs, metrics and charts) rather than the GenAI mode (traces) MLflow 3 may infer;
+written by ``tracking.experiment_id`` on every experiment it returns."""
+MODEL_TRAINING = "custom_model_development"
+"""The value of :data:`EXPERIMENT_KIND` for model training (the MLflow UI's ``CUSTOM_MODEL_DEVELOPMENT``)."""
+NOTE = "mlflow.note.content"
+"""MLflow's description of an experiment (or run), shown above its runs in the UI; written on a gcpi
+experiment by ``tracking.experiment_id`` (a sweep: its phases, trials and file; ``runs``: what it holds)."""

@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from gcpi.platform import tags as tagname
 from gcpi.platform.config import search
@@ -53,6 +53,9 @@ class SweepError(RuntimeError):
 class GridSweep:
     """A sweep of explicit trials, seeds x the grid or the random draws of its search space, handed to Tune as
     one ``grid_search`` (the base class: what the other kinds do differently, they override)."""
+
+    NOUN: ClassVar[str] = "a sweep"
+    """What the kind is called where a person reads it (the experiment's description)."""
 
     def __init__(self, sweep: SweepConfig) -> None:
         self.sweep = sweep
@@ -123,6 +126,7 @@ class StudySweep(GridSweep):
     """An Optuna study: Tune asks Optuna for each trial's values (``optuna_search``); its end tags the best
     trial on the parent run (``gcpi.platform.config.search``)."""
 
+    NOUN = "an Optuna study"
     sweep: OptunaSweepConfig
 
     def __init__(self, sweep: OptunaSweepConfig) -> None:
@@ -197,6 +201,7 @@ class PipelineSweep(GridSweep):
     """A pipeline: each seed's chain of stages, a stage's trial handed to Tune once its upstream trial finished
     (``chains.ChainSearcher``); its end logs the chains on the parent run."""
 
+    NOUN = "a pipeline"
     sweep: PipelineConfig
     trials: list[StageTrial]
 

@@ -76,7 +76,9 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True, r
     workdir.create()
     enable_compilation_cache(workdir.jax_cache)
     mlflow = tracking.client(workdir.tracking_uri)
-    experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifact_root)
+    experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifact_root,
+                                        "The runs of `gcpi run FILE`, one per run, each of one phase "
+                                        "(`gcpi run FILE --resume ID` continues one that stopped).")
     if resume_run is None:
         run_id = tracking.start_run(mlflow, experiment, run_name(config), run_tags(config, "run"))
     else:

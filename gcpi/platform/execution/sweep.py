@@ -175,7 +175,7 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
     _check_cores(kind.largest["cpu"], address)
     mlflow = tracking.client(workdir.tracking_uri)
     kind.check(mlflow, workdir)  # a bad input or an unset storage variable stops here, nothing made
-    experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root)
+    experiment = tracking.experiment_id(mlflow, sweep.name, workdir.artifact_root, _description(kind))
     earlier = _parent_run(mlflow, experiment, sweep.name)
     if earlier is not None:
         if tune.Tuner.can_restore(_tune_path(workdir, sweep.name)):
@@ -194,6 +194,14 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
     except KeyboardInterrupt as err:
         _stopped(mlflow, experiment, parent, sweep.name, workdir, getattr(err, "signum", None))
     return _finish(results, mlflow, experiment, parent, sweep.name, workdir, interrupted)
+
+
+def _description(kind: GridSweep) -> str:
+    """What the sweep's experiment says of itself in the MLflow UI."""
+    sweep = kind.sweep
+    return (f"`gcpi sweep` {sweep.name}, {kind.NOUN} of {' > '.join(kind.phases)}: {kind.trial_count} trials, seeds "
+            f"{', '.join(map(str, sweep.seeds))}, from {Path(sweep.source).name}. The parent run ({tagname.KIND} = "
+            f"sweep) holds the sweep file and its plots; `gcpi report {sweep.name}` builds its report.")
 
 
 def _tuner(kind: GridSweep, site: SweepSite, workdir: Workdir, address: str | None) -> Any:

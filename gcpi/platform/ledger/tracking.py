@@ -341,10 +341,21 @@ def client(tracking_uri: str) -> RetryingClient:
     return RetryingClient(tracking_uri)
 
 
-def experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None = None) -> str:
-    """The id of experiment ``name``, created (artifacts under ``artifact_root/name``) or restored if needed.
+def experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None = None, description: str = "") -> str:
+    """The id of experiment ``name``, created (artifacts under ``artifact_root/name``) or restored if needed,
+    marked as model training for the MLflow UI and given ``description`` (when one is given).
 
     Many trials may create it at once: one that loses the race looks it up again."""
+    experiment = _experiment_id(mlflow, name, artifact_root)
+    wanted = {tagname.EXPERIMENT_KIND: tagname.MODEL_TRAINING, **({tagname.NOTE: description} if description else {})}
+    tags = mlflow.get_experiment(experiment).tags
+    for key, value in wanted.items():
+        if tags.get(key) != value:
+            mlflow.set_experiment_tag(experiment, key, value)
+    return experiment
+
+
+def _experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None) -> str:
     found = mlflow.get_experiment_by_name(name)
     if found is None:
         location = (artifact_root / name).as_uri() if artifact_root is not None else None
