@@ -155,130 +155,179 @@ def dataset_root(ctx: RunContext) -> Path:
 # -- the phase --------------------------------------------------------------------------------------
 
 
-def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
-    """Explore the maze with intrinsic motivation (or at random), recording every transition."""
-    env_cfg, cfg, seed = config.env, config.explore, ctx.seed
-    online_cfg: OnlineConfig = config.train
-    obs_dim, act_dim, n = OBS_DIM[env_cfg.agent], ACT_DIM[env_cfg.agent], online_cfg.n_envs
-    rnd_cfg = config.rnd
-    if cfg.method == "random":  # the control: uniform actions throughout, no learner, no buffer to speak of
-        online_cfg = dataclasses.replace(online_cfg, learning_starts=online_cfg.total_steps, buffer_size=n)
-    elif motivation.uses_rnd(cfg.method) and online_cfg.learning_starts < rnd_cfg.warmup_steps:
-        online_cfg = dataclasses.replace(online_cfg, learning_starts=rnd_cfg.warmup_steps)
+@dataclasses.dataclass
+class ExploreRun:
+    """One explore run's state between the online loop's hooks (its methods): the dataset being written, the
+    coverage grid, each env's episode flags, the intrinsic rewards' means, the coverage history and the env
+    steps taken (the RND warm-up's clock)."""
 
-    agent = tqc.init(jax.random.PRNGKey(seed), obs_dim, act_dim,
-                     tqc.with_decay_horizon(config.tqc, online_cfg.n_updates))
-    aux = None
-    if cfg.method != "random":
-        aux = motivation.init(jax.random.PRNGKey(seed + 7919), cfg.method, obs_dim, act_dim, n,
-                              rnd_cfg, config.noveld, config.e3b)
-    layout = Layout.get(env_cfg.maze)
-    coverage = Coverage(env_cfg.maze, cfg.resolution)
-    flags, intrinsic = EpisodeFlags(n), MeansSinceReport()
-    history: dict[str, list[float]] = {"step": [], "coverage": [], "cells": []}
-    root = dataset_root(ctx)
+    config: ExploreSections
+    ctx: RunContext
+    writer: DatasetWriter
+    coverage: Coverage
+    flags: EpisodeFlags
+    history: dict[str, list[float]]
+    step: int
+    intrinsic: MeansSinceReport = dataclasses.field(default_factory=MeansSinceReport)
+    latest: dict[str, float] = dataclasses.field(default_factory=dict)  # the last report's metrics
 
-    resume: Snapshot | None = None
-    saved = ctx.load_checkpoint()
-    writer = _open_dataset(root, saved, config, ctx)
-    try:
-        if saved is not None:
-            buffer = _buffer_from_tail(root, online_cfg.buffer_size, obs_dim, act_dim)
-            restored_aux = _aux_restore(aux, saved["aux"]) if aux is not None else None
-            resume = restore_snapshot(saved["online"], agent, buffer=buffer, aux=restored_aux)
-            coverage = Coverage.from_state(env_cfg.maze, saved["coverage"])
-            flags.load(saved["flags"])
-            history = {k: [float(x) for x in np.atleast_1d(v)] for k, v in saved["history"].items()}
-    except BaseException:
-        writer.abandon()  # as below: the dataset is free at once for the next try
-        raise
+    def __post_init__(self) -> None:
+        agent = self.config.env.agent
+        self.n, self.obs_dim, self.act_dim = self.config.train.n_envs, OBS_DIM[agent], ACT_DIM[agent]
+        self.layout = Layout.get(self.config.env.maze)
+        self.plots = Schedule(start=self.step, plot=self.config.explore.plot_every)
 
-    clock = {"step": resume.step if resume is not None else 0}  # env steps taken, for the RND warm-up
-    latest: dict[str, float] = {}
-
-    def observe(learners: motivation.Motivation, batch: Batch) -> tuple[motivation.Motivation, np.ndarray]:
+    def observe(self, learners: motivation.Motivation, batch: Batch) -> tuple[motivation.Motivation, np.ndarray]:
+        """The learners' intrinsic reward of a step's transitions (the one stored), their means kept."""
         done = np.logical_or(batch["terminated"], batch["truncated"])
         # host arrays straight into the jit: its C++ dispatch copies them (jnp.asarray costs a dispatch each)
         learners, out = motivation.observe(learners, batch["obs"], batch["next_obs"], done,
-                                           warm=clock["step"] >= rnd_cfg.warmup_steps)
+                                           warm=self.step >= self.config.rnd.warmup_steps)
         out = jax.device_get(out)  # one transfer: the stored reward and the metrics
-        clock["step"] += n
-        intrinsic.add({k: v for k, v in out.items() if k != "stored"})
+        self.step += self.n
+        self.intrinsic.add({k: v for k, v in out.items() if k != "stored"})
         return learners, out["stored"]
 
-    def on_transition(batch: Batch) -> None:
+    def on_transition(self, batch: Batch) -> None:
+        """Record a step's transitions, with whether each escaped the maze or turned the ant over."""
         next_obs = batch["next_obs"]
-        escaped = ~np.asarray(layout.is_free(next_obs[:, :2]), bool)
-        flipped = is_flipped(next_obs) if env_cfg.agent == "ant" else np.zeros(n, bool)
-        writer.add({"obs": batch["obs"], "action": batch["action"], "next_obs": next_obs,
-                    "reward": batch["reward"], "terminated": batch["terminated"], "truncated": batch["truncated"],
-                    "escaped": escaped, "flipped": flipped})
-        coverage.add(next_obs[:, :2], flags.env_episode)
-        flags.step(escaped, flipped, np.logical_or(batch["terminated"], batch["truncated"]))
+        escaped = ~np.asarray(self.layout.is_free(next_obs[:, :2]), bool)
+        flipped = is_flipped(next_obs) if self.config.env.agent == "ant" else np.zeros(self.n, bool)
+        self.writer.add({"obs": batch["obs"], "action": batch["action"], "next_obs": next_obs,
+                         "reward": batch["reward"], "terminated": batch["terminated"],
+                         "truncated": batch["truncated"], "escaped": escaped, "flipped": flipped})
+        self.coverage.add(next_obs[:, :2], self.flags.env_episode)
+        self.flags.step(escaped, flipped, np.logical_or(batch["terminated"], batch["truncated"]))
 
-    def log_plots(step: int) -> None:
-        title = f"{ctx.name} ({cfg.method}, seed {seed}), {step:,} steps"
-        with tempfile.TemporaryDirectory(prefix="gcpi-maps-") as tmp:
-            plot_visitation(coverage, Path(tmp) / "visitation.png", title)
-            plot_density(coverage, Path(tmp) / "density.png", title)
-            coverage_curve(history["step"], history["coverage"], history["cells"], Path(tmp) / "coverage.png",
-                           coverage.cells_total(), title)
-            for name in ("visitation.png", "density.png", "coverage.png"):
-                ctx.log_artifact(Path(tmp) / name, "plots")
-
-    def log_dataset(final: bool = False) -> None:
-        manifest = writer.manifest  # the sealed part, as manifest.json on disk says
-        ctx.log_dataset(root, "dataset", schema=schema(obs_dim, act_dim), final=final,
-                        profile={"n_transitions": manifest["n_transitions"], "n_episodes": manifest["n_episodes"],
-                                 "n_shards": len(manifest["shards"]), "obs_dim": obs_dim, "act_dim": act_dim})
-
-    plots = Schedule(start=clock["step"], plot=cfg.plot_every)
-
-    def on_report(metrics: dict[str, float], step: int) -> None:
-        summary = coverage.summary()
-        history["step"].append(float(step))
-        history["coverage"].append(summary["coverage"])
-        history["cells"].append(summary["cells_reached"])
+    def on_report(self, metrics: dict[str, float], step: int) -> None:
+        summary = self.coverage.summary()
+        self.history["step"].append(float(step))
+        self.history["coverage"].append(summary["coverage"])
+        self.history["cells"].append(summary["cells_reached"])
         metrics = {**metrics, **{f"explore/{k}": v for k, v in summary.items() if k != "cells_total"},
-                   **{f"explore/{k}": float(v) for k, v in flags.counts.items()},
-                   **intrinsic.drain("intrinsic/"), "dataset/transitions": float(writer.n_transitions + writer.n_running)}
-        ctx.progress(step, online_cfg.total_steps, metrics)  # first: a trial's ETA needs the total
-        ctx.report(metrics, step)
-        latest.update(metrics)
-        if plots.due("plot", step):
-            log_plots(step)
-            log_dataset()
+                   **{f"explore/{k}": float(v) for k, v in self.flags.counts.items()},
+                   **self.intrinsic.drain("intrinsic/"),
+                   "dataset/transitions": float(self.writer.n_transitions + self.writer.n_running)}
+        self.ctx.progress(step, self.config.train.total_steps, metrics)  # first: a trial's ETA needs the total
+        self.ctx.report(metrics, step)
+        self.latest.update(metrics)
+        if self.plots.due("plot", step):
+            self.log_plots(step)
+            self.log_dataset()
 
-    def on_checkpoint(snapshot: Snapshot) -> None:
-        writer.flush()  # the dataset's sealed part now ends exactly at this step, but for running episodes
+    def on_checkpoint(self, snapshot: Snapshot) -> None:
+        self.writer.flush()  # the dataset's sealed part now ends exactly at this step, but for running episodes
         state = {
             "online": snapshot_state(snapshot, with_buffer=False),
             "aux": _aux_state_dict(snapshot.aux) if snapshot.aux is not None else {},
-            "dataset": writer.position(),
-            "running": {str(i): ep for i, ep in writer.running_episodes().items()},
-            "coverage": coverage.state_dict(),
-            "flags": flags.state_dict(),
-            "history": {k: np.asarray(v, np.float64) for k, v in history.items()},
+            "dataset": self.writer.position(),
+            "running": {str(i): ep for i, ep in self.writer.running_episodes().items()},
+            "coverage": self.coverage.state_dict(),
+            "flags": self.flags.state_dict(),
+            "history": {k: np.asarray(v, np.float64) for k, v in self.history.items()},
         }
-        ctx.save_checkpoint(state, snapshot.step)
+        self.ctx.save_checkpoint(state, snapshot.step)
 
+    def log_plots(self, step: int) -> None:
+        """The visitation and density maps and the coverage curve so far."""
+        cfg = self.config.explore
+        title = f"{self.ctx.name} ({cfg.method}, seed {self.ctx.seed}), {step:,} steps"
+        with tempfile.TemporaryDirectory(prefix="gcpi-maps-") as tmp:
+            plot_visitation(self.coverage, Path(tmp) / "visitation.png", title)
+            plot_density(self.coverage, Path(tmp) / "density.png", title)
+            coverage_curve(self.history["step"], self.history["coverage"], self.history["cells"],
+                           Path(tmp) / "coverage.png", self.coverage.cells_total(), title)
+            for name in ("visitation.png", "density.png", "coverage.png"):
+                self.ctx.log_artifact(Path(tmp) / name, "plots")
+
+    def log_dataset(self, final: bool = False) -> None:
+        """The dataset's sealed part as the run's ``dataset`` artifact (``final``: the whole of it)."""
+        manifest = self.writer.manifest  # the sealed part, as manifest.json on disk says
+        self.ctx.log_dataset(self.writer.root, "dataset", schema=schema(self.obs_dim, self.act_dim), final=final,
+                             profile={"n_transitions": manifest["n_transitions"], "n_episodes": manifest["n_episodes"],
+                                      "n_shards": len(manifest["shards"]), "obs_dim": self.obs_dim,
+                                      "act_dim": self.act_dim})
+
+    def hooks(self, learning: bool) -> Hooks:
+        """The online loop's hooks of this run (``learning``: a motivation learner rewards the steps)."""
+        return Hooks(observe=self.observe if learning else None, aux_step=motivation.on_batch if learning else None,
+                     on_transition=self.on_transition, on_report=self.on_report, on_checkpoint=self.on_checkpoint)
+
+    def finish(self, result: Any) -> dict[str, float]:
+        """Close the dataset (running episodes written as they are), log it whole, the maps and the agent."""
+        self.writer.close()
+        self.log_plots(result.step)
+        self.log_dataset(final=True)
+        if self.config.explore.method != "random":
+            self.ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
+        return {**result.metrics, **self.latest}
+
+
+def run(config: ExploreSections, ctx: RunContext) -> dict[str, float]:
+    """Explore the maze with intrinsic motivation (or at random), recording every transition."""
+    # 1. the loop's schedule, the agent and the motivation learners (none for the random control)
+    online_cfg = _schedule(config)
+    agent, aux = _learners(config, online_cfg, ctx.seed)
+    # 2. the dataset, and a resumed run's state (its buffer read back from the dataset's tail)
+    root = dataset_root(ctx)
+    saved = ctx.load_checkpoint()
+    writer = _open_dataset(root, saved, config, ctx)
+    try:
+        this, resume = _restored(config, ctx, writer, saved, agent, aux, online_cfg.buffer_size)
+    except BaseException:
+        writer.abandon()  # as below: the dataset is free at once for the next try
+        raise
+    # 3. the loop, then the whole dataset, the maps and the agent
     envs = None
     try:
-        envs = make_vector_env([env_cfg.make for _ in range(n)])
-        hooks = Hooks(observe=observe if aux is not None else None,
-                      aux_step=motivation.on_batch if aux is not None else None,
-                      on_transition=on_transition, on_report=on_report, on_checkpoint=on_checkpoint)
-        result = run_online(envs, agent, online_cfg, hooks, seed=seed, aux=aux, resume=resume,
-                            checkpoint_buffer=False)
-        writer.close()  # episodes still running at the end are written as they are
-        log_plots(result.step)
-        log_dataset(final=True)
-        if cfg.method != "random":
-            ctx.log_model({"agent": flax.serialization.to_state_dict(result.agent)}, "final_agent")
+        envs = make_vector_env([config.env.make for _ in range(online_cfg.n_envs)])
+        result = run_online(envs, agent, online_cfg, this.hooks(learning=aux is not None), seed=ctx.seed, aux=aux,
+                            resume=resume, checkpoint_buffer=False)
+        return this.finish(result)
     except BaseException:
         writer.abandon()  # the dataset is free at once for a retry (a crash leaves the same torn shard)
         raise
     finally:
         if envs is not None:
             envs.close()
-    return {**result.metrics, **latest}
+
+
+def _schedule(config: ExploreSections) -> OnlineConfig:
+    """The loop's settings: the random control acts uniformly throughout (no learner, no buffer to speak of);
+    RND's learning waits for its warm-up."""
+    online_cfg: OnlineConfig = config.train
+    if config.explore.method == "random":
+        return dataclasses.replace(online_cfg, learning_starts=online_cfg.total_steps, buffer_size=online_cfg.n_envs)
+    if motivation.uses_rnd(config.explore.method) and online_cfg.learning_starts < config.rnd.warmup_steps:
+        return dataclasses.replace(online_cfg, learning_starts=config.rnd.warmup_steps)
+    return online_cfg
+
+
+def _learners(config: ExploreSections, online_cfg: OnlineConfig, seed: int
+              ) -> tuple[tqc.TQCState, motivation.Motivation | None]:
+    """The TQC agent and, but for the random control, the motivation learners."""
+    agent_kind = config.env.agent
+    obs_dim, act_dim = OBS_DIM[agent_kind], ACT_DIM[agent_kind]
+    agent = tqc.init(jax.random.PRNGKey(seed), obs_dim, act_dim, tqc.with_decay_horizon(config.tqc, online_cfg.n_updates))
+    if config.explore.method == "random":
+        return agent, None
+    return agent, motivation.init(jax.random.PRNGKey(seed + 7919), config.explore.method, obs_dim, act_dim,
+                                  online_cfg.n_envs, config.rnd, config.noveld, config.e3b)
+
+
+def _restored(config: ExploreSections, ctx: RunContext, writer: DatasetWriter, saved: dict[str, Any] | None,
+              agent: tqc.TQCState, aux: motivation.Motivation | None, buffer_size: int
+              ) -> tuple[ExploreRun, Snapshot | None]:
+    """The run's state: fresh, or a resumed run's from its checkpoint ``saved`` (and the loop's snapshot)."""
+    maze, agent_kind, n = config.env.maze, config.env.agent, config.train.n_envs
+    flags = EpisodeFlags(n)
+    if saved is None:
+        history: dict[str, list[float]] = {"step": [], "coverage": [], "cells": []}
+        return ExploreRun(config, ctx, writer, Coverage(maze, config.explore.resolution), flags, history, 0), None
+    buffer = _buffer_from_tail(writer.root, buffer_size, OBS_DIM[agent_kind], ACT_DIM[agent_kind])
+    resume = restore_snapshot(saved["online"], agent, buffer=buffer,
+                              aux=_aux_restore(aux, saved["aux"]) if aux is not None else None)
+    flags.load(saved["flags"])
+    history = {k: [float(x) for x in np.atleast_1d(v)] for k, v in saved["history"].items()}
+    this = ExploreRun(config, ctx, writer, Coverage.from_state(maze, saved["coverage"]), flags, history, resume.step)
+    return this, resume

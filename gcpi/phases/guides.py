@@ -24,7 +24,7 @@ import tempfile
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import gymnasium as gym
 import jax
@@ -35,7 +35,12 @@ from gcpi.algorithms import high_level, subgoals
 from gcpi.algorithms.representation.encoder import EncoderParams, encode
 from gcpi.data.store import Dataset
 from gcpi.envs import EnvConfig
+from gcpi.phases.context import RunContext
 from gcpi.phases.evaluation import Policy, scale_action
+from gcpi.phases.goal import GoalSections
+
+if TYPE_CHECKING:  # the goal run imports this module: its inputs' type only for the annotation
+    from gcpi.phases.goal_run import Inputs
 
 ENCODE_CHUNK = 65_536
 """Dataset states encoded per device call (a fixed shape: one compile)."""
@@ -333,8 +338,8 @@ def plot_loss_curve(curve: list, path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def make_guide(config: Any, inputs: Any, eval_goals: np.ndarray, ctx: Any, saved: dict[str, Any] | None
-               ) -> TrajectoryGuide | PolicyGuide | None:
+def make_guide(config: GoalSections, inputs: Inputs, eval_goals: np.ndarray, ctx: RunContext,
+               saved: dict[str, Any] | None) -> TrajectoryGuide | PolicyGuide | None:
     """The guide the ``subgoals`` section asks for (the high-level policy restored from ``saved`` or pre-trained)."""
     method = config.subgoals.method
     if method == "none":
