@@ -456,6 +456,8 @@ def test_gcpi_ui_serves_the_sweep_on_loopback_only(killed_sweep):
         tags = {t["key"]: t["value"] for t in experiments["ksweep"].get("tags", [])}
         assert tags["mlflow.experimentKind"] == "custom_model_development", tags
         assert tags["mlflow.note.content"].startswith("`gcpi sweep` ksweep, a sweep of "), tags
+        columns = json.loads(tags["mlflow.sharedViewState.gcpi"])["selectedColumns"]  # the view gcpi ui links to
+        assert columns[0] == "metrics.`env_step`" and len(columns) > 1, columns
         assert listening_addresses(port) == {"127.0.0.1"}
     finally:
         os.killpg(proc.pid, signal.SIGTERM)

@@ -271,6 +271,20 @@ def _dispatch(args: argparse.Namespace) -> int:
     raise AssertionError(args.command)
 
 
+def _newest_views(workdir: Workdir, base: str, count: int = 5) -> list[tuple[str, str]]:
+    """The ``count`` most recently changed experiments, each with the URL of its runs and headline columns (those
+    made before gcpi kept a view have none: the list above finds them)."""
+    from gcpi.platform import tags as tagname
+    from gcpi.platform.ledger import tracking
+
+    database = workdir.sqlite_path
+    if database is None or not database.exists():
+        return []  # nothing run yet (reading would create the store), or a database server: the list is enough
+    experiments = tracking.client(workdir.tracking_uri).search_experiments(
+        max_results=count, order_by=["last_update_time DESC"])
+    return [(e.name, tracking.view_url(base, e.experiment_id)) for e in experiments if tagname.SHARED_VIEW in e.tags]
+
+
 def _ui(workdir: Workdir, host: str, port: int) -> int:
     """``mlflow ui`` for the workdir's store, bound to 127.0.0.1 unless told otherwise; a tracking server
     (``http(s)://``) is its own UI, which ``mlflow ui`` cannot open: say where it is."""
@@ -285,8 +299,11 @@ def _ui(workdir: Workdir, host: str, port: int) -> int:
     if workdir.tracking_uri.startswith("sqlite:"):
         command += ["--default-artifact-root", workdir.artifacts.as_uri()]
     # the model-training view of the experiments (MLflow 3 may open on its GenAI view, with traces and no runs)
-    print(f"MLflow UI for {workdir.tracking_uri} on http://{host}:{port}/#/experiments?workflowType=machine_learning"
+    base = f"http://{host}:{port}"
+    print(f"MLflow UI for {workdir.tracking_uri} on {base}/#/experiments?workflowType=machine_learning"
           "  (Ctrl-C stops it)", flush=True)
+    for name, url in _newest_views(workdir, base):
+        print(f"  {name}: {url}", flush=True)
     # The server runs in a process group of its own, and SIGTERM, SIGINT and SIGHUP to gcpi (a
     # supervisor, `docker stop`, Ctrl-C) are passed on to the whole group: mlflow ui and its uvicorn
     # worker stop with gcpi instead of living on, orphaned, on the port.

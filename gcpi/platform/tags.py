@@ -158,3 +158,9 @@ MODEL_TRAINING = "custom_model_development"
 NOTE = "mlflow.note.content"
 """MLflow's description of an experiment (or run), shown above its runs in the UI; written on a gcpi
 experiment by ``tracking.experiment_id`` (a sweep: its phases, trials and file; ``runs``: what it holds)."""
+SHARED_VIEW = "mlflow.sharedViewState.gcpi"
+"""MLflow's *experiment* tag holding a view of its runs table that a URL opens (``viewStateShareKey=`` the part
+after ``mlflow.sharedViewState.``, see :data:`VIEW_KEY`): JSON of the columns shown;
+written by ``tracking.set_run_view`` (the headline metrics of the experiment's phases as columns)."""
+VIEW_KEY = SHARED_VIEW.removeprefix("mlflow.sharedViewState.")
+"""The ``viewStateShareKey`` of :data:`SHARED_VIEW` in the UI's URL."""

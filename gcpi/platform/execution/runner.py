@@ -37,6 +37,11 @@ def run_tags(config: RunConfig, kind: str, extra: Mapping[str, Any] | None = Non
             **{k: str(v) for k, v in {**named, **(extra or {})}.items()}}
 
 
+def headline_metrics(phases: list[str]) -> list[str]:
+    """The env step, then each phase's headline metrics (``Phase.headline``), each once: the UI's columns."""
+    return list(dict.fromkeys(["env_step", *(c.metric for phase in phases for c in PHASES[phase].headline)]))
+
+
 def mark_pruned(mlflow: Any, run_id: str) -> None:
     """Record that a scheduler stopped this trial early: tagged pruned, KILLED."""
     tracking.set_tags(mlflow, run_id, {tagname.PRUNED: "true"})
@@ -79,6 +84,7 @@ def run_local(config: RunConfig, workdir: Workdir, show_progress: bool = True, r
     experiment = tracking.experiment_id(mlflow, tracking.RUNS_EXPERIMENT, workdir.artifact_root,
                                         "The runs of `gcpi run FILE`, one per run, each of one phase "
                                         "(`gcpi run FILE --resume ID` continues one that stopped).")
+    tracking.set_run_view(mlflow, experiment, headline_metrics(list(PHASES)))
     if resume_run is None:
         run_id = tracking.start_run(mlflow, experiment, run_name(config), run_tags(config, "run"))
     else:

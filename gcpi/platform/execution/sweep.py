@@ -35,7 +35,7 @@ from gcpi.platform.config.models import NAME_PATTERN
 from gcpi.platform.config.pipeline import PipelineConfig
 from gcpi.platform.execution import status
 from gcpi.platform.execution.kinds import GridSweep, SweepError, kind_of, kind_of_parent
-from gcpi.platform.execution.runner import mark_pruned, run_trial, trial_identity
+from gcpi.platform.execution.runner import headline_metrics, mark_pruned, run_trial, trial_identity
 from gcpi.platform.ledger import rows as ledger
 from gcpi.platform.ledger import tracking
 from gcpi.platform.records import LedgerRow, SweepSite, TrialPayload
@@ -186,6 +186,7 @@ def _start(sweep: SweepConfig | PipelineConfig, workdir: Workdir, address: str |
         tagname.KIND: "sweep", tagname.SWEEP: sweep.name, tagname.PHASE: ">".join(kind.phases),
         **status.process_tags(), tagname.RESOURCES: json.dumps(kind.largest),
         tagname.MAX_CONCURRENT: str(sweep.max_concurrent), **kind.parent_tags()})
+    tracking.set_run_view(mlflow, experiment, headline_metrics(kind.phases))
     site = SweepSite(sweep=sweep.name, experiment_id=experiment, parent_run_id=parent, workdir=str(workdir.root),
                      tracking_uri=workdir.tracking_uri, storage=workdir.storage)
     try:

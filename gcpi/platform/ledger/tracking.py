@@ -24,6 +24,7 @@ import errno
 import fcntl
 import functools
 import inspect
+import json
 import logging
 import os
 import random
@@ -35,7 +36,7 @@ import subprocess
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -353,6 +354,19 @@ def experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None = 
         if tags.get(key) != value:
             mlflow.set_experiment_tag(experiment, key, value)
     return experiment
+
+
+def set_run_view(mlflow: MlflowClient, experiment: str, metrics: Sequence[str]) -> None:
+    """The MLflow UI's view of the experiment's runs that :func:`view_url` opens: ``metrics`` as the table's
+    columns. Kept as an experiment tag (``tagname.SHARED_VIEW``) in the UI's own "share view" format, so there
+    is nothing to set in each browser; checked in headless Chromium against MLflow 3.18's UI."""
+    state = {"selectedColumns": [f"metrics.`{m}`" for m in dict.fromkeys(metrics)]}
+    mlflow.set_experiment_tag(experiment, tagname.SHARED_VIEW, json.dumps(state))
+
+
+def view_url(base: str, experiment: str) -> str:
+    """The URL of the experiment's runs in the UI's model-training view, with gcpi's columns (set_run_view)."""
+    return f"{base}/#/experiments/{experiment}/runs?workflowType=machine_learning&viewStateShareKey={tagname.VIEW_KEY}"
 
 
 def _experiment_id(mlflow: MlflowClient, name: str, artifact_root: Path | None) -> str:
