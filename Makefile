@@ -29,7 +29,7 @@ test: $(VENV)/.installed-dev
 HEAVY := test_sweep test_pipeline test_two_nodes test_many_writers test_tracking_contention test_explore_platform \
          test_represent_platform test_represent_wall test_gpu_check
 check: $(VENV)/.installed-dev
-	$(PY) -m pytest -q -x $(foreach t,$(HEAVY),--ignore=tests/$(t).py)
+	$(PY) -m pytest -q -x -n $(TEST_WORKERS) --dist loadfile $(foreach t,$(HEAVY),--ignore=tests/$(t).py)
 
 bench: $(VENV)/.installed-bench
 	$(PY) benchmarks/tqc_throughput.py

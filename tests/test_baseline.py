@@ -168,7 +168,12 @@ def test_phase_reports_evaluates_checkpoints_and_logs_the_final_agent(first_run)
 
     assert [s for s, _ in ctx.checkpoints] == [100, 200, 300]
     at200 = ctx.checkpoints[1][1]["online"]
-    assert set(ctx.checkpoints[1][1]) == {"online"} and at200["step"] == 200 and at200["buffer"]["size"] == 200
+    assert set(ctx.checkpoints[1][1]) == {"online", "evaluations"} and at200["step"] == 200
+    assert at200["buffer"]["size"] == 200
+    # the evaluations so far (steps 0 and 150): each goal's final distance, as the run reported it
+    held = ctx.checkpoints[1][1]["evaluations"]
+    assert held.shape == (2, 1 + len(UMAZE_LABELS)) and held[:, 0].tolist() == [0, 150]
+    np.testing.assert_allclose(held[1, 1:], [evals[1][1][f"eval/{g}/final_distance"] for g in UMAZE_LABELS], rtol=1e-6)
     # the stored reward is -||xy(s') - xy(g)||^2, the goal one of the seven evaluation goals
     data = at200["buffer"]["data"]
     nxt = data["next_obs"]
@@ -249,7 +254,7 @@ def test_phase_runs_with_every_reward_and_goal_mode(reward, goals):
 
     if goals == "eval_goal":
         np.testing.assert_array_equal(s, np.tile([8.0, 0.0, 0.0, 0.0], (120, 1)))  # baseline.goal (8, 0)
-        assert set(state) == {"online"}
+        assert set(state) == {"online", "evaluations"}  # no goal buffer to keep
     else:
         # The first episode's goal is the start ("stay"); later ones are states visited before they began.
         np.testing.assert_array_equal(s[:40], np.zeros((40, 4)))
