@@ -57,10 +57,8 @@ class TrialPayload:
 
     def to_wire(self) -> dict[str, Any]:
         """The flat dict Tune carries (the site's fields beside the trial's; unset optional fields left out)."""
-        own = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "site"}
-        optional = {"resources": None, "tags": {}, "stage": None, "chain": None, "parent": None, "inputs": {},
-                    "search_values": {}}
-        kept = {k: v for k, v in own.items() if not (k in optional and v == optional[k])}
+        kept = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name != "site" and getattr(self, f.name) != _default(f)}
         return {**dataclasses.asdict(self.site), **kept}
 
     @classmethod
@@ -80,6 +78,15 @@ class TrialPayload:
     def upstream_trials(self) -> list[int]:
         """The indices of the trials whose artifacts this one takes (a pipeline stage's inputs)."""
         return [source["trial"] for source in self.inputs.values() if "trial" in source]
+
+
+def _default(field: dataclasses.Field) -> Any:
+    """A field's default value (a fresh one from its factory); a sentinel where it has none (always kept)."""
+    if field.default is not dataclasses.MISSING:
+        return field.default
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return dataclasses.MISSING
 
 
 class LedgerRow(TypedDict):

@@ -70,7 +70,7 @@ class GridSweep:
     @property
     def largest(self) -> dict[str, float]:
         """The largest CPU and GPU counts of any trial (what the local Ray must have, what a restore assumes)."""
-        return {"cpu": self.sweep.resources.cpu, "gpu": self.sweep.resources.gpu}
+        return _resources(self.sweep.resources)
 
     @property
     def trial_count(self) -> int:
